@@ -1,0 +1,94 @@
+"""Typed samples and results that cross module boundaries.
+
+Conventions used everywhere in companion:
+
+* time ``t_s``: the companion's monotonic clock, seconds (autopilot stamps are mapped onto it);
+* body frame FRD, navigation frame local-level NED, geodetic WGS-84;
+* ``lat_deg``/``lon_deg`` geodetic degrees, ``height_m`` ellipsoidal height above WGS-84
+  (GNSS MSL altitudes are converted at the I/O edge with a configured geoid undulation);
+* quaternions are scalar-first ``[w, x, y, z]`` and ``q_nb`` rotates body vectors into NED;
+* Euler angles are ZYX (yaw, pitch, roll), radians unless the name says ``_deg``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(slots=True)
+class ImuSample:
+    """One IMU epoch: specific force and angular rate, body FRD.
+
+    ``dt_s`` is the interval this sample represents (the time since the previous sample);
+    the mechanization treats ``accel_mps2 * dt_s`` and ``gyro_radps * dt_s`` as increments.
+    """
+
+    t_s: float
+    accel_mps2: np.ndarray
+    gyro_radps: np.ndarray
+    dt_s: float = 0.0
+
+
+@dataclass(slots=True)
+class GnssFix:
+    """A GNSS receiver solution; velocity and sigmas are optional (NaN when unknown)."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    height_m: float
+    vel_ned_mps: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    sigma_h_m: float = float("nan")
+    sigma_v_m: float = float("nan")
+    sigma_vel_mps: float = float("nan")
+    fix_type: int = 3
+    satellites: int = 0
+
+
+@dataclass(slots=True)
+class Frame:
+    """A camera frame stamped at capture (not at processing)."""
+
+    t_s: float
+    image: np.ndarray
+    camera_id: str = "cam0"
+
+
+@dataclass(slots=True)
+class VisionFix:
+    """A scene-matching result for one frame: a fix, or ``ok=False`` with ``reason``.
+
+    ``cov_neh`` is the 3x3 covariance of (north m, east m, heading rad) of the camera.
+    """
+
+    t_s: float
+    ok: bool
+    lat_deg: float = float("nan")
+    lon_deg: float = float("nan")
+    north_m: float = float("nan")
+    east_m: float = float("nan")
+    heading_rad: float = float("nan")
+    cov_neh: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
+    quality: float = 0.0
+    inliers: int = 0
+    ms: float = 0.0
+    reason: str = ""
+
+
+@dataclass(slots=True)
+class NavState:
+    """The fused navigation solution at ``t_s`` with its 15x15 error covariance."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    height_m: float
+    vel_ned_mps: np.ndarray
+    q_nb: np.ndarray
+    euler_rad: np.ndarray
+    accel_bias_mps2: np.ndarray
+    gyro_bias_radps: np.ndarray
+    cov: np.ndarray
+    health: dict[str, str] = field(default_factory=dict)
