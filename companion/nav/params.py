@@ -1,0 +1,124 @@
+"""Filter tuning and limits: one validated dataclass whose defaults are the paper's Table 1.
+
+Conventions (documented in docs/filter.md and shared with companion.sim):
+
+* every field is SI; the paper's gyro drift variance 1.3e5 (deg/h)^2 is stored in (rad/s)^2;
+* ``accel_noise_psd`` and ``gyro_noise_psd`` (Table 1 q_eta) are **power spectral densities**,
+  (m/s^2)^2/Hz and rad^2/s, so the tuning does not depend on the IMU rate: a sampled white
+  noise at interval dt has per-sample variance psd / dt (accel 9e-6 -> 0.18 m/s/sqrt(h) VRW,
+  gyro 6e-8 -> 0.84 deg/sqrt(h) ARW);
+* bias/drift are first-order Gauss-Markov with steady-state variance D and correlation time
+  tau, driving-noise PSD 2 D / tau (paper eq. 9 without its dt).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
+DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
+
+
+@dataclass
+class NavParams:
+    """Tuning of the 15-state error-state filter; ``NavParams()`` is Table 1 of the paper."""
+
+    # measurement noise (Table 1, v1..v7)
+    gnss_pos_var_ned_m2: tuple[float, float, float] = (25.0, 36.0, 100.0)
+    gnss_vel_var_m2ps2: float = 2.5e-3
+    optical_heading_var_rad2: float = 1.225e-5
+    optical_pos_var_m2: float = 25.0  # used only when a VisionFix carries no finite covariance
+    baro_var_m2: float = 4.0
+    # IMU white noise as PSDs (Table 1 q_eta, see module docstring)
+    accel_noise_psd: float = 9e-6
+    gyro_noise_psd: float = 6e-8
+    # Gauss-Markov bias / drift (Table 1)
+    accel_bias_var_m2ps4: float = 1e-4
+    accel_bias_tau_s: float = 1e4
+    gyro_bias_var_rad2ps2: float = 1.3e5 * DEG_PER_H_TO_RADPS**2
+    gyro_bias_tau_s: float = 2000.0
+    # discretisation of the error model: "euler" is paper eq. 8
+    discretization: str = "euler"
+    cov_interval_s: float = 0.0  # P propagated each sample (0) or at this interval via Phi products
+    # innovation gate: chi-square probability per measurement type
+    gate_probability: float = 0.9995
+    # lever arms, body FRD, m (from the IMU to the antenna / camera centre)
+    lever_arm_gnss_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lever_arm_camera_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # initial 1-sigma uncertainties
+    init_pos_sigma_ned_m: tuple[float, float, float] = (5.0, 6.0, 10.0)
+    init_vel_sigma_mps: float = 0.1
+    init_level_sigma_rad: float = 0.01
+    init_heading_sigma_rad: float = 0.1
+    init_accel_bias_sigma_mps2: float = 1e-2
+    init_gyro_bias_sigma_radps: float = 360.0 * DEG_PER_H_TO_RADPS
+    # input limits
+    max_imu_gap_s: float = 0.1
+    max_accel_mps2: float = 16.0 * 9.80665
+    max_gyro_radps: float = 35.0
+    max_delay_s: float = 0.5  # history kept for late measurements
+    max_pos_sigma_m: float = 1e5  # diverged beyond this
+    # GNSS integrity monitor (companion.nav.integrity)
+    integrity_window: int = 10  # GNSS epochs in the windowed NIS test
+    integrity_false_alarm: float = 1e-4  # per-window probability of the windowed test
+    integrity_reject_limit: int = 5  # consecutive gate rejections that flag spoofing
+    integrity_recover_epochs: int = 10  # consistent epochs needed to trust GNSS again
+    integrity_lost_s: float = 2.0  # no fix for this long: "lost"
+    integrity_max_sigma_h_m: float = 10.0  # receiver sigma above this: "degraded"
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field and why."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "discretization":
+                if value not in DISCRETIZATIONS:
+                    raise ValueError(f"{f.name}: {value!r} is not one of {DISCRETIZATIONS}")
+                continue
+            values = value if isinstance(value, tuple) else (value,)
+            if isinstance(value, tuple) and len(value) != 3:
+                raise ValueError(f"{f.name}: needs 3 values, got {len(value)}")
+            for v in values:
+                if isinstance(v, bool) or not isinstance(v, int | float):
+                    raise ValueError(f"{f.name}: {v!r} is not a number")
+                if not math.isfinite(v):
+                    raise ValueError(f"{f.name}: {v!r} is not finite")
+                if f.name.startswith("lever_arm") or f.name == "cov_interval_s":
+                    if f.name == "cov_interval_s" and v < 0.0:
+                        raise ValueError(f"{f.name}: {v!r} must be >= 0")
+                    continue
+                if v <= 0.0:
+                    raise ValueError(f"{f.name}: {v!r} must be > 0")
+        if not 0.5 < self.gate_probability < 1.0:
+            raise ValueError(f"gate_probability: {self.gate_probability!r} must be in (0.5, 1)")
+        if not 0.0 < self.integrity_false_alarm < 0.5:
+            raise ValueError(
+                f"integrity_false_alarm: {self.integrity_false_alarm!r} must be in (0, 0.5)"
+            )
+        for name in ("integrity_window", "integrity_reject_limit", "integrity_recover_epochs"):
+            if not isinstance(getattr(self, name), int):
+                raise ValueError(f"{name}: {getattr(self, name)!r} must be an integer")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NavParams:
+        """Build from a plain mapping (e.g. a TOML table); unknown keys are errors."""
+        known = {f.name: f for f in fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in d.items():
+            if key not in known:
+                raise ValueError(f"{key}: unknown navigation parameter")
+            if isinstance(getattr(cls, key, None), tuple):
+                try:
+                    value = tuple(float(v) for v in value)
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"{key}: {value!r} is not a list of 3 numbers") from exc
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain mapping with lists for vectors; ``from_dict(to_dict())`` round-trips."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
