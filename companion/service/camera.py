@@ -1,0 +1,219 @@
+"""Frame sources, each stamping frames at capture on the companion clock.
+
+Sources: an OpenCV device index ("0"), a GStreamer pipeline ("gst:..."), a network stream
+(rtsp://, http://), a video file, a directory of images named by capture time ("dir:PATH", e.g.
+``12.250.png``), and the simulated camera. Reading blocks, so ``CaptureThread`` runs a source off
+the event loop and keeps only the newest frame: a slow consumer never builds a queue of old frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from companion.types import Frame
+
+log = logging.getLogger(__name__)
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+class Clock(Protocol):
+    """The companion clock: ``now()`` in seconds; ``speedup`` sim seconds per wall second."""
+
+    speedup: float
+
+    def now(self) -> float: ...
+
+
+@dataclass
+class MonotonicClock:
+    speedup: float = 1.0
+
+    def now(self) -> float:
+        return time.monotonic()
+
+
+def sleep_clock(clock: Clock, dt_s: float) -> None:
+    """Block for ``dt_s`` of clock time."""
+    if dt_s > 0:
+        time.sleep(dt_s / clock.speedup)
+
+
+class FrameSource(Protocol):
+    def read(self) -> Frame | None:
+        """Block until the next frame; None when the source has ended or failed."""
+
+    def close(self) -> None: ...
+
+
+class OpenCVSource:
+    """cv2.VideoCapture on a device, pipeline or URL (stamped at grab) or a video file (paced)."""
+
+    def __init__(self, spec: str, clock: Clock, camera_id: str = "cam0") -> None:
+        import cv2
+
+        self.clock = clock
+        self.camera_id = camera_id
+        self.is_file = Path(spec).is_file()
+        if spec.isdigit():
+            self.cap = cv2.VideoCapture(int(spec))
+        elif spec.startswith("gst:"):
+            self.cap = cv2.VideoCapture(spec[4:], cv2.CAP_GSTREAMER)
+        else:
+            self.cap = cv2.VideoCapture(spec)
+        if not self.cap.isOpened():
+            raise ValueError(f"camera.source: cannot open {spec!r}")
+        self.t0_s = clock.now()
+
+    def read(self) -> Frame | None:
+        import cv2
+
+        if not self.cap.grab():
+            return None
+        t_s = self.clock.now()
+        if self.is_file:  # a file is replayed at its own frame times
+            t_s = self.t0_s + self.cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3
+            sleep_clock(self.clock, t_s - self.clock.now())
+        ok, image = self.cap.retrieve()
+        return Frame(t_s, image, self.camera_id) if ok else None
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+class DirectorySource:
+    """Images named by capture time in seconds, replayed at their spacing from the start."""
+
+    def __init__(self, folder: str, clock: Clock, camera_id: str = "cam0") -> None:
+        paths = []
+        for p in Path(folder).iterdir():
+            if p.suffix.lower() in IMAGE_SUFFIXES:
+                try:
+                    paths.append((float(p.stem), p))
+                except ValueError:
+                    log.warning("event=camera_skip file=%s reason=name_not_a_time", p.name)
+        if not paths:
+            raise ValueError(f"camera.source: no images named by capture time in {folder}")
+        self.paths = sorted(paths)
+        self.clock = clock
+        self.camera_id = camera_id
+        self.offset_s = clock.now() - self.paths[0][0]
+        self.index = 0
+
+    def read(self) -> Frame | None:
+        import cv2
+
+        while self.index < len(self.paths):
+            stamp, path = self.paths[self.index]
+            self.index += 1
+            t_s = stamp + self.offset_s
+            sleep_clock(self.clock, t_s - self.clock.now())
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is not None:
+                return Frame(t_s, image, self.camera_id)
+            log.warning("event=camera_skip file=%s reason=unreadable", path.name)
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+class SimCameraSource:
+    """The simulated camera: ``render(t_s)`` draws what the camera sees at clock time ``t_s``."""
+
+    def __init__(self, render: Callable[[float], np.ndarray | None], clock: Clock, fps: float,
+                 camera_id: str = "sim") -> None:
+        self.render = render
+        self.clock = clock
+        self.period_s = 1.0 / fps
+        self.camera_id = camera_id
+        self.next_t_s = clock.now()
+        self.closed = threading.Event()
+
+    def read(self) -> Frame | None:
+        while not self.closed.is_set():
+            sleep_clock(self.clock, self.next_t_s - self.clock.now())
+            t_s = self.clock.now()
+            self.next_t_s = max(self.next_t_s + self.period_s, t_s)
+            image = self.render(t_s)
+            if image is not None:
+                return Frame(t_s, image, self.camera_id)
+        return None
+
+    def close(self) -> None:
+        self.closed.set()
+
+
+def open_source(spec: str, clock: Clock) -> FrameSource | None:
+    """A source from its ``camera.source`` string; None for "none" (sim is built by the caller)."""
+    if spec in ("", "none"):
+        return None
+    if spec.startswith("dir:"):
+        return DirectorySource(spec[4:], clock)
+    return OpenCVSource(spec, clock)
+
+
+class CaptureThread:
+    """Reads a source in a thread at up to ``fps``; ``latest()`` hands out the newest frame once."""
+
+    def __init__(self, source: FrameSource, fps: float, clock: Clock) -> None:
+        self.source = source
+        self.min_period_s = 1.0 / fps
+        self.clock = clock
+        self.frames = 0
+        self.skipped = 0  # over the configured rate
+        self.overwritten = 0  # replaced before anyone took them
+        self._cond = threading.Condition()
+        self._frame: Frame | None = None
+        self._stop = threading.Event()
+        self.ended = False
+        self._thread = threading.Thread(target=self._run, name="camera", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        last_t_s = -1e18
+        try:
+            while not self._stop.is_set():
+                frame = self.source.read()
+                if frame is None:
+                    break
+                if frame.t_s - last_t_s < 0.999 * self.min_period_s:
+                    self.skipped += 1
+                    continue
+                last_t_s = frame.t_s
+                with self._cond:
+                    self.frames += 1
+                    if self._frame is not None:
+                        self.overwritten += 1
+                    self._frame = frame
+                    self._cond.notify_all()
+        except Exception:  # a broken driver must not take the service down
+            log.exception("event=camera_failed")
+        finally:
+            with self._cond:
+                self.ended = True
+                self._cond.notify_all()
+
+    def take(self, timeout_s: float) -> Frame | None:
+        """Wait up to ``timeout_s`` (wall) for a frame not handed out before."""
+        with self._cond:
+            if self._frame is None and not self.ended:
+                self._cond.wait(timeout_s)
+            frame, self._frame = self._frame, None
+            return frame
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.source.close()
+        with self._cond:
+            self._cond.notify_all()
+        self._thread.join(timeout=2.0)

@@ -1,0 +1,189 @@
+"""The deterministic core: samples in time order -> filter -> states.
+
+``companion run``, ``companion sim`` and a replay all drive this one class, so a recording of its
+inputs (``Pipeline.events``) replays to the same estimates (``replay``). It owns the start
+(``Initializer``), holds GNSS fixes until the IMU has reached their time (so a fix is never fused
+ahead of the state), re-starts a diverged filter, and counts every reset in ``reset_counter``
+(what VISION_POSITION_ESTIMATE carries so the autopilot's EKF resets instead of fighting a jump).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.nav.filter import NavFilter
+from companion.nav.params import NavParams
+from companion.service.config import InitConfig
+from companion.service.initializer import Initializer
+from companion.types import GnssFix, ImuSample, NavState, VisionFix
+
+GNSS_HOLD_MAX_S = 1.0  # a fix further than this ahead of the IMU is fused at once (clock trouble)
+
+
+@dataclass(slots=True)
+class Event:
+    """One pipeline input, as recorded for replay: kind is imu, gnss, attitude, vision, reset."""
+
+    kind: str
+    payload: Any
+
+
+@dataclass
+class PipelineOptions:
+    use_vision: bool = True
+    use_gnss: bool = True
+    diverged_sigma_m: float = 1000.0
+    record: bool = False
+
+
+@dataclass
+class Pipeline:
+    """INS/GNSS/vision fusion fed one sample at a time; see the module docstring."""
+
+    params: NavParams
+    init_cfg: InitConfig
+    options: PipelineOptions = field(default_factory=PipelineOptions)
+    filter: NavFilter | None = None
+    reset_counter: int = 0
+    counters: Counter = field(default_factory=Counter)
+    events: list[Event] = field(default_factory=list)
+    last_vision_ok_t_s: float = -math.inf
+
+    def __post_init__(self) -> None:
+        self.initializer = Initializer(self.init_cfg)
+        self._pending_gnss: deque[GnssFix] = deque()
+        self._last_imu_t_s = -math.inf
+        self.started_how = ""
+
+    @property
+    def status(self) -> str:
+        return "navigating" if self.filter is not None else self.initializer.status
+
+    @property
+    def t_s(self) -> float:
+        """Time of the latest IMU sample processed."""
+        return self._last_imu_t_s
+
+    def _record(self, kind: str, payload: Any) -> None:
+        if self.options.record:
+            self.events.append(Event(kind, payload))
+
+    def imu(self, sample: ImuSample) -> bool:
+        """Propagate with one IMU sample; False if not navigating yet or the filter rejected it."""
+        self._record("imu", sample)
+        self._last_imu_t_s = max(self._last_imu_t_s, sample.t_s)
+        if self.filter is None:
+            self.initializer.imu(sample)
+            return False
+        ok = self.filter.predict(sample)
+        if not ok:
+            self.counters["imu_rejected"] += 1
+        while self._pending_gnss and self._pending_gnss[0].t_s <= sample.t_s:
+            self._fuse_gnss(self._pending_gnss.popleft())
+        return ok
+
+    def attitude(self, t_s: float, euler_rad: np.ndarray) -> None:
+        """The autopilot's ATTITUDE: used only to start the filter."""
+        self._record("attitude", (t_s, euler_rad))
+        self.initializer.attitude(t_s, euler_rad)
+
+    def gnss(self, fix: GnssFix) -> None:
+        """A GNSS fix: starts the filter, or is fused once the IMU has reached its time."""
+        self._record("gnss", fix)
+        if not self.options.use_gnss:
+            return
+        if self.filter is None:
+            self._start(fix)
+        elif fix.t_s <= self._last_imu_t_s or fix.t_s > self._last_imu_t_s + GNSS_HOLD_MAX_S:
+            self._fuse_gnss(fix)
+        else:
+            self._pending_gnss.append(fix)
+
+    def vision(self, fix: VisionFix) -> bool:
+        """A map-matching fix, fused at its own (late) capture time; True if accepted."""
+        self._record("vision", fix)
+        if not self.options.use_vision or self.filter is None:
+            return False
+        if not fix.ok:
+            self.counters[f"vision_nofix_{fix.reason or 'unknown'}"] += 1
+            return False
+        result = self.filter.update_vision(fix)
+        key = "vision_accepted" if result.accepted else f"vision_rejected_{result.reason}"
+        self.counters[key] += 1
+        if result.accepted:
+            self.last_vision_ok_t_s = max(self.last_vision_ok_t_s, fix.t_s)
+        return bool(result.accepted)
+
+    def reset(self, reason: str) -> None:
+        """Drop the filter (autopilot reboot, divergence): it re-starts from the next good fix."""
+        self._record("reset", reason)
+        if self.filter is not None:
+            self.reset_counter += 1
+        self.counters[f"reset_{reason}"] += 1
+        self.filter = None
+        self._pending_gnss.clear()
+        self.initializer = Initializer(self.init_cfg)
+        self.initializer.status = f"waiting for GNSS (reset: {reason})"
+
+    def state(self) -> NavState | None:
+        """The current estimate, or None while not navigating; a diverged filter is re-started."""
+        if self.filter is None:
+            return None
+        nav = self.filter.state()
+        cov = nav.cov
+        sigma_h = math.sqrt(max(cov[0, 0], 0.0) + max(cov[1, 1], 0.0))
+        finite = (np.isfinite(cov).all() and math.isfinite(nav.lat_deg)
+                  and math.isfinite(nav.lon_deg) and math.isfinite(nav.height_m))
+        if not finite or sigma_h > self.options.diverged_sigma_m:
+            self.reset("diverged")
+            return None
+        return nav
+
+    def _start(self, fix: GnssFix) -> None:
+        start = self.initializer.gnss(fix)
+        if start is None:
+            return
+        self.filter = NavFilter(self.params)
+        self.filter.initialize(start.t_s, start.lat_rad, start.lon_rad, start.height_m,
+                               start.vel_ned_mps, start.q_nb)
+        self.started_how = start.how
+        self.counters[f"start_{start.how}"] += 1
+
+    def _fuse_gnss(self, fix: GnssFix) -> None:
+        assert self.filter is not None
+        result = self.filter.update_gnss(fix)
+        self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
+
+    @property
+    def gnss_status(self) -> str:
+        """The filter's GNSS integrity verdict (good/degraded/lost/spoof_suspected)."""
+        return "lost" if self.filter is None else str(self.filter.integrity.status)
+
+
+def replay(
+    events: Iterable[Event], pipeline: Pipeline, every_s: float = 0.0
+) -> Iterator[NavState]:
+    """Feed recorded events through ``pipeline``; yield its state at most every ``every_s``."""
+    next_t_s = -math.inf
+    for ev in events:
+        if ev.kind == "imu":
+            pipeline.imu(ev.payload)
+            if pipeline.filter is not None and ev.payload.t_s >= next_t_s:
+                nav = pipeline.state()
+                if nav is not None:
+                    next_t_s = ev.payload.t_s + every_s
+                    yield nav
+        elif ev.kind == "gnss":
+            pipeline.gnss(ev.payload)
+        elif ev.kind == "attitude":
+            pipeline.attitude(*ev.payload)
+        elif ev.kind == "vision":
+            pipeline.vision(ev.payload)
+        elif ev.kind == "reset":
+            pipeline.reset(ev.payload)
