@@ -62,7 +62,7 @@ class NavParams:
     max_pos_sigma_m: float = 1e5  # diverged beyond this
     # GNSS integrity monitor (companion.nav.integrity)
     integrity_window: int = 10  # GNSS epochs in the windowed NIS test
-    integrity_false_alarm: float = 1e-4  # per-window probability of the windowed test
+    integrity_false_alarm: float = 1e-6  # per-epoch probability of the windowed test
     integrity_reject_limit: int = 5  # consecutive gate rejections that flag spoofing
     integrity_recover_epochs: int = 10  # consistent epochs needed to trust GNSS again
     integrity_lost_s: float = 2.0  # no fix for this long: "lost"

@@ -1,0 +1,67 @@
+"""GNSS position and velocity aiding (paper v1-v6) with the antenna lever arm.
+
+Position of the antenna: p_ant = p + C_nb l, so H_pos = [I, 0, -[(C l) x], 0, 0]
+(Groves eq. 14.110 with true-minus-estimate errors). Velocity of the antenna:
+v_ant = v + C_nb (w_ib x l) (transport/Earth-rate lever terms neglected, < 1e-4 m/s), so
+H_vel = [0, I, -[(C (w x l)) x], 0, C [l x]] (Groves eq. 14.111).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.nav.aiding import Measurement, geodetic_offset_ned_m, valid_variance
+from companion.nav.errormodel import ATT, BG, N_STATES, POS, VEL
+from companion.nav.params import NavParams
+from companion.nav.rotations import skew
+from companion.nav.strapdown import Strapdown
+from companion.types import GnssFix
+
+
+def check_fix(fix: GnssFix) -> str:
+    """Reason a fix cannot be used at all, or empty."""
+    if fix.fix_type < 3:
+        return "gnss_no_3d_fix"
+    if not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)
+            and math.isfinite(fix.height_m)):
+        return "gnss_not_finite"
+    if abs(fix.lat_deg) > 90.0 or abs(fix.lon_deg) > 180.0 or abs(fix.height_m) > 1e5:
+        return "gnss_out_of_range"
+    return ""
+
+
+def position_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measurement:
+    """Antenna position innovation (NED m); receiver sigmas override Table 1 when finite."""
+    c = ins.c_nb()
+    lever_ned = c @ np.asarray(params.lever_arm_gnss_body_m)
+    meas_ned = geodetic_offset_ned_m(
+        math.radians(fix.lat_deg), math.radians(fix.lon_deg), fix.height_m,
+        (ins.lat, ins.lon, ins.h),
+    )
+    h = np.zeros((3, N_STATES))
+    h[:, POS] = np.eye(3)
+    h[:, ATT] = -skew(lever_ned)
+    var = list(params.gnss_pos_var_ned_m2)
+    if valid_variance(fix.sigma_h_m):
+        var[0] = var[1] = fix.sigma_h_m**2
+    if valid_variance(fix.sigma_v_m):
+        var[2] = fix.sigma_v_m**2
+    return Measurement("gnss_pos", meas_ned - lever_ned, h, np.diag(var))
+
+
+def velocity_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measurement | None:
+    """Antenna velocity innovation (NED m/s), or None when the fix has no finite velocity."""
+    vel = np.asarray(fix.vel_ned_mps, dtype=float)
+    if vel.shape != (3,) or not np.isfinite(vel).all() or np.abs(vel).max() > 1e3:
+        return None
+    c = ins.c_nb()
+    lever = np.asarray(params.lever_arm_gnss_body_m)
+    v_lever_ned = c @ np.cross(np.asarray(ins.w_body), lever)
+    h = np.zeros((3, N_STATES))
+    h[:, VEL] = np.eye(3)
+    h[:, ATT] = -skew(v_lever_ned)
+    h[:, BG] = c @ skew(lever)
+    var = fix.sigma_vel_mps**2 if valid_variance(fix.sigma_vel_mps) else params.gnss_vel_var_m2ps2
+    return Measurement("gnss_vel", vel - ins.vel_ned() - v_lever_ned, h, np.eye(3) * var)

@@ -1,0 +1,455 @@
+"""15-state closed-loop error-state Kalman filter: INS + GNSS + optical (+ baro).
+
+Prediction: the strapdown mechanization runs at IMU rate; the covariance is propagated
+every ``params.cov_interval_s`` (0: every sample) with F evaluated at the current nominal
+state and the interval's mean specific force, Phi and Qd from ``errormodel.discretize``.
+Updates (one small module per aiding source in ``companion.nav.aiding``): chi-square gate,
+Joseph form, then closed-loop feedback: the error estimate corrects the INS and biases and
+is reset to zero (the attitude reset Jacobian is taken as identity, a second-order effect).
+
+Delayed measurements: each covariance epoch stores a snapshot (nominal state, biases, P)
+followed by the raw IMU increments and updates applied after it, for ``max_delay_s``.
+A measurement stamped before the current time rewinds to the last snapshot at or before
+its stamp, re-runs the recorded IMU samples up to the stamp, fuses it there and re-runs
+the rest (IMU samples and the updates fused meanwhile, re-gated against the new state).
+That is the filter the measurement would have had on time, to within one IMU interval of
+the stamp; the cost is one re-run of at most ``max_delay_s`` of IMU data per late fix.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter, deque
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from companion.nav import earth
+from companion.nav.aiding import Measurement, baro, gnss, optical
+from companion.nav.errormodel import N_STATES, continuous_model, discretize, noise_psd
+from companion.nav.integrity import GnssIntegrity
+from companion.nav.kalman import UpdateResult, chi2_threshold, innovation_stats, joseph_update
+from companion.nav.params import NavParams
+from companion.nav.rotations import quat_mult, quat_normalize, quat_to_euler, rotvec_to_quat
+from companion.nav.strapdown import Strapdown
+from companion.types import GnssFix, ImuSample, NavState, VisionFix
+
+__all__ = ["NavFilter", "UpdateResult"]
+
+log = logging.getLogger(__name__)
+_EPS_T = 1e-6
+
+
+class NavFilter:
+    """The navigation filter; see the module docstring for the algorithm."""
+
+    def __init__(self, params: NavParams | None = None) -> None:
+        self.params = params if params is not None else NavParams()
+        self.integrity = GnssIntegrity(self.params)
+        self._counters: Counter[str] = Counter()
+        self._qc = noise_psd(self.params)
+        self.ins: Strapdown | None = None
+        self.p = np.zeros((N_STATES, N_STATES))
+        self.ba = (0.0, 0.0, 0.0)
+        self.bg = (0.0, 0.0, 0.0)
+        self.t = math.nan
+        self._acc = [0.0, 0.0, 0.0]  # specific-force increments in NED since the last P epoch
+        self._acc_dt = 0.0
+        self._f_ned = np.array([0.0, 0.0, -earth.GAMMA_E_MPS2])
+        self._diverged = False
+        self._replaying = False
+        self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
+
+    # ------------------------------------------------------------------ set-up
+    def initialize(
+        self,
+        t_s: float,
+        lat_rad: float,
+        lon_rad: float,
+        height_m: float,
+        vel_ned_mps: np.ndarray,
+        q_nb: np.ndarray,
+        p0: np.ndarray | None = None,
+    ) -> None:
+        """Start the INS at a known state; P0 from params unless ``p0`` is given."""
+        vals = [t_s, lat_rad, lon_rad, height_m, *np.asarray(vel_ned_mps, dtype=float),
+                *np.asarray(q_nb, dtype=float)]
+        if len(vals) != 11 or not all(math.isfinite(v) for v in vals):
+            raise ValueError("initialize: every input must be finite (3 velocities, 4 quaternion)")
+        if abs(lat_rad) > math.pi / 2 - 1e-6:
+            raise ValueError(f"initialize: latitude {lat_rad!r} rad is at or beyond a pole")
+        if np.linalg.norm(q_nb) < 1e-6:
+            raise ValueError("initialize: q_nb has zero norm")
+        self.ins = Strapdown(lat_rad, lon_rad, height_m, vel_ned_mps, q_nb)
+        self.p = initial_covariance(self.params) if p0 is None else np.array(p0, dtype=float)
+        if self.p.shape != (N_STATES, N_STATES) or not np.isfinite(self.p).all():
+            raise ValueError("initialize: p0 must be a finite 15x15 matrix")
+        self.ba = (0.0, 0.0, 0.0)
+        self.bg = (0.0, 0.0, 0.0)
+        self.t = float(t_s)
+        self._acc = [0.0, 0.0, 0.0]
+        self._acc_dt = 0.0
+        self._last_p_t = self.t
+        self._diverged = False
+        self._epochs.clear()
+        self._new_epoch()
+        self.integrity.set_time(self.t)
+
+    @property
+    def initialized(self) -> bool:
+        return self.ins is not None
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return dict(self._counters)
+
+    def _count(self, key: str, detail: str = "") -> None:
+        if not self._replaying:
+            self._counters[key] += 1
+            log.debug("%s at t=%.4f %s", key, self.t, detail)
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, imu: ImuSample) -> bool:
+        """Propagate with one IMU sample (rates over the interval since the last sample).
+
+        The interval is taken from the timestamps (``dt_s`` is checked, not trusted), so a
+        dropped sample is bridged by holding the rates. False if rejected (counted).
+        """
+        try:
+            ax, ay, az = (float(v) for v in imu.accel_mps2)
+            wx, wy, wz = (float(v) for v in imu.gyro_radps)
+        except (TypeError, ValueError):
+            return self._reject_imu("imu_bad_shape")
+        dt = self._check_imu(imu.t_s, imu.dt_s, (ax, ay, az), (wx, wy, wz))
+        if dt is None:
+            return False
+        self._propagate(imu.t_s, (wx * dt, wy * dt, wz * dt), (ax * dt, ay * dt, az * dt), dt)
+        return True
+
+    def predict_increments(
+        self, t_s: float, dtheta_body_rad: np.ndarray, dvel_body_mps: np.ndarray
+    ) -> bool:
+        """Propagate with delta-angle / delta-velocity increments over (previous t, t_s]."""
+        try:
+            tx, ty, tz = (float(v) for v in dtheta_body_rad)
+            ux, uy, uz = (float(v) for v in dvel_body_mps)
+        except (TypeError, ValueError):
+            return self._reject_imu("imu_bad_shape")
+        if not self.initialized or not math.isfinite(t_s) or not t_s > self.t:
+            return self._check_imu(t_s, 0.0, (0.0,) * 3, (0.0,) * 3) is not None
+        gap = t_s - self.t
+        dt = self._check_imu(t_s, gap, (ux / gap, uy / gap, uz / gap), (tx / gap, ty / gap,
+                                                                          tz / gap))
+        if dt is None:
+            return False
+        self._propagate(t_s, (tx, ty, tz), (ux, uy, uz), dt)
+        return True
+
+    def _reject_imu(self, reason: str) -> bool:
+        self._count(reason)
+        return False
+
+    def _check_imu(self, t_s: float, dt_s: float, acc: tuple, gyr: tuple) -> float | None:
+        """Interval to integrate over, or None (rejection counted, gap handled)."""
+        if not self.initialized:
+            self._count("imu_not_initialized")
+            return None
+        p = self.params
+        if not (math.isfinite(t_s) and all(math.isfinite(v) for v in (*acc, *gyr))):
+            self._count("imu_not_finite")
+            return None
+        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+            self._count("imu_bad_dt")
+            return None
+        if max(abs(v) for v in acc) > p.max_accel_mps2:
+            self._count("imu_accel_range")
+            return None
+        if max(abs(v) for v in gyr) > p.max_gyro_radps:
+            self._count("imu_gyro_range")
+            return None
+        gap = t_s - self.t
+        if gap < 0.0:
+            self._count("imu_time_backwards")
+            return None
+        if gap == 0.0:
+            self._count("imu_time_repeat")
+            return None
+        if gap > p.max_imu_gap_s:
+            self._count("imu_gap_reset", f"gap {gap:.3f} s")
+            log.warning("IMU gap of %.3f s at t=%.3f: time base reset", gap, t_s)
+            self._record(("gap", t_s, gap))
+            self._coast_gap(t_s, gap)
+            return None
+        return gap
+
+    def _coast_gap(self, t_s: float, gap: float) -> None:
+        """Bridge an IMU outage: no mechanization, but P grows for the time that passed."""
+        self._propagate_p()
+        self._propagate_p_over(gap, self._f_ned)
+        self.t = t_s
+        self._last_p_t = t_s
+        self._new_epoch()
+
+    def _propagate(self, t_s: float, dth: tuple, dv: tuple, dt: float) -> None:
+        """Bias-correct raw increments, integrate, accumulate for P (hot path)."""
+        self._record(("imu", t_s, dth, dv, dt))
+        bg, ba = self.bg, self.ba
+        fn, fe, fd = self.ins.step(
+            (dth[0] - bg[0] * dt, dth[1] - bg[1] * dt, dth[2] - bg[2] * dt),
+            (dv[0] - ba[0] * dt, dv[1] - ba[1] * dt, dv[2] - ba[2] * dt),
+            dt,
+        )
+        acc = self._acc
+        acc[0] += fn
+        acc[1] += fe
+        acc[2] += fd
+        self._acc_dt += dt
+        self.t = t_s
+        if t_s - self._last_p_t >= self.params.cov_interval_s:
+            self._propagate_p()
+            self._new_epoch()
+
+    def _propagate_p(self) -> None:
+        dt = self._acc_dt
+        if dt <= 0.0:
+            return
+        self._f_ned = np.array(self._acc) / dt
+        self._propagate_p_over(dt, self._f_ned)
+        self._acc = [0.0, 0.0, 0.0]
+        self._acc_dt = 0.0
+        self._last_p_t = self.t
+
+    def _transition(self, dt: float, f_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ins = self.ins
+        f, g = continuous_model(ins.lat, ins.h, ins.v, ins.c_nb(), f_ned, self.params)
+        return discretize(f, g, self._qc, dt, self.params.discretization)
+
+    def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
+        phi, qd = self._transition(dt, f_ned)
+        p = phi @ self.p @ phi.T + qd
+        self.p = 0.5 * (p + p.T)
+        self._check_health()
+
+    def _check_health(self) -> None:
+        d = self.p.diagonal()
+        bad = not (np.isfinite(d).all() and (d > 0.0).all()
+                   and d[:3].max() < self.params.max_pos_sigma_m**2)
+        if bad and not self._diverged:
+            self._count("filter_diverged")
+            log.error("navigation filter diverged at t=%.3f", self.t)
+        self._diverged = bad
+
+    # ------------------------------------------------------------------ history
+    def _new_epoch(self) -> None:
+        snap = (self.t, self.ins.snapshot(), self.ba, self.bg, self.p.copy(), self._last_p_t,
+                self._f_ned)
+        self._epochs.append([self.t, snap, []])
+        horizon = self.t - self.params.max_delay_s
+        while len(self._epochs) > 1 and self._epochs[1][0] < horizon:
+            self._epochs.popleft()
+
+    def _record(self, event: tuple) -> None:
+        self._epochs[-1][2].append(event)
+
+    def _restore(self, snap: tuple) -> None:
+        self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned = snap
+        self.ins.restore(ins)
+        self.p = p.copy()
+        self._acc = [0.0, 0.0, 0.0]
+        self._acc_dt = 0.0
+
+    def _replay(self, event: tuple) -> None:
+        kind = event[0]
+        if kind == "imu":
+            self._propagate(*event[1:])
+        elif kind == "gap":
+            self._record(event)
+            self._coast_gap(event[1], event[2])
+        else:
+            self._apply(*event)
+
+    # ------------------------------------------------------------------ updates
+    def update_gnss(self, fix: GnssFix) -> UpdateResult:
+        """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate."""
+        reason = gnss.check_fix(fix) if self.initialized else "not_initialized"
+        if reason:
+            return self._rejected("gnss", reason)
+        return self._fuse("gnss", fix.t_s, fix)
+
+    def update_vision(self, fix: VisionFix) -> UpdateResult:
+        """Fuse a map-matching fix (north, east and heading when finite) at ``fix.t_s``."""
+        if not self.initialized:
+            return self._rejected("vision", "not_initialized")
+        if not fix.ok:
+            return self._rejected("vision", "vision_no_fix")
+        return self._fuse("vision", fix.t_s, fix)
+
+    def update_heading(self, t_s: float, heading_rad: float, var_rad2: float) -> UpdateResult:
+        """Fuse an absolute heading (the paper's optical v7 measurement)."""
+        if not self.initialized:
+            return self._rejected("heading", "not_initialized")
+        return self._fuse("heading", t_s, (heading_rad, var_rad2))
+
+    def update_baro(self, t_s: float, height_m: float, var_m2: float) -> UpdateResult:
+        """Fuse a barometric height, already referenced to the ellipsoid."""
+        if not self.initialized:
+            return self._rejected("baro", "not_initialized")
+        return self._fuse("baro", t_s, (height_m, var_m2))
+
+    def _rejected(self, kind: str, reason: str, innov: np.ndarray | None = None,
+                  nis: float = math.nan, dof: int = 0) -> UpdateResult:
+        self._count(reason if reason.startswith(kind) else f"{kind}_{reason}")
+        return UpdateResult(False, nis, dof, reason,
+                            innov if innov is not None else np.zeros(0))
+
+    def _fuse(self, kind: str, t_m: float, payload: Any) -> UpdateResult:
+        """Route a measurement to now, or to its own time in the history (delayed)."""
+        if not math.isfinite(t_m):
+            return self._rejected(kind, "bad_time")
+        if t_m > self.t + self.params.max_imu_gap_s:
+            return self._rejected(kind, "from_future")
+        if t_m >= self.t - _EPS_T:
+            return self._apply(kind, self.t, payload, None)
+        start = None
+        for i in range(len(self._epochs) - 1, -1, -1):
+            if self._epochs[i][0] <= t_m + _EPS_T:
+                start = i
+                break
+        if start is None:
+            return self._rejected(kind, "too_late")
+        events = [ev for epoch in list(self._epochs)[start:] for ev in epoch[2]]
+        snap = self._epochs[start][1]
+        while len(self._epochs) > start:
+            self._epochs.pop()
+        self._restore(snap)
+        self._epochs.append([snap[0], snap, []])
+        self._replaying = True
+        try:
+            i = 0
+            while i < len(events) and events[i][1] <= t_m + _EPS_T:
+                self._replay(events[i])
+                i += 1
+            self._replaying = False
+            result = self._apply(kind, self.t, payload, None)
+            self._replaying = True
+            for ev in events[i:]:
+                self._replay(ev)
+        finally:
+            self._replaying = False
+        self._count(f"{kind}_delayed")
+        return result
+
+    def _apply(self, kind: str, t_s: float, payload: Any, allowed: bool | None) -> UpdateResult:
+        """Fuse at the current state. ``allowed`` is the integrity decision on a replay."""
+        self._propagate_p()
+        if kind == "gnss":
+            result, allowed = self._apply_gnss(payload, allowed)
+        else:
+            model = {
+                "vision": lambda: optical.vision_model(self.ins, payload, self.params),
+                "heading": lambda: optical.heading_model(self.ins, *payload),
+                "baro": lambda: baro.height_model(self.ins, *payload),
+            }[kind]()
+            result = self._rejected(kind, model) if isinstance(model, str) else \
+                self._gated_update(kind, [model])
+        self._record((kind, t_s, payload, allowed))
+        return result
+
+    def _apply_gnss(self, fix: GnssFix, allowed: bool | None) -> tuple[UpdateResult, bool]:
+        parts = [gnss.position_model(self.ins, fix, self.params)]
+        vel = gnss.velocity_model(self.ins, fix, self.params)
+        if vel is not None:
+            parts.append(vel)
+        if allowed is None:
+            stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
+            nis = [(s[2] if s is not None else math.nan, len(m.innovation))
+                   for s, m in zip(stats, parts, strict=True)]
+            allowed = self.integrity.assess(fix.t_s, nis, fix.sigma_h_m)
+        if not allowed:
+            innov = np.concatenate([m.innovation for m in parts])
+            return self._rejected("gnss", "integrity", innov), allowed
+        return self._gated_update("gnss", parts), allowed
+
+    def _gated_update(self, kind: str, parts: list[Measurement]) -> UpdateResult:
+        """Gate each part on its own chi-square test, fuse the accepted parts together."""
+        keep: list[Measurement] = []
+        reasons: list[str] = []
+        for m in parts:
+            stats = innovation_stats(self.p, m.h, m.r, m.innovation)
+            if stats is None:
+                reasons.append(f"{m.kind}_not_pd")
+            elif not stats[2] <= chi2_threshold(self.params.gate_probability, len(m.innovation)):
+                reasons.append(f"{m.kind}_gate")
+            else:
+                keep.append(m)
+        for r in reasons:
+            self._count(r)
+        innov_all = np.concatenate([m.innovation for m in parts])
+        if not keep:
+            return UpdateResult(False, math.nan, 0, ",".join(reasons), innov_all)
+        h = np.vstack([m.h for m in keep])
+        r = scipy.linalg.block_diag(*[m.r for m in keep])
+        innov = np.concatenate([m.innovation for m in keep])
+        stats = innovation_stats(self.p, h, r, innov)
+        upd = None if stats is None else joseph_update(self.p, h, r, innov, stats[0], stats[1])
+        if upd is None:
+            self._count(f"{kind}_not_pd")
+            return UpdateResult(False, math.nan, 0, f"{kind}_not_pd", innov_all)
+        dx, self.p = upd
+        self._correct(dx)
+        self._count(f"{kind}_accepted")
+        return UpdateResult(True, stats[2], len(innov), ",".join(reasons), innov_all)
+
+    def _correct(self, dx: np.ndarray) -> None:
+        """Closed-loop feedback of the error estimate into the INS (then dx is zero)."""
+        ins = self.ins
+        r_n, r_e = earth.radii_m(ins.lat)
+        ins.lat += float(dx[0]) / (r_n + ins.h)
+        ins.lon += float(dx[1]) / ((r_e + ins.h) * math.cos(ins.lat))
+        ins.h -= float(dx[2])
+        ins.v = [ins.v[i] + float(dx[3 + i]) for i in range(3)]
+        q = quat_normalize(quat_mult(rotvec_to_quat(dx[6:9]), np.array(ins.q)))
+        ins.q = [float(v) for v in q]
+        self.ba = tuple(self.ba[i] + float(dx[9 + i]) for i in range(3))
+        self.bg = tuple(self.bg[i] + float(dx[12 + i]) for i in range(3))
+
+    # ------------------------------------------------------------------ output
+    def covariance(self) -> np.ndarray:
+        """P at the current time (pending interval propagated on a copy, schedule unchanged)."""
+        if self._acc_dt <= 0.0:
+            return self.p.copy()
+        phi, qd = self._transition(self._acc_dt, np.array(self._acc) / self._acc_dt)
+        p = phi @ self.p @ phi.T + qd
+        return 0.5 * (p + p.T)
+
+    def state(self) -> NavState:
+        if self.ins is None:
+            raise RuntimeError("NavFilter.state() before initialize()")
+        ins = self.ins
+        q = ins.q_nb()
+        self.integrity.set_time(self.t)
+        return NavState(
+            t_s=self.t,
+            lat_deg=math.degrees(ins.lat),
+            lon_deg=math.degrees(ins.lon),
+            height_m=ins.h,
+            vel_ned_mps=ins.vel_ned(),
+            q_nb=q,
+            euler_rad=quat_to_euler(q),
+            accel_bias_mps2=np.array(self.ba),
+            gyro_bias_radps=np.array(self.bg),
+            cov=self.covariance(),
+            health={"filter": "diverged" if self._diverged else "ok",
+                    "gnss": self.integrity.status},
+        )
+
+
+def initial_covariance(params: NavParams) -> np.ndarray:
+    """Diagonal P0 from the initial sigmas in params (eq. 5 order)."""
+    s = [*params.init_pos_sigma_ned_m, *[params.init_vel_sigma_mps] * 3,
+         params.init_level_sigma_rad, params.init_level_sigma_rad, params.init_heading_sigma_rad,
+         *[params.init_accel_bias_sigma_mps2] * 3, *[params.init_gyro_bias_sigma_radps] * 3]
+    return np.diag(np.square(s))
+

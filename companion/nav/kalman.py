@@ -1,0 +1,60 @@
+"""Kalman measurement update shared by every aiding source: gate, Joseph form, guards."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import scipy.stats
+
+
+@dataclass
+class UpdateResult:
+    """Outcome of one measurement update; ``reason`` is empty when accepted."""
+
+    accepted: bool
+    nis: float
+    dof: int
+    reason: str = ""
+    innovation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+@lru_cache(maxsize=64)
+def chi2_threshold(probability: float, dof: int) -> float:
+    """Chi-square quantile: the innovation gate for ``dof`` rows at ``probability``."""
+    return float(scipy.stats.chi2.ppf(probability, dof))
+
+
+def innovation_stats(
+    p: np.ndarray, h: np.ndarray, r: np.ndarray, innov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """S = H P H^T + R, P H^T and the NIS nu^T S^-1 nu; None if S is not positive definite."""
+    pht = p @ h.T
+    s = h @ pht + r
+    s = 0.5 * (s + s.T)
+    try:
+        chol = np.linalg.cholesky(s)
+    except np.linalg.LinAlgError:
+        return None
+    y = np.linalg.solve(chol, innov)
+    return s, pht, float(y @ y)
+
+
+def joseph_update(
+    p: np.ndarray, h: np.ndarray, r: np.ndarray, innov: np.ndarray,
+    s: np.ndarray, pht: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Error-state correction K nu and Joseph-form P+ (Bucy & Joseph 1968; Groves eq. 3.58).
+
+    Returns None (P untouched) if the result is not symmetric positive definite: the caller
+    counts that as a rejection instead of corrupting the covariance.
+    """
+    k = np.linalg.solve(s, pht.T).T
+    ikh = np.eye(p.shape[0]) - k @ h
+    p_new = ikh @ p @ ikh.T + k @ r @ k.T
+    p_new = 0.5 * (p_new + p_new.T)
+    d = p_new.diagonal()
+    if not (np.isfinite(d).all() and (d > 0.0).all()):
+        return None
+    return k @ innov, p_new
