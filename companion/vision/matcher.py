@@ -1,0 +1,393 @@
+"""Scene matching: one camera frame + INS attitude + height + prior -> an absolute fix.
+
+Pipeline (docs/vision.md has the reasoning and the measured figures):
+
+1. validate the inputs; undistort; shrink the frame (area filter) near the matching resolution;
+2. choose a coarse and a fine pyramid level of the map (powers of two over its overviews);
+3. orthorectify the frame onto the map grid around its nadir for each heading hypothesis
+   around the INS yaw (paper eqs. 1-3 as a homography, :mod:`companion.vision.ortho`);
+4. correlate doubled-angle gradient orientations (:mod:`companion.vision.orientation`) over
+   the map window that the prior's 3-sigma ellipse and the footprint span;
+5. reject weak, ambiguous (second peak close to the first) or edge-of-search results;
+6. refine position and heading at the fine level; sub-pixel peak by a quadratic fit, heading by a
+   parabola through the hypotheses' peaks; covariance from the score surface's curvature and
+   noise.
+
+The fix is the camera's position; ``north_m``/``east_m`` are the fix minus the prior position
+(local NED, metres), ``heading_rad`` the vehicle (body) yaw the frame agrees with.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields, replace
+
+import cv2
+import numpy as np
+
+from companion.nav.rotations import wrap_pi
+from companion.types import Frame, VisionFix
+from companion.vision.camera import CameraModel, Undistorter
+from companion.vision.mapstore import MapStore, MapWindow
+from companion.vision.orientation import correlate, orientation_field
+from companion.vision.ortho import TemplateGrid, orthorectify, template_grid
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """Matcher tuning; every field is validated by :meth:`from_dict` / construction."""
+
+    coarse_template_px: int = 140  # longest template side at the coarse level
+    fine_template_px: int = 280  # longest template side at the fine level
+    search_sigma: float = 3.0  # search half-width in prior sigmas
+    heading_search_deg: float = 4.0  # INS yaw uncertainty searched (+/-)
+    heading_step_px: float = 1.5  # yaw step: template edge moves at most this many pixels
+    blur_sigma_px: float = 1.0  # smoothing before gradients, matching-level pixels
+    saturation: float = 1.0  # edge-weight knee, multiple of the median gradient
+    min_overlap: float = 0.5  # share of the template that must fall on valid map
+    min_frame_texture: float = 0.02  # mean edge energy of the orthorectified frame
+    min_map_valid: float = 0.05  # share of the search window with map data
+    min_peak: float = 0.10  # normalised orientation correlation of an accepted match
+    max_peak_ratio: float = 0.80  # second-best / best peak above this is ambiguous
+    exclusion_px: float = 4.0  # radius around the best peak not counted as a rival
+    max_tilt_deg: float = 35.0
+    cov_scale: float = 1.0  # calibrates the curvature covariance (see docs/vision.md)
+    min_sigma_px: float = 0.3  # floor on the position sigma, fine-level pixels
+    min_sigma_heading_deg: float = 0.1
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+                raise ValueError(f"matcher.{f.name} must be a finite number, got {v!r}")
+        if self.coarse_template_px < 32 or self.fine_template_px < self.coarse_template_px:
+            raise ValueError("need 32 <= coarse_template_px <= fine_template_px")
+        positive = ("search_sigma", "heading_step_px", "cov_scale", "min_sigma_px",
+                    "min_sigma_heading_deg", "saturation", "exclusion_px")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"matcher.{name} must be > 0")
+        unit = ("min_overlap", "min_frame_texture", "min_map_valid", "min_peak", "max_peak_ratio")
+        for name in unit:
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"matcher.{name} must be in [0, 1]")
+        if not 0.0 <= self.heading_search_deg <= 45.0:
+            raise ValueError("matcher.heading_search_deg must be in [0, 45]")
+        if not 0.0 < self.max_tilt_deg < 80.0:
+            raise ValueError("matcher.max_tilt_deg must be in (0, 80)")
+        if self.blur_sigma_px < 0:
+            raise ValueError("matcher.blur_sigma_px must be >= 0")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MatcherConfig:
+        """Build from a mapping (e.g. a TOML table); unknown keys are an error."""
+        known = {f.name: f.type for f in fields(cls)}
+        unknown = set(d) - set(known)
+        if unknown:
+            raise ValueError(f"unknown matcher setting(s): {sorted(unknown)}")
+        kwargs = {}
+        for k, v in d.items():
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"matcher.{k} must be a number, got {v!r}")
+            kwargs[k] = int(v) if known[k] in (int, "int") else float(v)
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class NoFix(Exception):
+    """Internal: a rejection carrying its reason (``key: detail``)."""
+
+
+@dataclass(frozen=True)
+class _Peak:
+    score: float
+    j: float  # sub-pixel template offset in the search window
+    i: float
+    hess: np.ndarray  # 2x2 score Hessian at the peak (per px^2)
+    rival: float  # best other local maximum
+    noise: float  # robust std of the score surface
+    edges: int = 0  # template pixels with a strong edge: the support of the fit
+
+
+class SceneMatcher:
+    """Matches frames of one camera against one map; keeps counts of rejection reasons."""
+
+    def __init__(
+        self, map_store: MapStore, camera: CameraModel, config: MatcherConfig | None = None
+    ) -> None:
+        self.map = map_store
+        self.camera = camera
+        self.config = config or MatcherConfig()
+        self._undistort = Undistorter(camera)
+        self.rejections: Counter[str] = Counter()
+
+    def match(
+        self,
+        frame: Frame,
+        attitude_rad: Sequence[float],
+        height_agl_m: float,
+        prior_lat_deg: float,
+        prior_lon_deg: float,
+        prior_cov_ne_m2: np.ndarray,
+    ) -> VisionFix:
+        """One fix (or ``ok=False`` with a reason) for ``frame``; never raises on bad data.
+
+        ``attitude_rad`` is the INS (roll, pitch, yaw) of the body at the frame's capture,
+        ``height_agl_m`` the camera height over flat ground, ``prior_cov_ne_m2`` the 2x2
+        covariance (north, east; m^2) of the prior horizontal position.
+        """
+        t0 = time.perf_counter()
+        t_s = float(getattr(frame, "t_s", math.nan))
+        try:
+            fix = self._match(frame, attitude_rad, height_agl_m, prior_lat_deg, prior_lon_deg,
+                              prior_cov_ne_m2)
+        except NoFix as exc:
+            fix = VisionFix(t_s=t_s, ok=False, reason=str(exc))
+        except (ValueError, cv2.error) as exc:
+            fix = VisionFix(t_s=t_s, ok=False, reason=f"bad input: {exc}")
+        fix.ms = (time.perf_counter() - t0) * 1e3
+        if not fix.ok:
+            self.rejections[fix.reason.split(":")[0]] += 1
+            log.debug("no fix at t=%.3f: %s", t_s, fix.reason)
+        return fix
+
+    # --- the pipeline ----------------------------------------------------------------------
+
+    def _match(self, frame, attitude_rad, height_agl_m, lat0, lon0, cov_prior) -> VisionFix:
+        cfg = self.config
+        gray = self._check_frame(frame)
+        roll, pitch, yaw = _check_attitude(attitude_rad)
+        if not (math.isfinite(height_agl_m) and height_agl_m > 0):
+            raise NoFix(f"bad input: height above ground must be > 0, got {height_agl_m}")
+        if not (math.isfinite(lat0) and math.isfinite(lon0) and abs(lat0) <= 90):
+            raise NoFix("bad input: prior position is not finite")
+        cov_prior = np.asarray(cov_prior, float)
+        if cov_prior.shape != (2, 2) or not np.all(np.isfinite(cov_prior)):
+            raise NoFix("bad input: prior covariance must be a finite 2x2 matrix")
+        eig = np.linalg.eigvalsh(0.5 * (cov_prior + cov_prior.T))
+        if eig[0] < 0:
+            raise NoFix("bad input: prior covariance is not positive semi-definite")
+        tilt = self.camera.tilt_rad(roll, pitch, yaw)
+        if tilt > math.radians(cfg.max_tilt_deg):
+            raise NoFix(f"tilt: camera {math.degrees(tilt):.0f} deg off vertical")
+
+        col0, row0 = self.map.latlon_to_pixel(lat0, lon0)
+        if not (-0.5 <= col0 < self.map.width and -0.5 <= row0 < self.map.height):
+            raise NoFix("no map coverage: prior position is outside the map")
+        jac = self.map.jacobian_px_per_ne(lat0, lon0)  # level-0 px per (n, e) m
+        gsd0 = 1.0 / math.sqrt(abs(np.linalg.det(jac)))
+        sigma_m = math.sqrt(max(eig[1], 0.0))
+
+        frame_u8, frame_valid, cam = self._prepare_frame(gray, height_agl_m, gsd0)
+        fp = cam.footprint_ne(roll, pitch, yaw, height_agl_m)
+        if not np.all(np.isfinite(fp)):
+            raise NoFix("tilt: the frame sees the horizon")
+        extent_px = float(np.ptp(fp @ jac.T, axis=0).max())
+        dec_c = _pow2_at_least(extent_px / cfg.coarse_template_px)
+        dec_f = min(dec_c, _pow2_at_least(extent_px / cfg.fine_template_px))
+        dec_f = max(dec_f, 1)
+
+        # Coarse search over heading hypotheses.
+        radius = _heading_radius_px(fp, jac, dec_c)
+        step = min(cfg.heading_step_px / radius, math.radians(max(cfg.heading_search_deg, 1e-3)))
+        n_side = math.ceil(math.radians(cfg.heading_search_deg) / step - 1e-9)
+        offsets = [k * step for k in range(-n_side, n_side + 1)]
+        search_m = cfg.search_sigma * sigma_m
+        coarse = self._search(frame_u8, frame_valid, cam, roll, pitch, yaw, height_agl_m,
+                              offsets, jac, dec_c, col0, row0, search_m, check=True)
+        peaks, win_c, grid_c = coarse
+        best_k = int(np.argmax([p.score for p in peaks]))
+        best = peaks[best_k]
+        if best.score < cfg.min_peak:
+            raise NoFix(f"weak match: peak {best.score:.3f} < {cfg.min_peak}")
+        rival = max([best.rival] + [p.score for k, p in enumerate(peaks)
+                                    if abs(k - best_k) > 1 and _far(p, best, cfg.exclusion_px)])
+        if rival > cfg.max_peak_ratio * best.score:
+            raise NoFix(f"ambiguous: second peak {rival:.3f} vs best {best.score:.3f}")
+        if len(offsets) > 1 and best_k in (0, len(offsets) - 1):
+            raise NoFix("heading: best match at the edge of the heading search")
+        d_yaw = offsets[best_k] + _parabola_offset([p.score for p in peaks], best_k) * step
+        col_c, row_c = win_c.to_level0(best.j + grid_c.nadir_j, best.i + grid_c.nadir_i)
+
+        # Fine refinement around the coarse result, three headings for the heading parabola.
+        fine_step = step * dec_f / dec_c if dec_f < dec_c else step / 2
+        fine_offsets = [d_yaw - fine_step, d_yaw, d_yaw + fine_step]
+        refine_m = 2.5 * dec_c * gsd0
+        peaks_f, win_f, grid_f = self._search(
+            frame_u8, frame_valid, cam, roll, pitch, yaw, height_agl_m, fine_offsets, jac,
+            dec_f, float(col_c), float(row_c), refine_m, check=False)
+        scores_f = [p.score for p in peaks_f]
+        kf = int(np.argmax(scores_f))
+        pf = peaks_f[kf]
+        d_yaw_f = fine_offsets[kf] + _parabola_offset(scores_f, kf) * fine_step
+        col, row = win_f.to_level0(pf.j + grid_f.nadir_j, pf.i + grid_f.nadir_i)
+        col, row = float(col), float(row)
+
+        lat, lon = self.map.pixel_to_latlon(col, row)
+        ne_per_px0 = np.linalg.inv(jac)
+        d_ne = ne_per_px0 @ np.array([col - col0, row - row0])
+        cov = self._covariance(pf, scores_f, kf, fine_step, dec_f, ne_per_px0)
+        quality = float(np.clip(best.score * (1.0 - rival / best.score), 0.0, 1.0))
+        return VisionFix(
+            t_s=float(frame.t_s), ok=True, lat_deg=lat, lon_deg=lon,
+            north_m=float(d_ne[0]), east_m=float(d_ne[1]),
+            heading_rad=wrap_pi(yaw + d_yaw_f), cov_neh=cov, quality=quality,
+            inliers=pf.edges, reason="",
+        )
+
+    def _check_frame(self, frame: Frame) -> np.ndarray:
+        img = getattr(frame, "image", None)
+        if not isinstance(img, np.ndarray) or img.ndim not in (2, 3) or img.size == 0:
+            raise NoFix("bad image: not a 2-D gray or 3-channel array")
+        if img.shape[0] != self.camera.height or img.shape[1] != self.camera.width:
+            raise NoFix(f"bad image: {img.shape[1]}x{img.shape[0]} px but the calibration is "
+                        f"{self.camera.width}x{self.camera.height}")
+        if img.dtype != np.uint8:
+            if not np.issubdtype(img.dtype, np.number) or not np.all(np.isfinite(img)):
+                raise NoFix("bad image: non-finite or non-numeric pixels")
+            img = cv2.normalize(img.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX)
+            img = img.astype(np.uint8)
+        if img.ndim == 3:
+            if img.shape[2] == 1:
+                img = img[..., 0]
+            elif img.shape[2] in (3, 4):
+                img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)  # BGR, as cv2.imread gives
+            else:
+                raise NoFix(f"bad image: {img.shape[2]} channels")
+        if float(img.std()) < 2.0:
+            raise NoFix("low texture: the frame is blank")
+        return np.ascontiguousarray(img)
+
+    def _prepare_frame(
+        self, gray: np.ndarray, height_agl_m: float, gsd0: float
+    ) -> tuple[np.ndarray, np.ndarray, CameraModel]:
+        """Undistort and area-shrink the frame to about the finest matching resolution."""
+        img = self._undistort(gray)
+        valid = self._undistort.valid
+        cam = self._undistort.ideal
+        cam_gsd = height_agl_m / math.sqrt(cam.fx * cam.fy)
+        shrink = int(gsd0 / cam_gsd)
+        if shrink >= 2:
+            cam = cam.scaled(1.0 / shrink)
+            size = (cam.width, cam.height)
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+            valid = cv2.resize(valid, size, interpolation=cv2.INTER_AREA)
+            valid = np.where(valid == 255, 255, 0).astype(np.uint8)
+        return img, valid, cam
+
+    def _search(self, img, valid, cam, roll, pitch, yaw, h, offsets, jac, dec, col0, row0,
+                search_m, check) -> tuple[list[_Peak], MapWindow, TemplateGrid]:
+        """Correlate the frame at each yaw offset over the window around (col0, row0)."""
+        cfg = self.config
+        a = np.linalg.inv(jac) * dec  # (n, e) m per template px
+        grid = template_grid(cam, roll, pitch, [yaw + d for d in offsets], h, a)
+        r_px = search_m * math.sqrt(abs(np.linalg.det(jac)))  # in level-0 px
+        c_lo = math.floor(col0 - r_px - grid.nadir_j * dec) - dec
+        r_lo = math.floor(row0 - r_px - grid.nadir_i * dec) - dec
+        w0 = math.ceil(2 * r_px + grid.width * dec) + 2 * dec
+        h0 = math.ceil(2 * r_px + grid.height * dec) + 2 * dec
+        win = self.map.read(c_lo, r_lo, w0, h0, dec)
+        if check and win.valid.mean() < cfg.min_map_valid:
+            raise NoFix(f"no map coverage: {100 * win.valid.mean():.0f} % of the search window")
+        sfield = orientation_field(win.image, win.valid, cfg.blur_sigma_px, cfg.saturation)
+        if check and sfield.mean_energy < 0.3 * cfg.min_frame_texture:
+            raise NoFix("low texture: the map window has no usable edges")
+        peaks = []
+        for d in offsets:
+            tpl, tvalid = orthorectify(img, valid, cam, roll, pitch, yaw + d, h, grid)
+            tfield = orientation_field(tpl, tvalid, cfg.blur_sigma_px, cfg.saturation)
+            if check and tfield.mean_energy < cfg.min_frame_texture:
+                raise NoFix(f"low texture: frame edge energy {tfield.mean_energy:.3f}")
+            if tfield.support.sum() < 0.1 * tfield.support.size:
+                raise NoFix("bad image: too little of the frame maps onto the ground")
+            peak = _peak(correlate(sfield, tfield, cfg.min_overlap), cfg.exclusion_px)
+            peaks.append(replace(peak, edges=int((tfield.energy > 0.25).sum())))
+        return peaks, win, grid
+
+    def _covariance(self, peak: _Peak, scores, k, step_rad, dec, ne_per_px0) -> np.ndarray:
+        """(n, e, heading) covariance: score noise over curvature (cf. Cramer-Rao for a peak)."""
+        cfg = self.config
+        hess = -peak.hess
+        floor_px2 = cfg.min_sigma_px**2
+        try:
+            if np.linalg.eigvalsh(0.5 * (hess + hess.T))[0] <= 1e-9:
+                raise np.linalg.LinAlgError
+            cov_px = cfg.cov_scale * peak.noise * np.linalg.inv(hess) + floor_px2 * np.eye(2)
+        except np.linalg.LinAlgError:
+            cov_px = (cfg.exclusion_px**2) * np.eye(2)
+        a = ne_per_px0 * dec
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = a @ cov_px @ a.T
+        curv = 0.0
+        if 0 < k < len(scores) - 1:
+            curv = (2 * scores[k] - scores[k - 1] - scores[k + 1]) / step_rad**2
+        var_h = cfg.cov_scale * peak.noise / curv if curv > 1e-9 else (2 * step_rad) ** 2
+        cov[2, 2] = var_h + math.radians(cfg.min_sigma_heading_deg) ** 2
+        return cov
+
+
+def _check_attitude(attitude_rad: Sequence[float]) -> tuple[float, float, float]:
+    try:
+        roll, pitch, yaw = (float(x) for x in attitude_rad)
+    except (TypeError, ValueError) as exc:
+        raise NoFix("bad input: attitude must be (roll, pitch, yaw) in rad") from exc
+    if not all(math.isfinite(x) for x in (roll, pitch, yaw)):
+        raise NoFix("bad input: attitude is not finite")
+    return roll, pitch, yaw
+
+
+def _pow2_at_least(x: float) -> int:
+    """Smallest power of two >= x (at least 1)."""
+    return 1 if x <= 1 else 1 << math.ceil(math.log2(x) - 1e-9)
+
+
+def _heading_radius_px(fp_ne: np.ndarray, jac: np.ndarray, dec: int) -> float:
+    """Largest distance of the footprint from its nadir in matching-level pixels."""
+    return max(float(np.linalg.norm(fp_ne @ jac.T, axis=1).max()) / dec, 1.0)
+
+
+def _far(p: _Peak, q: _Peak, radius: float) -> bool:
+    return math.hypot(p.j - q.j, p.i - q.i) > radius
+
+
+def _parabola_offset(values: Sequence[float], k: int) -> float:
+    """Sub-sample offset of a maximum from a parabola through samples k-1, k, k+1."""
+    if k <= 0 or k >= len(values) - 1:
+        return 0.0
+    a, b, c = values[k - 1], values[k], values[k + 1]
+    den = a - 2 * b + c
+    return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+
+def _peak(score: np.ndarray, exclusion_px: float) -> _Peak:
+    """Best peak with a sub-pixel quadratic fit, its Hessian, best rival maximum and noise."""
+    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+    s0 = float(score[i, j])
+    h, w = score.shape
+    dj = di = 0.0
+    hess = np.zeros((2, 2))
+    if 0 < i < h - 1 and 0 < j < w - 1:
+        n = score[i - 1:i + 2, j - 1:j + 2].astype(np.float64)
+        gx, gy = 0.5 * (n[1, 2] - n[1, 0]), 0.5 * (n[2, 1] - n[0, 1])
+        hxx = n[1, 2] + n[1, 0] - 2 * s0
+        hyy = n[2, 1] + n[0, 1] - 2 * s0
+        hxy = 0.25 * (n[2, 2] - n[2, 0] - n[0, 2] + n[0, 0])
+        hess = np.array([[hxx, hxy], [hxy, hyy]])
+        if np.linalg.det(hess) > 0 and hxx < 0:
+            dj, di = np.clip(-np.linalg.solve(hess, [gx, gy]), -1.0, 1.0)
+    yy, xx = np.ogrid[:h, :w]
+    far = (yy - i) ** 2 + (xx - j) ** 2 > exclusion_px**2
+    local_max = score >= cv2.dilate(score, np.ones((5, 5), np.uint8))
+    rivals = score[far & local_max]
+    rival = float(rivals.max()) if rivals.size else 0.0
+    rest = score[far]
+    noise = float(1.4826 * np.median(np.abs(rest - np.median(rest)))) if rest.size else 0.0
+    return _Peak(s0, float(j + dj), float(i + di), hess, rival, max(noise, 1e-4))
