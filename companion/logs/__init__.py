@@ -1,0 +1,1 @@
+"""Log readers: DataFlash, ULog, tlog, generic CSV, RTKLIB -> ``LogData`` (see model.py)."""

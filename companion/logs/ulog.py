@@ -1,0 +1,214 @@
+"""PX4 ULog through pyulog: sensor_combined (IMU, body FRD, SI), vehicle_gps_position or
+sensor_gps, vehicle_attitude, and vehicle_local_position / vehicle_global_position as the
+reference.
+
+Heights: PX4 logs GNSS altitude both MSL and ellipsoidal; the geoid undulation ``N`` is taken
+from their difference (median over the log) and applied to the reference's MSL heights, so GNSS
+and reference are both ellipsoidal (docs/conventions.md). pyulog keeps what it parsed of a damaged
+file but does not say where; a framing scan of the message headers (ULog spec: uint16 size,
+uint8 type, payload) finds the byte offset of the first damage and a truncated tail.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import re
+import struct
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from companion.logs.model import (
+    AttitudeSample,
+    LogData,
+    LogError,
+    ParseIssue,
+    Reference,
+    finalize_imu,
+    sort_by_time,
+)
+from companion.nav.earth import ned_to_geodetic
+from companion.nav.rotations import quat_to_euler
+from companion.types import GnssFix
+
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+ULOG_HEADER_LEN = 16
+MESSAGE_TYPES = frozenset(b"BFIMPQARDLCSO")  # every type of the ULog file format
+GPS_TOPICS = ("vehicle_gps_position", "sensor_gps")
+
+
+def scan_framing(blob: bytes) -> list[ParseIssue]:
+    """Walk the ULog message headers; report the first broken frame and a truncated tail."""
+    issues: list[ParseIssue] = []
+    offset, index = ULOG_HEADER_LEN, 0
+    while offset + 3 <= len(blob):
+        size, kind = struct.unpack_from("<HB", blob, offset)
+        if kind not in MESSAGE_TYPES:
+            issues.append(ParseIssue(f"byte {offset} (message {index})",
+                                     f"damaged data (message type 0x{kind:02x}); pyulog resumed "
+                                     "at the next sync marker"))
+            return issues
+        if offset + 3 + size > len(blob):
+            issues.append(ParseIssue(f"byte {offset} (message {index})",
+                                     f"log ends inside a message ({len(blob) - offset} of "
+                                     f"{size + 3} bytes): truncated"))
+            return issues
+        offset += 3 + size
+        index += 1
+    if offset != len(blob):
+        issues.append(ParseIssue(f"byte {offset}", "log ends inside a message header: truncated"))
+    return issues
+
+
+def _field(d: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
+    return next((d[n] for n in names if n in d), None)
+
+
+def _dataset(ulog: object, name: str) -> dict[str, np.ndarray] | None:
+    try:
+        return ulog.get_dataset(name, 0).data
+    except (KeyError, IndexError, ValueError):
+        return None
+
+
+def _gnss(d: dict[str, np.ndarray], undulation_m: float | None,
+          fallback_undulation_m: float) -> tuple[list[GnssFix], float]:
+    """GNSS fixes; returns the undulation used (from alt_ellipsoid - alt when the log has both)."""
+    t = d["timestamp"].astype(float) * 1e-6
+    lat = _field(d, "latitude_deg")
+    lat = lat.astype(float) if lat is not None else d["lat"].astype(float) * 1e-7
+    lon = _field(d, "longitude_deg")
+    lon = lon.astype(float) if lon is not None else d["lon"].astype(float) * 1e-7
+    msl = _field(d, "altitude_msl_m")
+    msl = msl.astype(float) if msl is not None else d["alt"].astype(float) * 1e-3
+    ell = _field(d, "altitude_ellipsoid_m")
+    if ell is None and "alt_ellipsoid" in d:
+        ell = d["alt_ellipsoid"].astype(float) * 1e-3
+    if undulation_m is None:
+        diff = (ell - msl) if ell is not None else np.array([])
+        diff = diff[np.isfinite(diff) & (np.abs(diff) < 150.0) & (ell != 0.0)] \
+            if len(diff) else diff
+        undulation_m = float(np.median(diff)) if len(diff) else fallback_undulation_m
+    vel = np.column_stack([d["vel_n_m_s"], d["vel_e_m_s"], d["vel_d_m_s"]]).astype(float)
+    if "vel_ned_valid" in d:
+        vel[d["vel_ned_valid"] == 0] = np.nan
+    speed_sd = _field(d, "s_variance_m_s")
+    fixes = [
+        GnssFix(
+            t_s=float(t[i]), lat_deg=float(lat[i]), lon_deg=float(lon[i]),
+            height_m=float(msl[i]) + undulation_m, vel_ned_mps=vel[i].copy(),
+            sigma_h_m=float(d["eph"][i]), sigma_v_m=float(d["epv"][i]),
+            sigma_vel_mps=float(speed_sd[i]) if speed_sd is not None else math.nan,
+            fix_type=int(d["fix_type"][i]),
+            satellites=int(d["satellites_used"][i]) if "satellites_used" in d else 0,
+        )
+        for i in range(len(t))
+    ]
+    return fixes, undulation_m
+
+
+def _quaternions(d: dict[str, np.ndarray]) -> np.ndarray:
+    return np.column_stack([d[f"q[{i}]"] for i in range(4)]).astype(float)
+
+
+def _local_reference(lp: dict[str, np.ndarray], undulation_m: float,
+                     euler_at: Callable[[np.ndarray], np.ndarray]) -> Reference:
+    """Rows placed by their reference point where PX4 had one (``xy_valid`` and a set
+    ``ref_lat/ref_lon``); elsewhere position is NaN but velocity and attitude still compare."""
+    t = lp["timestamp"].astype(float) * 1e-6
+    n = len(t)
+    lat, lon, h = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    ref = np.column_stack([lp["ref_lat"], lp["ref_lon"], lp["ref_alt"]]).astype(float)
+    ned = np.column_stack([lp["x"], lp["y"], lp["z"]]).astype(float)
+    placed = (lp["xy_valid"] != 0) & (lp["z_valid"] != 0) & ((ref[:, 0] != 0) | (ref[:, 1] != 0))
+    for i in np.flatnonzero(placed):
+        origin = (math.radians(ref[i, 0]), math.radians(ref[i, 1]), ref[i, 2] + undulation_m)
+        la, lo, hh = ned_to_geodetic(ned[i], origin)
+        lat[i], lon[i], h[i] = math.degrees(la), math.degrees(lo), hh
+    vel = np.column_stack([lp["vx"], lp["vy"], lp["vz"]]).astype(float)
+    vel[lp["v_xy_valid"] == 0, :2] = np.nan
+    vel[lp["v_z_valid"] == 0, 2] = np.nan
+    return Reference("vehicle_local_position", t, lat, lon, h, vel, euler_at(t))
+
+
+def _reference(ulog: object, undulation_m: float,
+               attitude: list[AttitudeSample]) -> Reference | None:
+    """vehicle_local_position (valid rows, placed by its reference point), else global."""
+    att_t = np.array([a.t_s for a in attitude])
+    att_deg = np.degrees(np.array([a.euler_rad for a in attitude])) if attitude else None
+
+    def euler_at(t: np.ndarray) -> np.ndarray:
+        if att_deg is None or len(att_t) == 0:
+            return np.full((len(t), 3), np.nan)
+        idx = np.clip(np.searchsorted(att_t, t), 0, len(att_t) - 1)
+        out = att_deg[idx].copy()
+        out[np.abs(att_t[idx] - t) > 0.1] = np.nan  # no attitude within 0.1 s
+        return out
+
+    lp = _dataset(ulog, "vehicle_local_position")
+    if lp is not None and len(lp["timestamp"]):
+        return _local_reference(lp, undulation_m, euler_at)
+    gp = _dataset(ulog, "vehicle_global_position")
+    if gp is not None and len(gp["timestamp"]):
+        t = gp["timestamp"].astype(float) * 1e-6
+        return Reference("vehicle_global_position", t, gp["lat"].astype(float),
+                         gp["lon"].astype(float), gp["alt"].astype(float) + undulation_m,
+                         np.full((len(t), 3), np.nan), euler_at(t))
+    return None
+
+
+def read_ulog(path: str | Path, undulation_m: float | None = None,
+              fallback_undulation_m: float = 0.0,
+              progress: Callable[[float], None] | None = None) -> LogData:
+    """Read a ULog; ``undulation_m`` None = from the log's own MSL/ellipsoid heights."""
+    from pyulog import ULog
+    from pyulog.core import ULogException
+
+    path = Path(path)
+    blob = path.read_bytes()
+    if not blob.startswith(ULOG_MAGIC):
+        raise LogError(f"{path}: not a ULog file (first bytes {blob[:7].hex() or 'empty'})")
+    data = LogData(format="ulog", path=str(path))
+    chatter = io.StringIO()
+    with contextlib.redirect_stdout(chatter), contextlib.redirect_stderr(chatter):
+        try:
+            ulog = ULog(str(path), disable_str_exceptions=True)
+        except (ULogException, struct.error, ValueError, IndexError) as exc:
+            raise LogError(f"{path}: ULog header unreadable: {exc}") from exc
+    if progress is not None:
+        progress(0.5)
+    data.issues += scan_framing(blob)
+    for offset in re.findall(r"Found sync at (\d+)", chatter.getvalue()):
+        data.issues.append(ParseIssue(f"byte {offset}", "reading resumed at a sync marker"))
+    for dropout in ulog.dropouts:
+        data.issues.append(ParseIssue(f"t {dropout.timestamp * 1e-6:.3f} s",
+                                      f"logger dropout of {dropout.duration} ms"))
+    data.messages = sum(len(d.data["timestamp"]) for d in ulog.data_list)
+    sc = _dataset(ulog, "sensor_combined")
+    if sc is not None and len(sc["timestamp"]):
+        t = sc["timestamp"].astype(float) * 1e-6
+        accel = np.column_stack([sc[f"accelerometer_m_s2[{i}]"] for i in range(3)])
+        gyro = np.column_stack([sc[f"gyro_rad[{i}]"] for i in range(3)])
+        data.imu = finalize_imu(t, accel, gyro, data.issues, "sensor_combined")
+    else:
+        data.issues.append(ParseIssue("sensor_combined", "topic missing: no IMU"))
+    gps = next((g for g in (_dataset(ulog, name) for name in GPS_TOPICS) if g is not None), None)
+    used_n = fallback_undulation_m if undulation_m is None else undulation_m
+    if gps is not None and len(gps["timestamp"]):
+        fixes, used_n = _gnss(gps, undulation_m, fallback_undulation_m)
+        data.gnss = sort_by_time(fixes, data.issues, "gps")
+    else:
+        data.issues.append(ParseIssue("vehicle_gps_position", "topic missing: no GNSS"))
+    va = _dataset(ulog, "vehicle_attitude")
+    if va is not None:
+        t = va["timestamp"].astype(float) * 1e-6
+        q = _quaternions(va)
+        data.attitude = [AttitudeSample(float(t[i]), quat_to_euler(q[i]))
+                         for i in range(len(t)) if np.all(np.isfinite(q[i]))]
+    data.reference = _reference(ulog, used_n, data.attitude)
+    data.meta.update(undulation_m=used_n, corrupt=bool(ulog.file_corruption),
+                     topics=sorted({d.name for d in ulog.data_list}))
+    return data
