@@ -1,0 +1,436 @@
+"""The asyncio-facing MAVLink link to the autopilot.
+
+One I/O thread owns the connection: it reads and decodes messages, answers TIMESYNC, sends the
+1 Hz HEARTBEAT, TIMESYNC requests and stream requests, and watches for link loss and autopilot
+reboots. Decoded items reach the event loop through ``loop.call_soon_threadsafe`` into a
+bounded ``asyncio.Queue`` (oldest dropped and counted when full), so the loop never blocks on
+the socket. Items are ``ImuSample``, ``GnssFix``, ``AutopilotAttitude``, ``GlobalOrigin`` and
+``LinkEvent``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from companion.mavlink import connection
+from companion.mavlink._pymavlink import mavlink
+from companion.mavlink.decode import (
+    IMU_MESSAGES,
+    AutopilotAttitude,
+    GlobalOrigin,
+    GnssOptions,
+    ImuLimits,
+    Rejected,
+    decode_attitude,
+    decode_global_origin,
+    decode_gps_raw_int,
+    decode_imu,
+    gps_time_boot_s,
+)
+from companion.mavlink.streams import IMU_CANDIDATES, StreamPlan
+from companion.mavlink.timesync import TimeMapper
+from companion.types import GnssFix, ImuSample
+
+log = logging.getLogger(__name__)
+
+AUTOPILOT_KINDS = {
+    mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
+    mavlink.MAV_AUTOPILOT_PX4: "px4",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class LinkEvent:
+    """Something the service must react to.
+
+    kinds: ``vehicle`` (first autopilot HEARTBEAT), ``link_lost``, ``link_restored``,
+    ``reboot`` (time since boot went back; streams are re-requested), ``imu_source`` (the IMU
+    message now used), ``stream_refused``, ``imu_gap``, ``command_ack``, ``connection_error``.
+    """
+
+    t_s: float
+    kind: str
+    detail: str = ""
+
+
+LinkItem = ImuSample | GnssFix | AutopilotAttitude | GlobalOrigin | LinkEvent
+
+
+@dataclass(frozen=True)
+class LinkOptions:
+    """Link settings; the first eleven names match the service's ``[link]`` section."""
+
+    connect: str = "udpin:0.0.0.0:14550"
+    baud: int = 921600
+    system_id: int = 0  # 0 = learn from the autopilot's HEARTBEAT
+    component_id: int = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+    imu_rate_hz: float = 200.0
+    gnss_rate_hz: float = 5.0
+    attitude_rate_hz: float = 10.0
+    geoid_undulation_m: float = 0.0
+    signing_key_file: str = ""
+    timeout_s: float = 3.0  # no autopilot HEARTBEAT for this long = link lost
+    reconnect_s: float = 1.0
+    system_time_rate_hz: float = 1.0
+    imu_candidates: tuple[str, ...] = IMU_CANDIDATES
+    uere_m: float = 3.0
+    reboot_threshold_s: float = 1.0
+    imu_gap_s: float = 0.1
+    imu_switch_s: float = 1.0  # the used IMU message silent this long: take another
+    timesync_period_s: float = 1.0
+    queue_size: int = 4096
+    imu_limits: ImuLimits = field(default_factory=ImuLimits)
+
+    def __post_init__(self) -> None:
+        connection.check_connection_string(self.connect)
+        if not 0 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
+            raise ValueError("system_id must be 0..255 and component_id 1..255")
+        if min(self.imu_rate_hz, self.gnss_rate_hz, self.attitude_rate_hz) <= 0:
+            raise ValueError("stream rates must be positive")
+
+
+class MavlinkLink:
+    """Async link to one autopilot. ``await start()``, then ``async for item in link``."""
+
+    def __init__(self, options: LinkOptions, clock: Callable[[], float] = time.monotonic) -> None:
+        self.options = options
+        self.clock = clock
+        self.geoid_undulation_m = options.geoid_undulation_m
+        self.counters: Counter[str] = Counter()
+        self.origin: GlobalOrigin | None = None
+        self.imu_source: str | None = None
+        self.health = mavlink.MAV_STATE_BOOT
+        self.mapper = TimeMapper(options.reboot_threshold_s)
+        self.plan = StreamPlan(
+            options.imu_rate_hz, options.gnss_rate_hz, options.attitude_rate_hz,
+            options.system_time_rate_hz, options.imu_candidates,
+        )
+        self._gnss_options = GnssOptions(options.geoid_undulation_m, options.uere_m)
+        self._sysid = options.system_id
+        self._compid = 1
+        self._autopilot = mavlink.MAV_AUTOPILOT_INVALID
+        self._vehicle_seen = False
+        self._lost = False
+        self._last_hb_s = 0.0
+        self._next_hb_s = 0.0
+        self._next_sync_s = 0.0
+        self._next_origin_req_s = 0.0
+        self._pending_sync_ns: dict[int, None] = {}
+        self._last_imu_boot_s: float | None = None
+        self._last_imu_arrival_s = 0.0
+        self._last_gps_usec: int | None = None
+        self._unix_minus_boot_us: int | None = None
+        self._conn = None
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._queue: asyncio.Queue[LinkItem] | None = None
+        self._signing_key = (
+            connection.read_signing_key(options.signing_key_file)
+            if options.signing_key_file else None
+        )
+
+    # ----- public API -------------------------------------------------------------------
+    async def start(self) -> None:
+        """Start the I/O thread; items then arrive through ``get``/``async for``."""
+        self._loop = asyncio.get_running_loop()
+        self._queue = asyncio.Queue(self.options.queue_size)
+        self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
+        self._thread.start()
+
+    async def get(self) -> LinkItem:
+        assert self._queue is not None, "call start() first"
+        return await self._queue.get()
+
+    def __aiter__(self) -> AsyncIterator[LinkItem]:
+        return self._iterate()
+
+    async def _iterate(self) -> AsyncIterator[LinkItem]:
+        while True:
+            yield await self.get()
+
+    async def close(self) -> None:
+        """Stop the I/O thread and close the connection."""
+        self._stop.set()
+        if self._thread is not None:
+            await asyncio.to_thread(self._thread.join, 5.0)
+        self._close_conn()
+
+    def set_health(self, mav_state: int) -> None:
+        """HEARTBEAT system_status from now on (MAV_STATE_ACTIVE, _CRITICAL, _EMERGENCY, ...)."""
+        self.health = int(mav_state)
+
+    def request_streams(self) -> None:
+        """Ask for every stream again (also done automatically on reboot / link restored)."""
+        self.plan.restart()
+
+    def request_origin(self) -> None:
+        """Ask the autopilot for GPS_GLOBAL_ORIGIN now (MAV_CMD_REQUEST_MESSAGE)."""
+        self.send(self._command_long(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                     mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
+
+    def target(self) -> tuple[int, int]:
+        """(system id, component id) of the autopilot."""
+        return self._sysid or 1, self._compid
+
+    def autopilot_kind(self) -> str:
+        """``ardupilot``, ``px4`` or ``unknown`` from the autopilot's HEARTBEAT."""
+        return AUTOPILOT_KINDS.get(self._autopilot, "unknown")
+
+    @property
+    def connected(self) -> bool:
+        return self._vehicle_seen and not self._lost
+
+    @property
+    def time_synced(self) -> bool:
+        return self.mapper.synced
+
+    def send(self, msg: object) -> None:
+        """Pack and send one pymavlink message (thread-safe); dropped, counted, if no link."""
+        with self._send_lock:
+            conn = self._conn
+            if conn is None:
+                self.counters["send_no_connection"] += 1
+                return
+            try:
+                conn.mav.send(msg)
+            except OSError as exc:
+                self.counters["send_error"] += 1
+                log.debug("send failed: %s", exc)
+
+    # ----- I/O thread -------------------------------------------------------------------
+    def _emit(self, item: LinkItem) -> None:
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._deliver, item)
+
+    def _deliver(self, item: LinkItem) -> None:
+        assert self._queue is not None
+        if self._queue.full():
+            self._queue.get_nowait()
+            self.counters["queue_drops"] += 1
+        self._queue.put_nowait(item)
+
+    def _event(self, kind: str, detail: str = "") -> None:
+        log.info("mavlink %s %s", kind, detail)
+        self._emit(LinkEvent(self.clock(), kind, detail))
+
+    def _open(self) -> bool:
+        try:
+            conn = connection.open_connection(
+                self.options.connect, self.options.baud, self._sysid or 1,
+                self.options.component_id,
+            )
+            if self._signing_key is not None:
+                connection.setup_signing(conn, self._signing_key)
+        except (OSError, ValueError) as exc:
+            self.counters["connection_errors"] += 1
+            self._event("connection_error", str(exc))
+            return False
+        with self._send_lock:
+            self._conn = conn
+        return True
+
+    def _close_conn(self) -> None:
+        with self._send_lock:
+            conn, self._conn = self._conn, None
+        if conn is not None:
+            conn.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._conn is None and not self._open():
+                self._stop.wait(self.options.reconnect_s)
+                continue
+            try:
+                msg = self._conn.recv_msg()
+            except OSError as exc:
+                self.counters["connection_errors"] += 1
+                self._event("connection_error", str(exc))
+                self._close_conn()
+                continue
+            now = self.clock()
+            if msg is None:
+                self._housekeeping(now)
+                self._conn.select(0.01)
+                continue
+            self._handle(msg, now)
+            self._housekeeping(now)
+
+    def _command_long(self, command: int, p1: float = 0, p2: float = 0) -> object:
+        sysid, compid = self.target()
+        return mavlink.MAVLink_command_long_message(sysid, compid, command, 0, p1, p2,
+                                                    0, 0, 0, 0, 0)
+
+    def _housekeeping(self, now: float) -> None:
+        if now >= self._next_hb_s:
+            self._next_hb_s = now + 1.0
+            self.send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                self.health, 3))
+        if not self._vehicle_seen:
+            return
+        if not self._lost and now - self._last_hb_s > self.options.timeout_s:
+            self._lost = True
+            self.counters["link_lost"] += 1
+            self._event("link_lost", f"no HEARTBEAT for {now - self._last_hb_s:.1f} s")
+        if self._lost:
+            return
+        if now >= self._next_sync_s:
+            self._next_sync_s = now + self.options.timesync_period_s
+            ts1 = round(now * 1e9)
+            self._pending_sync_ns[ts1] = None
+            while len(self._pending_sync_ns) > 8:
+                self._pending_sync_ns.pop(next(iter(self._pending_sync_ns)))
+            self.send(mavlink.MAVLink_timesync_message(0, ts1))
+        due = self.plan.due(now)
+        if due is not None:
+            self.send(self._command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *due))
+        if self.origin is None and now >= self._next_origin_req_s:
+            self._next_origin_req_s = now + 2.0
+            self.request_origin()
+
+    def _handle(self, msg: object, now: float) -> None:
+        name = msg.get_type()
+        if name == "BAD_DATA":
+            self.counters["bad_data"] += 1
+            return
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if name == "HEARTBEAT":
+            self._on_heartbeat(msg, sysid, compid, now)
+            return
+        if not self._vehicle_seen or sysid != self._sysid or compid != self._compid:
+            self.counters["ignored_source"] += 1
+            return
+        self.counters[f"rx_{name}"] += 1
+        try:
+            handler = self._HANDLERS.get(name)
+            if handler is not None:
+                handler(self, msg, now)
+        except Rejected as exc:
+            self.counters[exc.reason] += 1
+
+    def _on_heartbeat(self, msg: object, sysid: int, compid: int, now: float) -> None:
+        if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:
+            return  # another companion or a ground station, not the vehicle
+        if self._sysid and sysid != self._sysid:
+            self.counters["ignored_source"] += 1
+            return
+        self._last_hb_s = now
+        if not self._vehicle_seen:
+            self._vehicle_seen = True
+            self._sysid, self._compid, self._autopilot = sysid, compid, msg.autopilot
+            with self._send_lock:
+                if self._conn is not None:
+                    self._conn.mav.srcSystem = sysid
+            self._event("vehicle", f"system {sysid} component {compid} {self.autopilot_kind()}")
+        elif self._lost:
+            self._lost = False
+            self._event("link_restored")
+            self._restart_after("link restored")
+
+    def _restart_after(self, why: str) -> None:
+        self.plan.restart()
+        self._next_sync_s = 0.0
+        self._last_imu_boot_s = None
+        self._last_gps_usec = None
+        log.info("streams re-requested: %s", why)
+
+    def _observe_boot(self, time_boot_s: float, now: float) -> None:
+        if self.mapper.observe(time_boot_s, now):
+            self.counters["reboots"] += 1
+            self.origin = None
+            self._unix_minus_boot_us = None
+            self._restart_after("autopilot reboot")
+            self._event("reboot", f"time since boot went back to {time_boot_s:.3f} s")
+
+    def _on_imu(self, msg: object, now: float) -> None:
+        reading = decode_imu(msg, self.options.imu_limits)
+        if reading.source != self.imu_source:
+            requested = self.plan.imu_requested
+            silent = now - self._last_imu_arrival_s > self.options.imu_switch_s
+            if self.imu_source is not None and not silent and reading.source != requested:
+                self.counters["imu_other_message"] += 1
+                return
+            self.imu_source = reading.source
+            self._last_imu_boot_s = None
+            self._event("imu_source", reading.source)
+        self._observe_boot(reading.time_boot_s, now)
+        last = self._last_imu_boot_s
+        if last is not None and reading.time_boot_s <= last:
+            same = reading.time_boot_s == last
+            self.counters["imu_duplicate" if same else "imu_out_of_order"] += 1
+            return
+        dt_s = 0.0 if last is None else reading.time_boot_s - last
+        if dt_s > self.options.imu_gap_s:
+            self.counters["imu_gaps"] += 1
+            self._event("imu_gap", f"{dt_s:.3f} s")
+        self._last_imu_boot_s = reading.time_boot_s
+        self._last_imu_arrival_s = now
+        t_s = self.mapper.to_companion(reading.time_boot_s, now)
+        self._emit(ImuSample(t_s, reading.accel_body_mps2, reading.gyro_radps, dt_s))
+
+    def _on_gps(self, msg: object, now: float) -> None:
+        if msg.time_usec == self._last_gps_usec:
+            self.counters["gnss_repeated"] += 1
+            return
+        self._last_gps_usec = msg.time_usec
+        fix = decode_gps_raw_int(msg, self._gnss_options)
+        boot_s = gps_time_boot_s(msg.time_usec, self._unix_minus_boot_us)
+        fix.t_s = now if boot_s is None else self.mapper.to_companion(boot_s, now)
+        self._emit(fix)
+
+    def _on_attitude(self, msg: object, now: float) -> None:
+        boot_s, euler, rates = decode_attitude(msg)
+        self._observe_boot(boot_s, now)
+        self._emit(AutopilotAttitude(self.mapper.to_companion(boot_s, now), euler, rates))
+
+    def _on_system_time(self, msg: object, now: float) -> None:
+        self._observe_boot(msg.time_boot_ms * 1e-3, now)
+        if msg.time_unix_usec:
+            self._unix_minus_boot_us = msg.time_unix_usec - msg.time_boot_ms * 1000
+
+    def _on_timesync(self, msg: object, now: float) -> None:
+        if msg.tc1 == 0:  # the autopilot's request (PX4, 10 Hz): answer on our clock
+            self.send(mavlink.MAVLink_timesync_message(round(now * 1e9), msg.ts1))
+            return
+        if msg.ts1 in self._pending_sync_ns:
+            del self._pending_sync_ns[msg.ts1]
+            if not self.mapper.timesync.add_exchange(msg.ts1 * 1e-9, msg.tc1 * 1e-9, now):
+                self.counters["timesync_rejected"] += 1
+
+    def _on_origin(self, msg: object, now: float) -> None:
+        origin = decode_global_origin(msg, self.geoid_undulation_m)
+        if origin != self.origin:
+            self.origin = origin
+            self._emit(origin)
+
+    def _on_ack(self, msg: object, now: float) -> None:
+        result = mavlink.enums["MAV_RESULT"].get(msg.result)
+        result_name = result.name if result else str(msg.result)
+        if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            refused = self.plan.on_ack(msg.result)
+            if refused is not None:
+                self._event("stream_refused", f"{refused} {result_name}")
+            return
+        cmd = mavlink.enums["MAV_CMD"].get(msg.command)
+        self._event("command_ack", f"{cmd.name if cmd else msg.command} {result_name}")
+        if msg.command == mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN:
+            self._next_origin_req_s = 0.0
+
+    _HANDLERS: ClassVar[dict[str, Callable[[MavlinkLink, object, float], None]]] = {
+        **dict.fromkeys(IMU_MESSAGES, _on_imu),
+        "GPS_RAW_INT": _on_gps,
+        "ATTITUDE": _on_attitude,
+        "SYSTEM_TIME": _on_system_time,
+        "TIMESYNC": _on_timesync,
+        "GPS_GLOBAL_ORIGIN": _on_origin,
+        "COMMAND_ACK": _on_ack,
+    }

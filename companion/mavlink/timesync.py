@@ -1,0 +1,113 @@
+"""Autopilot time since boot → companion monotonic clock, and autopilot reboot detection.
+
+Two offset sources, ``offset = autopilot_boot_s - companion_s``:
+
+* TIMESYNC round trips (NTP-style, Mills 1991): a request stamped ``ts1`` at our send time is
+  answered with the autopilot's ``tc1``; the offset is ``tc1 - (ts1 + t_recv)/2`` with an
+  error bounded by RTT/2, so the minimum-RTT sample of a sliding window is kept.
+* Arrival times, when the autopilot does not answer TIMESYNC: every message arrives after it
+  was stamped, so ``boot_s - arrival_s`` is at most the true offset; the window maximum is the
+  least-delayed message. Used only until a TIMESYNC estimate exists.
+
+Clock skew is not modelled: the windows are short (seconds), so a drifting clock (SITL ran
+4–13 % fast) is followed with a lag of about one window.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class SyncSample:
+    offset_s: float
+    rtt_s: float
+
+
+class TimeSync:
+    """Min-RTT filter over the last ``window`` TIMESYNC exchanges."""
+
+    def __init__(self, window: int = 16, max_rtt_s: float = 0.5) -> None:
+        self._samples: deque[SyncSample] = deque(maxlen=window)
+        self.max_rtt_s = max_rtt_s
+        self.rejected = 0
+
+    def add_exchange(self, ts1_s: float, tc1_s: float, t_recv_s: float) -> bool:
+        """Add one round trip (our send time, their stamp, our receive time); False if unusable."""
+        rtt_s = t_recv_s - ts1_s
+        if not 0.0 <= rtt_s <= self.max_rtt_s:
+            self.rejected += 1
+            return False
+        self._samples.append(SyncSample(tc1_s - 0.5 * (ts1_s + t_recv_s), rtt_s))
+        return True
+
+    def best(self) -> SyncSample | None:
+        return min(self._samples, key=lambda s: s.rtt_s) if self._samples else None
+
+    def reset(self) -> None:
+        self._samples.clear()
+
+
+class ArrivalSync:
+    """Offset bound from arrival times: the maximum of ``boot - arrival`` over a window."""
+
+    def __init__(self, window: int = 200) -> None:
+        self._bounds: deque[float] = deque(maxlen=window)
+
+    def add(self, time_boot_s: float, arrival_s: float) -> None:
+        self._bounds.append(time_boot_s - arrival_s)
+
+    def offset_s(self) -> float | None:
+        return max(self._bounds) if self._bounds else None
+
+    def reset(self) -> None:
+        self._bounds.clear()
+
+
+class TimeMapper:
+    """Maps autopilot boot time to the companion clock and detects autopilot reboots.
+
+    A reboot is declared when a current time since boot (IMU, ATTITUDE, SYSTEM_TIME; not the
+    GPS time of the last fix, which stalls) falls back by more than ``reboot_threshold_s``.
+    """
+
+    def __init__(self, reboot_threshold_s: float = 1.0) -> None:
+        self.timesync = TimeSync()
+        self.arrival = ArrivalSync()
+        self.reboot_threshold_s = reboot_threshold_s
+        self.latest_boot_s: float | None = None
+
+    def observe(self, time_boot_s: float, arrival_s: float) -> bool:
+        """Feed a current boot-time stamp; returns True when it reveals a reboot (state reset)."""
+        rebooted = (
+            self.latest_boot_s is not None
+            and time_boot_s < self.latest_boot_s - self.reboot_threshold_s
+        )
+        if rebooted:
+            self.reset()
+        if self.latest_boot_s is None or time_boot_s > self.latest_boot_s:
+            self.latest_boot_s = time_boot_s
+        self.arrival.add(time_boot_s, arrival_s)
+        return rebooted
+
+    def offset_s(self) -> float | None:
+        best = self.timesync.best()
+        return best.offset_s if best is not None else self.arrival.offset_s()
+
+    @property
+    def synced(self) -> bool:
+        """True once a TIMESYNC round trip backs the mapping (not just arrival times)."""
+        return self.timesync.best() is not None
+
+    def to_companion(self, time_boot_s: float, arrival_s: float) -> float:
+        """Companion time of an autopilot stamp; never later than its arrival."""
+        offset = self.offset_s()
+        if offset is None:
+            return arrival_s
+        return min(time_boot_s - offset, arrival_s)
+
+    def reset(self) -> None:
+        self.timesync.reset()
+        self.arrival.reset()
+        self.latest_boot_s = None
