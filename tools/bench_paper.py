@@ -94,8 +94,9 @@ def summarise(results: list[RunResult], skip_s: float) -> dict:
     return out
 
 
-def plot(result: RunResult, path: str) -> None:
-    """Error vs time with +-3 sigma, as the paper's figures 5-10 (position N/E/D, attitude)."""
+def plot(result: RunResult, path: str, skip_s: float) -> None:
+    """Error vs time with +-3 sigma, as the paper's figures 5-10 (position N/E/D, attitude);
+    the y range fits the converged part (after ``skip_s``), the start-up transient is clipped."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -112,6 +113,9 @@ def plot(result: RunResult, path: str) -> None:
         ax.plot(result.t_s, result.err[:, i] * scale, lw=0.7, label="error (true - estimate)")
         ax.plot(result.t_s, 3 * result.sigma[:, i] * scale, "r--", lw=0.7, label="±3σ")
         ax.plot(result.t_s, -3 * result.sigma[:, i] * scale, "r--", lw=0.7)
+        steady = result.t_s >= result.t_s[0] + skip_s
+        top = 1.5 * max(3 * result.sigma[steady, i].max(), np.abs(result.err[steady, i]).max())
+        ax.set_ylim(-top * scale, top * scale)
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
@@ -193,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=2)
     if a.plot:
-        plot(results[0], a.plot)
+        plot(results[0], a.plot, a.skip_s)
     return 0
 
 
