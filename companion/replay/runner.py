@@ -1,0 +1,134 @@
+"""Offline driving of the service pipeline (``companion.service.pipeline``) by a log.
+
+The log's streams are merged into one time-ordered list of pipeline events (at equal times the
+IMU comes first, so a fix is fused against a state that has reached its time) and fed through the
+same ``Pipeline`` that ``companion run`` uses; only where samples come from and how time passes
+differ. ``realtime`` paces the events by the log's clock; otherwise they go as fast as possible.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.logs.model import LogData
+from companion.nav.params import NavParams
+from companion.replay.estimates import Estimates
+from companion.service.config import InitConfig
+from companion.service.pipeline import Event, Pipeline, PipelineOptions
+from companion.types import GnssFix, NavState
+
+KIND_ORDER = {"imu": 0, "attitude": 1, "gnss": 2}
+
+
+@dataclass(slots=True)
+class Innovation:
+    """One GNSS update as the filter saw it (innovation = measured minus predicted)."""
+
+    t_s: float
+    accepted: bool
+    innovation: np.ndarray
+    nis: float
+    reason: str
+
+
+class RecordingPipeline(Pipeline):
+    """The service pipeline, keeping each GNSS update's innovation for the report.
+
+    Adapter: ``Pipeline`` drops the ``UpdateResult``; this keeps it and counts as it does.
+    """
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.innovations: list[Innovation] = []
+
+    def _fuse_gnss(self, fix: GnssFix) -> None:
+        assert self.filter is not None
+        result = self.filter.update_gnss(fix)
+        self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
+        self.innovations.append(Innovation(fix.t_s, bool(result.accepted),
+                                           np.asarray(result.innovation, dtype=float).copy(),
+                                           float(result.nis), result.reason))
+
+
+@dataclass
+class ReplayResult:
+    estimates: Estimates
+    innovations: list[Innovation]
+    counters: dict[str, int]
+    status: str  # the pipeline's last status ("navigating" or why it is waiting)
+    started_how: str
+    start_t_s: float  # NaN when the filter never started
+    wall_s: float
+    log_span_s: float
+    filter_counters: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def speed_x_realtime(self) -> float:
+        return self.log_span_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def events_from_log(data: LogData) -> list[Event]:
+    """IMU, attitude and GNSS samples as one time-ordered event list."""
+    keyed = [(s.t_s, KIND_ORDER["imu"], Event("imu", s)) for s in data.imu]
+    keyed += [(a.t_s, KIND_ORDER["attitude"], Event("attitude", (a.t_s, a.euler_rad)))
+              for a in data.attitude]
+    keyed += [(f.t_s, KIND_ORDER["gnss"], Event("gnss", f)) for f in data.gnss]
+    keyed.sort(key=lambda k: (k[0], k[1]))
+    return [k[2] for k in keyed]
+
+
+def run_replay(data: LogData, params: NavParams | None = None,
+               init_cfg: InitConfig | None = None, every_s: float = 0.1,
+               realtime: bool = False, progress: Callable[[float], None] | None = None,
+               events: list[Event] | None = None) -> ReplayResult:
+    """Replay ``data`` (or prepared ``events``) through a fresh pipeline; estimates every
+    ``every_s`` of IMU time (0 = every IMU sample)."""
+    params = params if params is not None else NavParams()
+    init_cfg = init_cfg if init_cfg is not None else InitConfig()
+    events = events if events is not None else events_from_log(data)
+    pipe = RecordingPipeline(params, init_cfg, PipelineOptions(use_vision=False))
+    states: list[NavState] = []
+    next_t_s = -math.inf
+    t0_log = data.imu[0].t_s if data.imu else 0.0
+    wall0 = time.perf_counter()
+    n = len(events)
+    step = max(n // 200, 1)
+    for i, ev in enumerate(events):
+        if ev.kind == "imu":
+            t_s = ev.payload.t_s
+            if realtime:
+                delay = (t_s - t0_log) - (time.perf_counter() - wall0)
+                if delay > 0:
+                    time.sleep(delay)
+            pipe.imu(ev.payload)
+            if pipe.filter is not None and t_s >= next_t_s:
+                nav = pipe.state()
+                if nav is not None:
+                    states.append(nav)
+                    next_t_s = t_s + every_s
+        elif ev.kind == "gnss":
+            pipe.gnss(ev.payload)
+        elif ev.kind == "attitude":
+            pipe.attitude(*ev.payload)
+        if progress is not None and i % step == 0:
+            progress(i / n)
+    wall = time.perf_counter() - wall0
+    if progress is not None:
+        progress(1.0)
+    start_t = states[0].t_s if states else math.nan
+    return ReplayResult(
+        estimates=Estimates.from_states(states),
+        innovations=pipe.innovations,
+        counters=dict(pipe.counters),
+        status=pipe.status,
+        started_how=pipe.started_how,
+        start_t_s=start_t,
+        wall_s=wall,
+        log_span_s=data.duration_s,
+        filter_counters=pipe.filter.counters if pipe.filter is not None else {},
+    )
