@@ -1,0 +1,108 @@
+"""NavFilter against simulated truth: NEES/NIS consistency, bias convergence, GNSS faults.
+
+Seeded Monte Carlo over short flights at 50 Hz (the filter's consistency does not depend on
+the IMU rate because both sides use the PSD convention of NavParams).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from companion.sim import sensors
+from companion.sim import trajectory as tr
+from companion.sim.run import RunResult, Scenario, run
+
+IMU_HZ = 50.0
+
+
+@pytest.fixture(scope="module")
+def monte_carlo() -> list[RunResult]:
+    sc = Scenario(flight=tr.short_flight(), imu_rate_hz=IMU_HZ,
+                  gnss=sensors.GnssConfig(rate_hz=5.0), record_hz=5.0)
+    traj = tr.generate(sc.flight, IMU_HZ)
+    return [run(sc, seed=seed, traj=traj) for seed in range(8)]
+
+
+@pytest.mark.parametrize("attr, dof", [("nees", 15), ("nees_pva", 9)])
+def test_nees_inside_chi2_bounds(monte_carlo: list[RunResult], attr: str, dof: int) -> None:
+    """Per epoch, the mean NEES of N runs ~ chi2(N dof) / N (Bar-Shalom et al. 2001, 5.4.2)."""
+    n = len(monte_carlo)
+    per_epoch = np.mean([getattr(r, attr) for r in monte_carlo], axis=0)
+    lo, hi = scipy.stats.chi2.ppf([0.025, 0.975], n * dof) / n
+    assert lo <= per_epoch.mean() <= hi
+    # 95 % bounds: with correlated epochs expect ~95 % inside; measured 98 %
+    assert np.mean((per_epoch >= lo) & (per_epoch <= hi)) > 0.85
+
+
+@pytest.mark.parametrize("kind", ["gnss", "heading"])
+def test_nis_inside_chi2_bounds(monte_carlo: list[RunResult], kind: str) -> None:
+    """Innovations of a consistent filter are white: the NIS sum is chi2(sum of dof)."""
+    nis = np.concatenate([r.updates[kind].nis for r in monte_carlo])
+    dof = np.concatenate([r.updates[kind].dof for r in monte_carlo])
+    ok = np.isfinite(nis)
+    assert ok.mean() > 0.99 and len(nis) > 500
+    lo, hi = scipy.stats.chi2.ppf([0.025, 0.975], dof[ok].sum())
+    assert lo <= nis[ok].sum() <= hi
+
+
+def test_bias_and_drift_estimates_converge() -> None:
+    """On a manoeuvring flight (figure-eights, climbing turn) all six bias states shrink well
+    below their prior and the estimates land on the simulated Gauss-Markov truth."""
+    flight = tr.Flight((tr.Straight(10.0), tr.FigureEight(30.0), tr.Climb(60.0, 8.0),
+                        tr.Turn(180.0, 30.0), tr.Climb(-60.0, 8.0), tr.FigureEight(30.0)),
+                       height_m=500.0)
+    sc = Scenario(flight=flight, imu_rate_hz=IMU_HZ, gnss=sensors.GnssConfig(rate_hz=10.0),
+                  record_hz=1.0)
+    traj = tr.generate(flight, IMU_HZ)
+    runs = [run(sc, seed=seed, traj=traj) for seed in range(1, 5)]
+    sigma0 = runs[0].sigma[0, 9:]
+    sigma_end = runs[0].sigma[-1, 9:]
+    err_end = np.array([r.err[-1, 9:] for r in runs])
+    err_start = np.array([r.err[0, 9:] for r in runs])
+    # measured sigma ratios 0.08-0.27 (horizontal accel biases are the slowest)
+    assert (sigma_end < 0.35 * sigma0).all()
+    rms_end = np.sqrt(np.mean(err_end**2, axis=0))
+    assert (rms_end < 0.5 * np.sqrt(np.mean(err_start**2, axis=0))).all()
+    assert (rms_end < 2.5 * sigma_end).all()
+
+
+def _faulty_run(gnss: sensors.GnssConfig, seed: int = 0) -> RunResult:
+    sc = Scenario(flight=tr.short_flight(), imu_rate_hz=IMU_HZ, gnss=gnss, record_hz=5.0)
+    return run(sc, seed=seed)
+
+
+def test_gnss_jump_is_rejected() -> None:
+    r = _faulty_run(sensors.GnssConfig(
+        rate_hz=5.0, jumps=(sensors.GnssJump(40.0, 41.0, (50.0, 0.0, 0.0)),)))
+    log = r.updates["gnss"]
+    t = np.array(log.t_s)
+    during = [reason for ti, reason in zip(t, log.reason, strict=True) if 40.0 <= ti < 41.0]
+    assert len(during) == 5
+    # the position part of every jumped fix is refused (gate or integrity); velocity may pass
+    assert all("gnss_pos_gate" in why or "integrity" in why for why in during)
+    after = r.t_s >= 40.0
+    assert np.abs(r.err[after, :3]).max() < 3.0
+
+
+def test_spoof_ramp_is_flagged_within_10_s() -> None:
+    r = _faulty_run(sensors.GnssConfig(
+        rate_hz=5.0, spoof=sensors.SpoofRamp(40.0, (0.0, 1.0, 0.0))))
+    status = np.array(r.integrity_status)
+    before = r.integrity_t_s < 40.0
+    assert "spoof_suspected" not in status[before]
+    flagged = r.integrity_t_s[(status == "spoof_suspected") & ~before]
+    assert len(flagged) and flagged[0] <= 50.0
+    # while flagged the filter coasts: the estimate does not follow the ramp
+    window = (r.t_s >= 40.0) & (r.t_s <= 50.0)
+    assert np.abs(r.err[window, 1]).max() < 3.0
+
+
+@pytest.mark.xfail(reason="nav integrity re-admits a continuing ramp once the coasting "
+                          "covariance has grown (recovery after ~15-25 s); see sim report",
+                   strict=False)
+def test_spoof_ramp_stays_excluded() -> None:
+    r = _faulty_run(sensors.GnssConfig(
+        rate_hz=5.0, spoof=sensors.SpoofRamp(40.0, (0.0, 1.0, 0.0))))
+    assert np.abs(r.err[r.t_s >= 40.0, 1]).max() < 5.0
