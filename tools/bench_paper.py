@@ -91,6 +91,13 @@ def summarise(results: list[RunResult], skip_s: float) -> dict:
             nis[kind] = {"mean": float(v.mean()), "dof_mean": float(d.mean()), "n": len(v),
                          "rejected": sum(not a for r in results for a in r.updates[kind].accepted)}
     out["nis"] = nis
+    # clean data: any spoofing flag is a false alarm of the integrity monitor
+    status = [np.array(r.integrity_status) for r in results]
+    out["integrity_clean"] = {
+        "runs_flagged": int(sum((st == "spoof_suspected").any() for st in status)),
+        "epochs": int(sum(len(st) for st in status)),
+        "epochs_not_good": int(sum((st != "good").sum() for st in status)),
+    }
     return out
 
 
@@ -191,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     for kind, v in out["nis"].items():
         print(f"NIS {kind}: mean {v['mean']:.3f} (dof {v['dof_mean']:.2f}), n {v['n']}, "
               f"rejected {v['rejected']}")
+    ic = out["integrity_clean"]
+    print(f"integrity on clean data: {ic['runs_flagged']} of {a.runs} runs flagged spoofing, "
+          f"{ic['epochs_not_good']} of {ic['epochs']} GNSS epochs not 'good'")
     verdicts = (f"{k}={'PASS' if v else 'FAIL'}" for k, v in out["targets"].items())
     print("targets:", ", ".join(verdicts))
     if a.json:

@@ -12,6 +12,7 @@ from companion.nav.params import NavParams
 from companion.sim import sensors
 from companion.sim import trajectory as tr
 from companion.sim.run import HeadingFix, Scenario, epochs, simulate
+from companion.sim.source import TrajectorySource
 from companion.types import GnssFix, ImuSample
 
 
@@ -145,3 +146,19 @@ def test_epochs_deliver_in_time_order(traj: tr.Trajectory) -> None:
                 n_hdg += 1
     assert n_gnss == len(data.gnss.fixes)
     assert n_hdg == sum(o.arrival_s <= traj.t_s[-1] for o in data.optical) > 100
+
+
+def test_trajectory_source_serves_the_simulated_streams(traj: tr.Trajectory) -> None:
+    sc = Scenario(flight=traj.flight, gnss=sensors.GnssConfig(rate_hz=5.0, outages=((20, 30),)))
+    data = simulate(sc, NavParams(), np.random.default_rng(8), traj)
+    src = TrajectorySource(data)
+    t0, acc, gyr = src.next_imu()
+    np.testing.assert_array_equal(gyr, data.imu.gyro_radps[0])
+    assert t0 == pytest.approx(traj.dt_s)
+    np.testing.assert_array_equal(acc, data.imu.accel_mps2[0])
+    assert src.gnss_at(0.1) is None  # before the first fix
+    assert src.gnss_at(10.05).t_s == pytest.approx(10.0)
+    assert src.gnss_at(25.0) is None  # outage
+    np.testing.assert_allclose(src.attitude_at(12.0), traj.euler_rad[1200])
+    n = 1 + sum(1 for _ in iter(src.next_imu, None))
+    assert n == len(traj.accel_mps2)
