@@ -373,34 +373,33 @@ class NavFilter:
         return self._gated_update("gnss", parts), allowed
 
     def _gated_update(self, kind: str, parts: list[Measurement]) -> UpdateResult:
-        """Gate each part on its own chi-square test, fuse the accepted parts together."""
-        keep: list[Measurement] = []
-        reasons: list[str] = []
+        """Gate each part on its own chi-square test; fuse all parts together only if all pass.
+
+        One receiver solution whose position or velocity fails is distrusted as a whole.
+        """
+        innov_all = np.concatenate([m.innovation for m in parts])
         for m in parts:
             stats = innovation_stats(self.p, m.h, m.r, m.innovation)
+            reason = ""
             if stats is None:
-                reasons.append(f"{m.kind}_not_pd")
+                reason, nis = f"{m.kind}_not_pd", math.nan
             elif not stats[2] <= chi2_threshold(self.params.gate_probability, len(m.innovation)):
-                reasons.append(f"{m.kind}_gate")
-            else:
-                keep.append(m)
-        for r in reasons:
-            self._count(r)
-        innov_all = np.concatenate([m.innovation for m in parts])
-        if not keep:
-            return UpdateResult(False, math.nan, 0, ",".join(reasons), innov_all)
-        h = np.vstack([m.h for m in keep])
-        r = scipy.linalg.block_diag(*[m.r for m in keep])
-        innov = np.concatenate([m.innovation for m in keep])
-        stats = innovation_stats(self.p, h, r, innov)
-        upd = None if stats is None else joseph_update(self.p, h, r, innov, stats[0], stats[1])
+                reason, nis = f"{m.kind}_gate", stats[2]
+            if reason:
+                self._count(reason, f"nis {nis:.1f}")
+                return UpdateResult(False, nis, len(m.innovation), reason, innov_all)
+        h = np.vstack([m.h for m in parts])
+        r = scipy.linalg.block_diag(*[m.r for m in parts])
+        stats = innovation_stats(self.p, h, r, innov_all)
+        upd = None if stats is None else joseph_update(self.p, h, r, innov_all, stats[0],
+                                                       stats[1])
         if upd is None:
             self._count(f"{kind}_not_pd")
-            return UpdateResult(False, math.nan, 0, f"{kind}_not_pd", innov_all)
+            return UpdateResult(False, math.nan, len(innov_all), f"{kind}_not_pd", innov_all)
         dx, self.p = upd
         self._correct(dx)
         self._count(f"{kind}_accepted")
-        return UpdateResult(True, stats[2], len(innov), ",".join(reasons), innov_all)
+        return UpdateResult(True, stats[2], len(innov_all), "", innov_all)
 
     def _correct(self, dx: np.ndarray) -> None:
         """Closed-loop feedback of the error estimate into the INS (then dx is zero)."""

@@ -1,0 +1,273 @@
+"""NavFilter behaviour: aided flight, gates, Joseph update, input rejection, delayed fixes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.filter import NavFilter
+from companion.nav.kalman import innovation_stats, joseph_update
+from companion.nav.params import NavParams
+from companion.types import GnssFix, ImuSample, VisionFix
+
+GNSS_EVERY = 20  # 5 Hz GNSS with the 100 Hz test IMU
+
+
+def start(flight, params: NavParams | None = None) -> NavFilter:
+    f = NavFilter(params or NavParams())
+    llh, vel = flight.truth_at(0.0)
+    f.initialize(0.0, llh[0], llh[1], llh[2], vel, flight.q_nb)
+    return f
+
+
+def fly(f: NavFilter, flight, k0: int, k1: int, rng, gnss: bool = True, **gnss_kw) -> None:
+    for k in range(k0, k1):
+        imu = flight.imu[k]
+        assert f.predict(imu)
+        if gnss and (k + 1) % GNSS_EVERY == 0:
+            f.update_gnss(flight.gnss(imu.t_s, rng, f.params, **gnss_kw))
+
+
+def pos_error_m(f: NavFilter, flight) -> np.ndarray:
+    s = f.state()
+    llh, _ = flight.truth_at(s.t_s)
+    return geodetic_offset_ned_m(math.radians(s.lat_deg), math.radians(s.lon_deg), s.height_m,
+                                 tuple(llh))
+
+
+def test_joseph_update_keeps_p_symmetric_pd() -> None:
+    """Near-singular measurements (R ~ 1e-10 of P) would break the simple form (I-KH)P."""
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(15, 15))
+    p = a @ a.T + 1e-3 * np.eye(15)
+    for _ in range(200):
+        h = rng.normal(size=(3, 15))
+        r = np.eye(3) * 10.0 ** rng.uniform(-10, 1)
+        innov = rng.normal(size=3)
+        s, pht, _ = innovation_stats(p, h, r, innov)
+        out = joseph_update(p, h, r, innov, s, pht)
+        assert out is not None
+        p = out[1]
+        assert np.array_equal(p, p.T)
+        assert np.linalg.eigvalsh(p).min() > 0.0
+
+
+def test_aided_flight_converges_and_stays_consistent(flight_120s) -> None:
+    rng = np.random.default_rng(11)
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, len(flight_120s.imu), rng)
+    s = f.state()
+    err = pos_error_m(f, flight_120s)
+    sig = np.sqrt(np.diag(s.cov))
+    assert np.all(np.abs(err) < 4.0 * sig[:3])
+    assert np.all(np.abs(s.vel_ned_mps - flight_120s.truth_at(s.t_s)[1]) < 4.0 * sig[3:6])
+    # accelerometer bias along gravity is observable in 2 minutes of aided flight
+    assert abs(s.accel_bias_mps2[2] - flight_120s.accel_bias[2]) < 4.0 * sig[11]
+    assert sig[11] < 0.5 * NavParams().init_accel_bias_sigma_mps2
+    assert np.array_equal(s.cov, s.cov.T) and np.linalg.eigvalsh(s.cov).min() > 0.0
+    assert f.counters.get("gnss_accepted", 0) > 550
+    assert f.integrity.status == "good"
+    assert s.health["filter"] == "ok"
+
+
+def test_gnss_jump_of_50m_is_rejected(flight_120s) -> None:
+    rng = np.random.default_rng(12)
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 3000, rng)
+    before = f.state()
+    res = f.update_gnss(flight_120s.gnss(f.t, rng, f.params, offset_ned_m=np.array([50.0, 0, 0])))
+    assert not res.accepted and "gnss_pos_gate" in res.reason
+    assert res.nis > 0 and res.innovation.shape == (6,)
+    assert f.counters["gnss_pos_gate"] == 1
+    after = f.state()
+    moved = geodetic_offset_ned_m(math.radians(after.lat_deg), math.radians(after.lon_deg),
+                                  after.height_m, (math.radians(before.lat_deg),
+                                                   math.radians(before.lon_deg), before.height_m))
+    assert np.abs(moved).max() < 1e-6  # the whole fix was refused
+
+
+def test_spoofing_ramp_flagged_within_10s_and_gnss_blocked(flight_120s) -> None:
+    """1 m/s position drift with matching velocity, from zero offset, after 40 s clean.
+
+    Vision fixes (1 Hz) keep the coasting INS honest: without them the Table 1 gyro lets P
+    grow so fast that after ~12 s the spoofed stream looks consistent again (docs/filter.md).
+    """
+    rng = np.random.default_rng(13)
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 4000, rng)
+    assert f.integrity.status == "good"
+    t0 = f.t
+    flagged_at = None
+    for k in range(4000, 8000):
+        imu = flight_120s.imu[k]
+        f.predict(imu)
+        if (k + 1) % GNSS_EVERY == 0:
+            dt = imu.t_s - t0
+            f.update_gnss(flight_120s.gnss(imu.t_s, rng, f.params,
+                                           offset_ned_m=np.array([dt, 0.0, 0.0]),
+                                           vel_offset_mps=np.array([1.0, 0.0, 0.0])))
+            if flagged_at is None and f.integrity.status == "spoof_suspected":
+                flagged_at = dt
+        if (k + 1) % 100 == 0:
+            assert f.update_vision(_vision_fix(flight_120s, imu.t_s, rng)).accepted
+    assert flagged_at is not None and flagged_at <= 10.0
+    assert f.integrity.status == "spoof_suspected"  # still flagged 40 s on: never re-trusted
+    assert f.counters["gnss_integrity"] > 150
+    # coasting on INS + vision, the 40 m spoofed offset did not enter the estimate
+    assert abs(pos_error_m(f, flight_120s)[0]) < 5.0
+
+
+def test_clean_gnss_raises_no_integrity_flag(flight_120s) -> None:
+    for seed in range(3):
+        f = start(flight_120s)
+        fly(f, flight_120s, 0, len(flight_120s.imu), np.random.default_rng(100 + seed))
+        assert f.integrity.flags == 0
+
+
+@pytest.mark.parametrize(
+    ("sample", "reason"),
+    [
+        (ImuSample(0.01, np.array([0.0, np.nan, -9.8]), np.zeros(3), 0.01), "imu_not_finite"),
+        (ImuSample(0.01, np.zeros(3), np.array([np.inf, 0, 0]), 0.01), "imu_not_finite"),
+        (ImuSample(0.01, np.array([0.0, 0.0, -17 * 9.81]), np.zeros(3), 0.01), "imu_accel_range"),
+        (ImuSample(0.01, np.array([0.0, 0.0, -9.8]), np.array([0, 36.0, 0]), 0.01),
+         "imu_gyro_range"),
+        (ImuSample(0.01, np.array([0.0, 0.0, -9.8]), np.zeros(3), -0.01), "imu_bad_dt"),
+        (ImuSample(0.01, np.array([0.0, 0.0, -9.8]), np.zeros(3), math.nan), "imu_bad_dt"),
+        (ImuSample(-0.01, np.array([0.0, 0.0, -9.8]), np.zeros(3), 0.01), "imu_time_backwards"),
+        (ImuSample(0.0, np.array([0.0, 0.0, -9.8]), np.zeros(3), 0.01), "imu_time_repeat"),
+        (ImuSample(0.01, np.zeros(2), np.zeros(3), 0.01), "imu_bad_shape"),
+    ],
+)
+def test_bad_imu_rejected_and_counted(sample: ImuSample, reason: str) -> None:
+    f = NavFilter()
+    f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    before = f.state()
+    assert not f.predict(sample)
+    assert f.counters == {reason: 1}
+    after = f.state()
+    assert after.t_s == before.t_s and np.array_equal(after.cov, before.cov)
+    assert np.array_equal(after.vel_ned_mps, before.vel_ned_mps)
+
+
+def test_imu_gap_resets_time_base_and_grows_p() -> None:
+    f = NavFilter(NavParams(max_imu_gap_s=0.1))
+    f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    acc = np.array([0.0, 0.0, -9.81])
+    assert f.predict(ImuSample(0.01, acc, np.zeros(3), 0.01))
+    p_before = f.state().cov
+    assert not f.predict(ImuSample(2.0, acc, np.zeros(3), 0.01))
+    assert f.counters["imu_gap_reset"] == 1
+    assert f.t == 2.0
+    assert np.all(np.diag(f.state().cov)[3:6] > np.diag(p_before)[3:6])
+    assert f.predict(ImuSample(2.01, acc, np.zeros(3), 0.01))  # runs on from the new base
+
+
+def test_increments_entry_rejects_like_rates() -> None:
+    f = NavFilter()
+    f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    assert not f.predict_increments(0.01, np.array([0.0, 0.5, 0.0]), np.zeros(3))  # 50 rad/s
+    assert not f.predict_increments(0.0, np.zeros(3), np.zeros(3))
+    assert not f.predict_increments(math.nan, np.zeros(3), np.zeros(3))
+    assert f.counters == {"imu_gyro_range": 1, "imu_time_repeat": 1, "imu_not_finite": 1}
+    assert f.predict_increments(0.01, np.zeros(3), np.array([0.0, 0.0, -0.0981]))
+
+
+def test_not_initialized_is_counted_not_raised() -> None:
+    f = NavFilter()
+    assert not f.predict(ImuSample(0.01, np.zeros(3), np.zeros(3), 0.01))
+    assert not f.update_gnss(GnssFix(0.0, 50.0, 30.0, 100.0)).accepted
+    assert f.counters == {"imu_not_initialized": 1, "gnss_not_initialized": 1}
+
+
+def test_bad_measurements_rejected_with_reasons(flight_120s) -> None:
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 100, np.random.default_rng(0), gnss=False)
+    t = f.t
+    assert f.update_gnss(GnssFix(t, math.nan, 30.0, 100.0)).reason == "gnss_not_finite"
+    assert f.update_gnss(GnssFix(t, 95.0, 30.0, 100.0)).reason == "gnss_out_of_range"
+    assert f.update_gnss(GnssFix(t, 50.0, 30.0, 100.0, fix_type=2)).reason == "gnss_no_3d_fix"
+    assert f.update_heading(t, math.inf, 1e-4).reason == "heading_not_finite"
+    assert f.update_heading(t, 0.1, -1.0).reason == "heading_bad_variance"
+    assert f.update_baro(t, math.nan, 1.0).reason == "baro_not_finite"
+    assert f.update_baro(t + 5.0, 300.0, 1.0).reason == "from_future"
+    assert f.update_baro(t - 5.0, 300.0, 1.0).reason == "too_late"
+    bad_cov = VisionFix(t, True, 50.45, 30.52, cov_neh=-np.eye(3))
+    assert f.update_vision(bad_cov).reason == "vision_bad_covariance"
+    assert f.update_vision(VisionFix(t, False, reason="no_match")).reason == "vision_no_fix"
+    s = f.state()
+    assert np.isfinite(s.cov).all() and np.isfinite(s.vel_ned_mps).all()
+    assert sum(f.counters.values()) == 10
+
+
+def _vision_fix(flight, t_s: float, rng) -> VisionFix:
+    """A map-matching fix: truth plus noise drawn from its own covariance (2 m, 0.01 rad)."""
+    params = NavParams(gnss_pos_var_ned_m2=(4.0, 4.0, 1.0))
+    fix = flight.gnss(t_s, rng, params)
+    cov = np.diag([4.0, 4.0, 1e-4])
+    yaw = 0.3 + rng.normal(0.0, 0.01)
+    return VisionFix(t_s, True, fix.lat_deg, fix.lon_deg, heading_rad=yaw, cov_neh=cov)
+
+
+def test_late_vision_fix_equals_on_time_fusion(flight_120s) -> None:
+    """Same fix fused on time vs 250 ms late (with a GNSS fix fused in between)."""
+    rng = np.random.default_rng(21)
+    fixes = {}
+    runs = []
+    for late in (False, True):
+        f = start(flight_120s)
+        rng_g = np.random.default_rng(5)
+        for k in range(3000):
+            imu = flight_120s.imu[k]
+            f.predict(imu)
+            if (k + 1) % GNSS_EVERY == 0:
+                f.update_gnss(flight_120s.gnss(imu.t_s, rng_g, f.params))
+            if k == 2500:
+                fixes.setdefault("v", _vision_fix(flight_120s, imu.t_s, rng))
+                if not late:
+                    res = f.update_vision(fixes["v"])
+            if late and k == 2525:
+                res = f.update_vision(fixes["v"])
+        assert res.accepted
+        runs.append((f.state(), res, f.counters))
+    (a, ra, ca), (b, rb, cb) = runs
+    assert ra.nis == pytest.approx(rb.nis, rel=1e-9)
+    assert np.allclose(ra.innovation, rb.innovation, rtol=0, atol=1e-9)
+    assert abs(a.lat_deg - b.lat_deg) < 1e-11 and abs(a.lon_deg - b.lon_deg) < 1e-11
+    assert np.allclose(a.vel_ned_mps, b.vel_ned_mps, rtol=0, atol=1e-9)
+    assert np.allclose(a.cov, b.cov, rtol=1e-9, atol=1e-15)
+    assert cb["vision_delayed"] == 1 and cb["gnss_accepted"] == ca["gnss_accepted"]
+
+
+def test_reduced_rate_covariance_matches_every_sample(flight_120s) -> None:
+    """P propagated every 20 ms from the interval's mean specific force vs every sample."""
+    sig = []
+    for interval in (0.0, 0.02):
+        f = start(flight_120s, NavParams(cov_interval_s=interval))
+        fly(f, flight_120s, 0, 6000, np.random.default_rng(1))
+        sig.append(np.sqrt(np.diag(f.state().cov)))
+    assert np.allclose(sig[0], sig[1], rtol=5e-3, atol=0)
+
+
+def test_heading_and_baro_updates_shrink_their_sigmas(flight_120s) -> None:
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 500, np.random.default_rng(2), gnss=False)
+    p0 = np.diag(f.state().cov)
+    assert f.update_heading(f.t, 0.3, 1.225e-5).accepted
+    llh, _ = flight_120s.truth_at(f.t)
+    assert f.update_baro(f.t, llh[2], 1.0).accepted
+    p1 = np.diag(f.state().cov)
+    assert p1[8] < 0.1 * p0[8] and p1[2] < 0.1 * p0[2]
+    assert abs(f.state().euler_rad[2] - 0.3) < 0.01
+
+
+def test_divergence_reported_in_health() -> None:
+    f = NavFilter()
+    p0 = np.eye(15) * 1e12
+    f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]), p0=p0)
+    f.predict(ImuSample(0.01, np.array([0.0, 0.0, -9.81]), np.zeros(3), 0.01))
+    assert f.state().health["filter"] == "diverged"
+    assert f.counters["filter_diverged"] == 1
