@@ -29,7 +29,7 @@ class ProgressBar:
             return
         self._last_draw = now
         fraction = min(max(fraction, 0.0), 1.0)
-        filled = int(round(fraction * WIDTH))
+        filled = round(fraction * WIDTH)
         self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (WIDTH - filled)}] "
                           f"{fraction * 100:5.1f}%")
         self.stream.flush()
