@@ -52,7 +52,8 @@ class LinkEvent:
 
     kinds: ``vehicle`` (first autopilot HEARTBEAT), ``link_lost``, ``link_restored``,
     ``reboot`` (time since boot went back; streams are re-requested), ``imu_source`` (the IMU
-    message now used), ``stream_refused``, ``imu_gap``, ``command_ack``, ``connection_error``.
+    message now used), ``stream_refused``, ``streams_stalled`` (no IMU although the autopilot is
+    there: asked again), ``imu_gap``, ``command_ack``, ``connection_error``.
     """
 
     t_s: float
@@ -84,6 +85,7 @@ class LinkOptions:
     reboot_threshold_s: float = 1.0
     imu_gap_s: float = 0.1
     imu_switch_s: float = 1.0  # the used IMU message silent this long: take another
+    stall_s: float = 2.0  # no IMU this long while HEARTBEATs arrive: request streams again
     timesync_period_s: float = 1.0
     queue_size: int = 4096
     imu_limits: ImuLimits = field(default_factory=ImuLimits)
@@ -122,6 +124,7 @@ class MavlinkLink:
         self._next_hb_s = 0.0
         self._next_sync_s = 0.0
         self._next_origin_req_s = 0.0
+        self._next_stall_check_s = 0.0
         self._pending_sync_ns: dict[int, None] = {}
         self._last_imu_boot_s: float | None = None
         self._last_imu_arrival_s = 0.0
@@ -143,6 +146,7 @@ class MavlinkLink:
         """Start the I/O thread; items then arrive through ``get``/``async for``."""
         self._loop = asyncio.get_running_loop()
         self._queue = asyncio.Queue(self.options.queue_size)
+        await asyncio.to_thread(self._open)  # bound/connected on return; else the thread retries
         self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
         self._thread.start()
 
@@ -293,6 +297,12 @@ class MavlinkLink:
         due = self.plan.due(now)
         if due is not None:
             self.send(self._command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *due))
+        if now >= self._next_stall_check_s:
+            self._next_stall_check_s = now + self.options.stall_s
+            if now - self._last_imu_arrival_s > self.options.stall_s and self.plan.idle:
+                self.counters["stream_stalls"] += 1
+                self._event("streams_stalled", "no IMU message: streams requested again")
+                self.plan.restart()
         if self.origin is None and now >= self._next_origin_req_s:
             self._next_origin_req_s = now + 2.0
             self.request_origin()
@@ -345,11 +355,14 @@ class MavlinkLink:
 
     def _observe_boot(self, time_boot_s: float, now: float) -> None:
         if self.mapper.observe(time_boot_s, now):
-            self.counters["reboots"] += 1
-            self.origin = None
-            self._unix_minus_boot_us = None
-            self._restart_after("autopilot reboot")
-            self._event("reboot", f"time since boot went back to {time_boot_s:.3f} s")
+            self._on_reboot(f"time since boot went back to {time_boot_s:.3f} s")
+
+    def _on_reboot(self, why: str) -> None:
+        self.counters["reboots"] += 1
+        self.origin = None
+        self._unix_minus_boot_us = None
+        self._restart_after("autopilot reboot")
+        self._event("reboot", why)
 
     def _on_imu(self, msg: object, now: float) -> None:
         reading = decode_imu(msg, self.options.imu_limits)
@@ -400,11 +413,14 @@ class MavlinkLink:
     def _on_timesync(self, msg: object, now: float) -> None:
         if msg.tc1 == 0:  # the autopilot's request (PX4, 10 Hz): answer on our clock
             self.send(mavlink.MAVLink_timesync_message(round(now * 1e9), msg.ts1))
+            self._observe_boot(msg.ts1 * 1e-9, now)
             return
         if msg.ts1 in self._pending_sync_ns:
             del self._pending_sync_ns[msg.ts1]
-            if not self.mapper.timesync.add_exchange(msg.ts1 * 1e-9, msg.tc1 * 1e-9, now):
-                self.counters["timesync_rejected"] += 1
+            rejected = self.mapper.timesync.rejected
+            if self.mapper.observe_sync(msg.ts1 * 1e-9, msg.tc1 * 1e-9, now):
+                self._on_reboot(f"TIMESYNC offset fell back, uptime {msg.tc1 * 1e-9:.3f} s")
+            self.counters["timesync_rejected"] += self.mapper.timesync.rejected - rejected
 
     def _on_origin(self, msg: object, now: float) -> None:
         origin = decode_global_origin(msg, self.geoid_undulation_m)

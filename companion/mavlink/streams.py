@@ -59,6 +59,11 @@ class StreamPlan:
             return self.imu_candidates[self.imu_index]
         return None
 
+    @property
+    def idle(self) -> bool:
+        """Nothing in flight and nothing pending: every request was answered or given up."""
+        return self._inflight is None and all(s.state != "pending" for s in self.status.values())
+
     def restart(self) -> None:
         """Ask for everything again (autopilot reboot, link restored)."""
         self.imu_index = 0

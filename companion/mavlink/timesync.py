@@ -4,13 +4,15 @@ Two offset sources, ``offset = autopilot_boot_s - companion_s``:
 
 * TIMESYNC round trips (NTP-style, Mills 1991): a request stamped ``ts1`` at our send time is
   answered with the autopilot's ``tc1``; the offset is ``tc1 - (ts1 + t_recv)/2`` with an
-  error bounded by RTT/2, so the minimum-RTT sample of a sliding window is kept.
+  error bounded by RTT/2. Over a sliding window the samples with at most the median RTT are
+  fitted with a line (offset and skew: SITL's clock ran 4-13 % fast), evaluated now.
 * Arrival times, when the autopilot does not answer TIMESYNC: every message arrives after it
   was stamped, so ``boot_s - arrival_s`` is at most the true offset; the window maximum is the
   least-delayed message. Used only until a TIMESYNC estimate exists.
 
-Clock skew is not modelled: the windows are short (seconds), so a drifting clock (SITL ran
-4–13 % fast) is followed with a lag of about one window.
+Reboots: time since boot falling back by more than a threshold, or a TIMESYNC offset that
+drops by more than the threshold from the previous one (this also catches a reboot whose new
+uptime already exceeds the old; a stalled reader cannot fake it, its RTT would be rejected).
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True, slots=True)
 class SyncSample:
+    t_s: float  # companion time of the exchange's midpoint
     offset_s: float
     rtt_s: float
 
@@ -33,17 +38,34 @@ class TimeSync:
         self.max_rtt_s = max_rtt_s
         self.rejected = 0
 
-    def add_exchange(self, ts1_s: float, tc1_s: float, t_recv_s: float) -> bool:
-        """Add one round trip (our send time, their stamp, our receive time); False if unusable."""
+    def add_exchange(self, ts1_s: float, tc1_s: float, t_recv_s: float) -> SyncSample | None:
+        """Add one round trip (our send time, their stamp, our receive time); None if unusable."""
         rtt_s = t_recv_s - ts1_s
         if not 0.0 <= rtt_s <= self.max_rtt_s:
             self.rejected += 1
-            return False
-        self._samples.append(SyncSample(tc1_s - 0.5 * (ts1_s + t_recv_s), rtt_s))
-        return True
+            return None
+        mid_s = 0.5 * (ts1_s + t_recv_s)
+        sample = SyncSample(mid_s, tc1_s - mid_s, rtt_s)
+        self._samples.append(sample)
+        return sample
+
+    def latest(self) -> SyncSample | None:
+        return self._samples[-1] if self._samples else None
 
     def best(self) -> SyncSample | None:
         return min(self._samples, key=lambda s: s.rtt_s) if self._samples else None
+
+    def offset_at(self, t_s: float) -> float | None:
+        """Offset at companion time ``t_s``: line fit of the low-RTT half, else min-RTT."""
+        if not self._samples:
+            return None
+        median_rtt = float(np.median([s.rtt_s for s in self._samples]))
+        good = [s for s in self._samples if s.rtt_s <= median_rtt]
+        t = np.array([s.t_s for s in good])
+        if len(good) < 4 or t[-1] - t[0] < 2.0:
+            return self.best().offset_s
+        slope, intercept = np.polyfit(t - t[-1], [s.offset_s for s in good], 1)
+        return float(intercept + slope * (t_s - t[-1]))
 
     def reset(self) -> None:
         self._samples.clear()
@@ -78,6 +100,18 @@ class TimeMapper:
         self.reboot_threshold_s = reboot_threshold_s
         self.latest_boot_s: float | None = None
 
+    def observe_sync(self, ts1_s: float, tc1_s: float, t_recv_s: float) -> bool:
+        """Feed a TIMESYNC reply; True when its offset reveals a reboot (state reset)."""
+        previous = self.timesync.latest()
+        sample = self.timesync.add_exchange(ts1_s, tc1_s, t_recv_s)
+        if sample is None or previous is None:
+            return False
+        if sample.offset_s < previous.offset_s - self.reboot_threshold_s:
+            self.reset()
+            self.timesync.add_exchange(ts1_s, tc1_s, t_recv_s)
+            return True
+        return False
+
     def observe(self, time_boot_s: float, arrival_s: float) -> bool:
         """Feed a current boot-time stamp; returns True when it reveals a reboot (state reset)."""
         rebooted = (
@@ -91,9 +125,12 @@ class TimeMapper:
         self.arrival.add(time_boot_s, arrival_s)
         return rebooted
 
-    def offset_s(self) -> float | None:
-        best = self.timesync.best()
-        return best.offset_s if best is not None else self.arrival.offset_s()
+    def offset_s(self, t_s: float | None = None) -> float | None:
+        """boot - companion offset (at companion time ``t_s``, default the latest sample)."""
+        latest = self.timesync.latest()
+        if latest is None:
+            return self.arrival.offset_s()
+        return self.timesync.offset_at(latest.t_s if t_s is None else t_s)
 
     @property
     def synced(self) -> bool:
@@ -102,7 +139,7 @@ class TimeMapper:
 
     def to_companion(self, time_boot_s: float, arrival_s: float) -> float:
         """Companion time of an autopilot stamp; never later than its arrival."""
-        offset = self.offset_s()
+        offset = self.offset_s(arrival_s)
         if offset is None:
             return arrival_s
         return min(time_boot_s - offset, arrival_s)

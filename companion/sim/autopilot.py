@@ -26,6 +26,7 @@ import numpy as np
 
 from companion.mavlink import apgeo
 from companion.mavlink._pymavlink import mavlink, mavutil
+from companion.mavlink.connection import setup_signing
 from companion.mavlink.decode import G0_MPS2, GlobalOrigin
 from companion.mavlink.output import ardupilot_errors
 from companion.nav import earth
@@ -182,7 +183,7 @@ class SimAutopilot:
         self, source: AutopilotSource, dialect: str = "ardupilot",
         connect: str = "udpout:127.0.0.1:14550", clock: SimClock | None = None,
         system_id: int = 1, component_id: int = 1, origin_from_gnss: bool = True,
-        geoid_undulation_m: float = 0.0,
+        geoid_undulation_m: float = 0.0, signing_key: bytes | None = None,
     ) -> None:
         if dialect not in DIALECTS:
             raise ValueError(f"dialect {dialect!r} is not one of {DIALECTS}")
@@ -196,6 +197,8 @@ class SimAutopilot:
         self.conn = mavutil.mavlink_connection(
             connect, source_system=system_id, source_component=component_id
         )
+        if signing_key is not None:
+            setup_signing(self.conn, signing_key)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -339,7 +342,11 @@ class SimAutopilot:
             fix.satellites, 0, _mm(fix.sigma_h_m), _mm(fix.sigma_v_m), _mm(fix.sigma_vel_mps))
 
     def _set_origin(self, origin: GlobalOrigin) -> None:
-        self.origin = origin
+        """Stored as sent (degE7, mm), as ArduPilot's integer Location holds it."""
+        n = self.geoid_undulation_m
+        self.origin = GlobalOrigin(round(origin.lat_deg * 1e7) * 1e-7,
+                                   round(origin.lon_deg * 1e7) * 1e-7,
+                                   round((origin.height_m - n) * 1000.0) * 1e-3 + n)
         self._send_origin()
 
     def _send_origin(self) -> None:

@@ -1,0 +1,293 @@
+"""The link on real UDP sockets on 127.0.0.1 against the simulated autopilot or a raw peer."""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import socket
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from companion.mavlink._pymavlink import mavlink
+from companion.mavlink.decode import G0_MPS2, AutopilotAttitude, GlobalOrigin
+from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.output import AutopilotOutput
+from companion.nav.rotations import euler_to_quat
+from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
+from companion.types import GnssFix, ImuSample, NavState
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def run_async(test: Callable) -> Callable:
+    """Run an async test in a fresh event loop (no asyncio plugin is installed)."""
+
+    @functools.wraps(test)
+    def wrapper(*args, **kwargs):
+        return asyncio.run(test(*args, **kwargs))
+
+    return wrapper
+
+
+async def collect(link: MavlinkLink, done: Callable[[list[LinkItem]], bool],
+                  timeout_s: float = 8.0) -> list[LinkItem]:
+    """Items until ``done(items)``; fails (not a timing assertion) if it never happens."""
+    items: list[LinkItem] = []
+
+    async def run() -> None:
+        while not done(items):
+            items.append(await link.get())
+
+    try:
+        await asyncio.wait_for(run(), timeout_s)
+    except TimeoutError:
+        kinds = sorted({type(i).__name__ for i in items})
+        events = [i for i in items if isinstance(i, LinkEvent)]
+        pytest.fail(f"condition not met; got {len(items)} items {kinds}, events {events}, "
+                    f"counters {dict(link.counters)}")
+    return items
+
+
+def events(items: list[LinkItem], kind: str) -> list[LinkEvent]:
+    return [i for i in items if isinstance(i, LinkEvent) and i.kind == kind]
+
+
+def count(items: list[LinkItem], cls: type) -> int:
+    return sum(isinstance(i, cls) for i in items)
+
+
+async def start_pair(port: int, dialect: str = "ardupilot", **link_kw):
+    clock = ScaledClock()
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{port}", **link_kw), clock=clock)
+    await link.start()
+    ap = SimAutopilot(StationarySource(seed=7), dialect, f"udpout:127.0.0.1:{port}",
+                      clock=clock).start()
+    return link, ap
+
+
+@run_async
+async def test_ardupilot_streams_decode_and_vpe_round_trip(udp_port):
+    link, ap = await start_pair(udp_port, imu_rate_hz=200.0)
+    try:
+        link.set_health(mavlink.MAV_STATE_ACTIVE)
+        items = await collect(link, lambda it: count(it, ImuSample) >= 300
+                              and count(it, GnssFix) >= 2 and count(it, GlobalOrigin) >= 1
+                              and count(it, AutopilotAttitude) >= 2)
+        assert link.imu_source == "RAW_IMU" and events(items, "imu_source")[0].detail == "RAW_IMU"
+        imu = [i for i in items if isinstance(i, ImuSample)]
+        dts = np.array([s.dt_s for s in imu[1:]])
+        np.testing.assert_allclose(dts, 0.005, atol=1e-6)  # 400 Hz source decimated to 200
+        accel = np.array([s.accel_mps2 for s in imu])
+        # level vehicle: specific force -g on z, quantised to 1 mG
+        assert abs(accel[:, 2].mean() + 9.806) < 0.01
+        assert np.all(np.abs(accel[:, :2]) < 0.5)  # noise σ 0.06 m/s² (Table 1 PSD at 400 Hz)
+        t = np.array([s.t_s for s in imu])
+        assert np.all(np.diff(t) > 0)
+        fix = next(i for i in items if isinstance(i, GnssFix))
+        assert abs(fix.lat_deg - 47.0) < 1e-3 and fix.sigma_h_m == pytest.approx(5.0)
+        assert link.autopilot_kind() == "ardupilot"
+
+        out = AutopilotOutput(link)
+        o = link.origin
+        last_t = imu[-1].t_s
+        for k in range(5):
+            st = NavState(last_t + 0.05 * k, o.lat_deg + 1e-5, o.lon_deg - 2e-5, o.height_m + 3.0,
+                          np.zeros(3), euler_to_quat(0.0, 0.0, 0.5), np.array([0.0, 0.0, 0.5]),
+                          np.zeros(3), np.zeros(3), np.diag([1.5**2] * 3 + [1e-4] * 12))
+            assert out.send(st)
+        await collect(link, lambda it: len(ap.state.vpe) >= 5 and any(
+            c == 197 and s == mavlink.MAV_STATE_ACTIVE for _, c, s in ap.state.companion_status))
+        vpe = ap.state.vpe[-1]
+        assert vpe.lat_deg == pytest.approx(o.lat_deg + 1e-5, abs=1e-9)
+        assert vpe.lon_deg == pytest.approx(o.lon_deg - 2e-5, abs=1e-9)
+        assert vpe.ned_m[2] == pytest.approx(-3.0, abs=1e-4)
+        assert vpe.pos_err_m == pytest.approx(1.5, rel=1e-5)
+        assert vpe.euler_rad[2] == pytest.approx(0.5)
+        assert link.time_synced  # our TIMESYNC requests were answered
+        assert link.counters["bad_data"] == 0
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
+async def test_px4_refuses_raw_imu_and_link_falls_back_to_highres(udp_port):
+    link, ap = await start_pair(udp_port, "px4")
+    try:
+        items = await collect(link, lambda it: count(it, ImuSample) >= 50)
+        assert [e.detail for e in events(items, "stream_refused")] == ["RAW_IMU MAV_RESULT_FAILED"]
+        assert link.imu_source == "HIGHRES_IMU"
+        assert link.autopilot_kind() == "px4"
+        assert ap.state.timesync_replies > 0  # we answered PX4's TIMESYNC requests
+        imu = [i for i in items if isinstance(i, ImuSample)]
+        assert abs(np.mean([s.accel_mps2[2] for s in imu]) + 9.806) < 0.01  # SI, unquantised
+        assert AutopilotOutput(link).encoder().encoding == "variance"
+    finally:
+        await link.close()
+        ap.stop()
+
+
+def _raw_peer(port: int) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.connect(("127.0.0.1", port))
+    return sock
+
+
+def _heartbeat() -> object:
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
+                                             mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3)
+
+
+def _raw_imu(t_s: float, az_mg: int = -1000) -> object:
+    return mavlink.MAVLink_raw_imu_message(round(t_s * 1e6), 0, 0, az_mg, 0, 0, 0, 0, 0, 0)
+
+
+@run_async
+async def test_garbage_truncated_and_bad_crc_are_counted_and_survived(udp_port, encoder):
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"))
+    await link.start()
+    peer = _raw_peer(udp_port)
+    try:
+        peer.send(encoder(_heartbeat()))
+        await collect(link, lambda it: bool(events(it, "vehicle")))
+        rng = np.random.default_rng(0)
+        good = encoder(_raw_imu(1.0))
+        bad_crc = bytearray(encoder(_raw_imu(1.001)))
+        bad_crc[-1] ^= 0xFF
+        peer.send(rng.integers(0, 256, 300, dtype=np.uint8).tobytes())
+        peer.send(good[: len(good) // 2])  # truncated
+        peer.send(bytes(bad_crc))
+        peer.send(b"\xfd" * 40)  # start markers without packets
+        # the stream parser may take the next datagrams' bytes for the rest of a broken
+        # packet, so keep sending until it has resynchronised
+        for k in range(1, 41):
+            peer.send(encoder(_raw_imu(2.0 + 0.005 * k)))
+        items = await collect(link, lambda it: count(it, ImuSample) >= 10)
+        assert link.counters["bad_data"] >= 2
+        imu = [i for i in items if isinstance(i, ImuSample)]
+        assert all(s.accel_mps2[2] == pytest.approx(-G0_MPS2) for s in imu)
+    finally:
+        peer.close()
+        await link.close()
+
+
+@run_async
+async def test_imu_duplicates_out_of_order_and_gaps(udp_port, encoder):
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}", imu_gap_s=0.1))
+    await link.start()
+    peer = _raw_peer(udp_port)
+    try:
+        peer.send(encoder(_heartbeat()))
+        await collect(link, lambda it: bool(events(it, "vehicle")))
+        for t_s in (1.000, 1.005, 1.005, 1.003, 1.010, 1.300, 1.305):
+            peer.send(encoder(_raw_imu(t_s)))
+        items = await collect(link, lambda it: count(it, ImuSample) >= 5)
+        dts = [i.dt_s for i in items if isinstance(i, ImuSample)]
+        np.testing.assert_allclose(dts, [0.0, 0.005, 0.005, 0.290, 0.005], atol=1e-9)
+        assert link.counters["imu_duplicate"] == 1
+        assert link.counters["imu_out_of_order"] == 1
+        assert link.counters["imu_gaps"] == 1
+        assert events(items, "imu_gap")[0].detail == "0.290 s"
+        # out-of-range accelerometer: counted, not delivered
+        peer.send(encoder(_raw_imu(1.310, az_mg=-20000)))
+        peer.send(encoder(_raw_imu(1.315)))
+        items = await collect(link, lambda it: count(it, ImuSample) >= 1)
+        assert link.counters["imu_accel_out_of_range"] == 1
+    finally:
+        peer.close()
+        await link.close()
+
+
+@run_async
+async def test_autopilot_reboot_detected_and_streams_requested_again(udp_port):
+    # the simulated reboot is instantaneous: the offset falls by the uptime before it (1.5 s)
+    link, ap = await start_pair(udp_port, reboot_threshold_s=0.5)
+    try:
+        await collect(link, lambda it: count(it, ImuSample) >= 300)
+        n_requests = len(ap.state.interval_requests)
+        ap.reboot()
+        items = await collect(link, lambda it: bool(events(it, "reboot"))
+                              and count(it[-1:], ImuSample) == 1)
+        again = [r[1] for r in ap.state.interval_requests[n_requests:]]
+        assert mavlink.MAVLINK_MSG_ID_RAW_IMU in again
+        assert mavlink.MAVLINK_MSG_ID_GPS_RAW_INT in again
+        assert link.counters["reboots"] == 1
+        after = items.index(events(items, "reboot")[0])
+        assert count(items[after:], ImuSample) >= 1  # streaming again after the reboot
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
+async def test_link_lost_and_restored_with_a_new_autopilot_process(udp_port):
+    link, ap = await start_pair(udp_port, timeout_s=0.5)
+    try:
+        await collect(link, lambda it: count(it, ImuSample) >= 20)
+        ap.stop()
+        await collect(link, lambda it: bool(events(it, "link_lost")))
+        assert not link.connected
+        ap = SimAutopilot(StationarySource(seed=8), "ardupilot", f"udpout:127.0.0.1:{udp_port}",
+                          clock=link.clock).start()
+        await collect(link, lambda it: bool(events(it, "link_restored"))
+                      and count(it, ImuSample) >= 20)
+        assert link.connected
+        assert link.imu_source == "RAW_IMU"
+        assert ap.state.interval_requests  # the new process was asked for its streams
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
+async def test_signed_link(udp_port, tmp_path):
+    key = bytes(range(32))
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(key.hex() + "\n")
+    clock = ScaledClock()
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}",
+                                   signing_key_file=str(key_file)), clock=clock)
+    await link.start()
+    ap = SimAutopilot(StationarySource(), "ardupilot", f"udpout:127.0.0.1:{udp_port}",
+                      clock=clock, signing_key=key).start()
+    try:
+        await collect(link, lambda it: count(it, ImuSample) >= 20
+                      and ap.state.received["HEARTBEAT"] >= 1)  # our signed messages accepted
+        assert link.counters["bad_data"] == 0
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
+async def test_signed_link_rejects_unsigned_autopilot(udp_port, tmp_path):
+    key_file = tmp_path / "key.bin"
+    key_file.write_bytes(bytes(range(32)))
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}",
+                                   signing_key_file=str(key_file)))
+    await link.start()
+    peer = _raw_peer(udp_port)
+    mav_encoder = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    try:
+        for k in range(10):
+            peer.send(_raw_imu(1.0 + 0.01 * k).pack(mav_encoder))
+            peer.send(_heartbeat().pack(mav_encoder))
+        await asyncio.sleep(0.5)
+        assert not link.connected
+        assert link.counters["bad_data"] >= 10
+    finally:
+        peer.close()
+        await link.close()
+
+
+def test_bad_options_raise_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="connection string"):
+        LinkOptions(connect="udp-in:1.2.3.4")
+    with pytest.raises(ValueError, match="HOST:PORT"):
+        LinkOptions(connect="udpin:127.0.0.1:notaport")
+    short = tmp_path / "short.key"
+    short.write_text("abcd")
+    with pytest.raises(ValueError, match="32 raw bytes or 64 hex"):
+        MavlinkLink(LinkOptions(connect="udpin:127.0.0.1:14550", signing_key_file=str(short)))
