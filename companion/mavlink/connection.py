@@ -31,14 +31,28 @@ def open_connection(
 ) -> mavutil.mavfile:
     """A pymavlink connection (MAVLink 2, robust parsing: bad bytes become BAD_DATA)."""
     check_connection_string(connect)
-    return mavutil.mavlink_connection(
+    conn = mavutil.mavlink_connection(
         connect,
         baud=baud,
         source_system=source_system,
         source_component=source_component,
         robust_parsing=True,
-        autoreconnect=connect.startswith("tcp:"),
+        retries=0,  # one attempt: the link's own loop retries without blocking for long
     )
+    if hasattr(conn, "handle_eof"):
+        # pymavlink's TCP socket prints and returns b"" forever once the peer has gone; raise
+        # instead so the link closes it and reconnects.
+        conn.handle_eof = conn.handle_disconnect = _peer_closed
+    return conn
+
+
+def _peer_closed() -> None:
+    raise ConnectionResetError("peer closed the stream connection")
+
+
+def is_datagram(connect: str) -> bool:
+    """UDP needs no reconnection: the socket stays and a restarted peer is learned anew."""
+    return connect.partition(":")[0] in ("udpin", "udpout", "udp", "udpbcast")
 
 
 def read_signing_key(path: str | Path) -> bytes:

@@ -131,6 +131,7 @@ class MavlinkLink:
         self._last_gps_usec: int | None = None
         self._unix_minus_boot_us: int | None = None
         self._conn = None
+        self._conn_failing = False
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -236,17 +237,23 @@ class MavlinkLink:
                 connection.setup_signing(conn, self._signing_key)
         except (OSError, ValueError) as exc:
             self.counters["connection_errors"] += 1
-            self._event("connection_error", str(exc))
+            if not self._conn_failing:  # one event per outage, every attempt counted
+                self._event("connection_error", str(exc))
+            self._conn_failing = True
             return False
         with self._send_lock:
             self._conn = conn
+        self._conn_failing = False
         return True
 
     def _close_conn(self) -> None:
         with self._send_lock:
             conn, self._conn = self._conn, None
         if conn is not None:
-            conn.close()
+            try:
+                conn.close()
+            except (OSError, AttributeError):  # pymavlink's TCP close after a failed reconnect
+                pass
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -254,19 +261,24 @@ class MavlinkLink:
                 self._stop.wait(self.options.reconnect_s)
                 continue
             try:
-                msg = self._conn.recv_msg()
+                self._step()
             except OSError as exc:
                 self.counters["connection_errors"] += 1
                 self._event("connection_error", str(exc))
                 self._close_conn()
-                continue
-            now = self.clock()
-            if msg is None:
-                self._housekeeping(now)
-                self._conn.select(0.01)
-                continue
+            except Exception:  # never let the I/O thread die on one bad message
+                self.counters["io_errors"] += 1
+                log.exception("mavlink I/O error")
+
+    def _step(self) -> None:
+        conn = self._conn
+        msg = conn.recv_msg()
+        now = self.clock()
+        if msg is not None:
             self._handle(msg, now)
-            self._housekeeping(now)
+        self._housekeeping(now)
+        if msg is None and self._conn is not None:
+            conn.select(0.01)
 
     def _command_long(self, command: int, p1: float = 0, p2: float = 0) -> object:
         sysid, compid = self.target()
@@ -285,6 +297,9 @@ class MavlinkLink:
             self._lost = True
             self.counters["link_lost"] += 1
             self._event("link_lost", f"no HEARTBEAT for {now - self._last_hb_s:.1f} s")
+            if not connection.is_datagram(self.options.connect):
+                self._close_conn()  # TCP / serial: reopened by the I/O loop
+                return
         if self._lost:
             return
         if now >= self._next_sync_s:

@@ -242,6 +242,63 @@ async def test_link_lost_and_restored_with_a_new_autopilot_process(udp_port):
 
 
 @run_async
+async def test_tcp_reconnects_after_the_autopilot_restarts(udp_port):
+    port = udp_port  # a free port number serves for TCP as well here
+    clock = ScaledClock()
+    ap = SimAutopilot(StationarySource(), "ardupilot", f"tcpin:127.0.0.1:{port}",
+                      clock=clock).start()
+    link = MavlinkLink(LinkOptions(connect=f"tcp:127.0.0.1:{port}", reconnect_s=0.2),
+                       clock=clock)
+    await link.start()
+    try:
+        await collect(link, lambda it: count(it, ImuSample) >= 20)
+        ap.stop()
+        await collect(link, lambda it: bool(events(it, "connection_error")))
+        ap = SimAutopilot(StationarySource(), "ardupilot", f"tcpin:127.0.0.1:{port}",
+                          clock=clock).start()
+        items = await collect(link, lambda it: count(it, ImuSample) >= 20)
+        assert link.counters["connection_errors"] >= 1
+        assert events(items, "reboot") or events(items, "link_restored")
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
+async def test_faster_than_real_time_with_a_shared_sim_clock(udp_port):
+    clock = ScaledClock(speedup=4.0)
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"), clock=clock)
+    await link.start()
+    ap = SimAutopilot(StationarySource(), "px4", f"udpout:127.0.0.1:{udp_port}",
+                      clock=clock).start()
+    try:
+        items = await collect(link, lambda it: count(it, ImuSample) >= 800)
+        imu = [i for i in items if isinstance(i, ImuSample)][200:]
+        span_s = imu[-1].t_s - imu[0].t_s
+        # companion times follow the autopilot's stamps on the shared sim clock
+        assert span_s == pytest.approx(sum(s.dt_s for s in imu[1:]), abs=0.05)
+        assert link.time_synced
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
+async def test_full_queue_drops_oldest_and_counts(udp_port):
+    link, ap = await start_pair(udp_port, queue_size=16)
+    try:
+        await collect(link, lambda it: count(it, ImuSample) >= 1)
+        await asyncio.sleep(0.5)  # not consuming: ≈ 100 IMU samples arrive
+        assert link.counters["queue_drops"] > 0
+        items = await collect(link, lambda it: len(it) >= 16)
+        imu_t = [i.t_s for i in items if isinstance(i, ImuSample)]
+        assert imu_t == sorted(imu_t)
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
 async def test_signed_link(udp_port, tmp_path):
     key = bytes(range(32))
     key_file = tmp_path / "key.hex"
