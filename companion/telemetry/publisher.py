@@ -4,10 +4,9 @@ The ``publish_*`` methods are plain functions called from the service's event lo
 build the JSON payload and append it to a bounded buffer, nothing else. A background task
 (:meth:`TelemetryPublisher.run`) owns the broker connection: it connects with a Last Will
 (``status`` = ``offline``, retained), drains the buffers, and after any broker error
-reconnects with capped exponential backoff and full jitter (so a fleet does not reconnect in
-lockstep after a ground-broker restart). When a buffer is full the oldest message is dropped
-and counted; events have their own buffer so a state flood cannot push them out, and health
-keeps only its latest value (it is retained: only the last one matters).
+reconnects with capped exponential backoff and jitter. When a buffer is full the oldest
+message is dropped and counted; events have their own buffer so a state flood cannot push
+them out, and health keeps only its latest value (it is retained: only the last one matters).
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ from typing import Any
 import aiomqtt
 
 from companion.telemetry import payloads, topics
+from companion.telemetry.client import backoff_s, make_client
 from companion.telemetry.config import MqttConfig
 from companion.types import NavState, VisionFix
 
@@ -101,8 +101,8 @@ class TelemetryPublisher:
             published=dict.fromkeys(topics.TOPICS, 0),
             dropped=dict.fromkeys(topics.TOPICS, 0),
         )
-        self._wake: asyncio.Event | None = None
-        self._stop: asyncio.Event | None = None
+        self._wake = asyncio.Event()  # binds to a loop on first use (Python >= 3.10)
+        self._stop = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread = 0
         self._task: asyncio.Task[None] | None = None
@@ -210,7 +210,7 @@ class TelemetryPublisher:
         self._notify()
 
     def _notify(self) -> None:
-        if self._wake is None or self._loop is None:
+        if self._loop is None:  # not running yet: run() drains what is queued when it starts
             return
         if threading.get_ident() == self._loop_thread:
             self._wake.set()
@@ -238,9 +238,8 @@ class TelemetryPublisher:
 
     async def stop(self, timeout_s: float = 2.0) -> None:
         """Flush what is queued, publish ``offline`` and disconnect; give up after ``timeout_s``."""
-        if self._stop is not None:
-            self._stop.set()
-            self._notify()
+        self._stop.set()
+        self._notify()
         task, self._task = self._task, None
         if task is None:
             return
@@ -255,10 +254,8 @@ class TelemetryPublisher:
         """Connect, publish, reconnect with backoff, until :meth:`stop`."""
         self._loop = asyncio.get_running_loop()
         self._loop_thread = threading.get_ident()
-        self._wake = asyncio.Event()
-        self._stop = asyncio.Event()
         attempt = 0
-        while not self._stop.is_set():
+        while True:  # after stop(): one more connection attempt to flush, none after a failure
             try:
                 async with self._client() as client:
                     attempt = 0
@@ -274,33 +271,19 @@ class TelemetryPublisher:
                 self._on_disconnected(exc)
             except OSError as exc:  # e.g. TLS files unreadable: keep trying, the loop must live
                 self._on_disconnected(exc)
-            delay_s = self.backoff_s(attempt)
+            if self._stop.is_set():
+                return
+            delay_s = backoff_s(attempt, self.config, self._rng)
             attempt += 1
             self._stats.reconnects += 1
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), delay_s)
 
-    def backoff_s(self, attempt: int) -> float:
-        """Full-jitter exponential backoff: uniform in [0, min(max, min * 2**attempt)]."""
-        cap = min(self.config.backoff_max_s, self.config.backoff_min_s * 2.0 ** min(attempt, 30))
-        return self._rng.uniform(self.config.backoff_min_s / 2.0, cap)
-
     def _client(self) -> aiomqtt.Client:
         cfg = self.config
         status = topics.topic(cfg.topic_prefix, cfg.vehicle, topics.STATUS)
-        return aiomqtt.Client(
-            cfg.host,
-            cfg.port,
-            username=cfg.username or None,
-            password=cfg.read_password(),
-            identifier=cfg.client_id,
-            will=aiomqtt.Will(status, topics.STATUS_OFFLINE, qos=topics.STATUS.qos, retain=True),
-            keepalive=cfg.keepalive_s,
-            timeout=cfg.connect_timeout_s,
-            tls_context=cfg.ssl_context(),
-            # paho's own outgoing queue stays small: our buffers are the ones that drop and count
-            max_queued_outgoing_messages=64,
-        )
+        will = aiomqtt.Will(status, topics.STATUS_OFFLINE, qos=topics.STATUS.qos, retain=True)
+        return make_client(cfg, identifier=cfg.client_id, will=will)
 
     def _status(self, word: bytes) -> _Message:
         name = topics.topic(self.config.topic_prefix, self.config.vehicle, topics.STATUS)
@@ -308,7 +291,6 @@ class TelemetryPublisher:
 
     async def _drain(self, client: aiomqtt.Client) -> None:
         """Publish until stopped and empty; raises MqttError when the connection breaks."""
-        assert self._wake is not None and self._stop is not None
         watcher = asyncio.ensure_future(_until_disconnected(client))
         try:
             while True:
