@@ -84,8 +84,11 @@ def state_payload(state: NavState, vehicle: str, seq: int, unix_s: float) -> dic
     }
 
 
-def fix_payload(fix: VisionFix, vehicle: str, seq: int, unix_s: float) -> dict[str, Any]:
-    """``companion/fix/1``: one scene-matching result, accepted (``ok``) or not (``reason``)."""
+def fix_payload(
+    fix: VisionFix, vehicle: str, seq: int, unix_s: float, accepted: bool | None = None
+) -> dict[str, Any]:
+    """``companion/fix/1``: one scene-matching result: a match (``ok``) or why not (``reason``),
+    and ``accepted``, whether the filter fused it (None when the caller does not say)."""
     cov = np.asarray(fix.cov_neh, dtype=float)
     if cov.shape != (3, 3):
         raise PayloadError(f"cov_neh shape {cov.shape}, expected (3, 3)")
@@ -108,6 +111,7 @@ def fix_payload(fix: VisionFix, vehicle: str, seq: int, unix_s: float) -> dict[s
         "inliers": int(fix.inliers),
         "ms": _num(fix.ms),
         "reason": str(fix.reason),
+        "accepted": None if accepted is None else bool(accepted),
     }
 
 

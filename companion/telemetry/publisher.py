@@ -125,10 +125,11 @@ class TelemetryPublisher:
         self._push(self._stream, self.config.queue_size, message)
         return True
 
-    def publish_fix(self, fix: VisionFix) -> bool:
-        """Queue one scene-matching result (accepted or rejected); True if queued."""
+    def publish_fix(self, fix: VisionFix, accepted: bool | None = None) -> bool:
+        """Queue one scene-matching result, ``accepted`` = fused by the filter; True if queued."""
         message = self._build(
-            topics.FIX, lambda v, seq, unix_s: payloads.fix_payload(fix, v, seq, unix_s)
+            topics.FIX,
+            lambda v, seq, unix_s: payloads.fix_payload(fix, v, seq, unix_s, accepted),
         )
         if message is None:
             return False
