@@ -133,6 +133,9 @@ class MavlinkLink:
         self._conn = None
         self._conn_failing = False
         self._send_lock = threading.Lock()
+        self._outbox_lock = threading.Lock()
+        self._outbox: list[LinkItem] = []
+        self._flush_scheduled = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -213,15 +216,25 @@ class MavlinkLink:
 
     # ----- I/O thread -------------------------------------------------------------------
     def _emit(self, item: LinkItem) -> None:
+        """Queue for the loop; one wake-up per batch (each call_soon_threadsafe is a syscall)."""
+        with self._outbox_lock:
+            self._outbox.append(item)
+            if self._flush_scheduled:
+                return
+            self._flush_scheduled = True
         if self._loop is not None and not self._loop.is_closed():
-            self._loop.call_soon_threadsafe(self._deliver, item)
+            self._loop.call_soon_threadsafe(self._flush)
 
-    def _deliver(self, item: LinkItem) -> None:
+    def _flush(self) -> None:
         assert self._queue is not None
-        if self._queue.full():
-            self._queue.get_nowait()
-            self.counters["queue_drops"] += 1
-        self._queue.put_nowait(item)
+        with self._outbox_lock:
+            items, self._outbox = self._outbox, []
+            self._flush_scheduled = False
+        for item in items:
+            if self._queue.full():
+                self._queue.get_nowait()
+                self.counters["queue_drops"] += 1
+            self._queue.put_nowait(item)
 
     def _event(self, kind: str, detail: str = "") -> None:
         log.info("mavlink %s %s", kind, detail)
@@ -450,6 +463,9 @@ class MavlinkLink:
             refused = self.plan.on_ack(msg.result)
             if refused is not None:
                 self._event("stream_refused", f"{refused} {result_name}")
+            return
+        if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE:  # our origin polling: count only
+            self.counters[f"request_message_{result_name}"] += 1
             return
         cmd = mavlink.enums["MAV_CMD"].get(msg.command)
         self._event("command_ack", f"{cmd.name if cmd else msg.command} {result_name}")

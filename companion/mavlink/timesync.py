@@ -37,6 +37,7 @@ class TimeSync:
         self._samples: deque[SyncSample] = deque(maxlen=window)
         self.max_rtt_s = max_rtt_s
         self.rejected = 0
+        self._fit: tuple[float, float, float] | None = None
 
     def add_exchange(self, ts1_s: float, tc1_s: float, t_recv_s: float) -> SyncSample | None:
         """Add one round trip (our send time, their stamp, our receive time); None if unusable."""
@@ -47,6 +48,7 @@ class TimeSync:
         mid_s = 0.5 * (ts1_s + t_recv_s)
         sample = SyncSample(mid_s, tc1_s - mid_s, rtt_s)
         self._samples.append(sample)
+        self._fit = self._fit_line()
         return sample
 
     def latest(self) -> SyncSample | None:
@@ -55,20 +57,27 @@ class TimeSync:
     def best(self) -> SyncSample | None:
         return min(self._samples, key=lambda s: s.rtt_s) if self._samples else None
 
-    def offset_at(self, t_s: float) -> float | None:
-        """Offset at companion time ``t_s``: line fit of the low-RTT half, else min-RTT."""
-        if not self._samples:
-            return None
+    def _fit_line(self) -> tuple[float, float, float]:
+        """(reference time, offset there, skew): line through the low-RTT half, else min-RTT."""
         median_rtt = float(np.median([s.rtt_s for s in self._samples]))
         good = [s for s in self._samples if s.rtt_s <= median_rtt]
         t = np.array([s.t_s for s in good])
         if len(good) < 4 or t[-1] - t[0] < 2.0:
-            return self.best().offset_s
+            best = self.best()
+            return best.t_s, best.offset_s, 0.0
         slope, intercept = np.polyfit(t - t[-1], [s.offset_s for s in good], 1)
-        return float(intercept + slope * (t_s - t[-1]))
+        return float(t[-1]), float(intercept), float(slope)
+
+    def offset_at(self, t_s: float) -> float | None:
+        """Offset at companion time ``t_s`` (the fit is redone only when a sample arrives)."""
+        if self._fit is None:
+            return None
+        t_ref, offset_s, skew = self._fit
+        return offset_s + skew * (t_s - t_ref)
 
     def reset(self) -> None:
         self._samples.clear()
+        self._fit = None
 
 
 class ArrivalSync:
