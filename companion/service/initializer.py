@@ -1,20 +1,23 @@
 """When and how the filter starts: in flight from GNSS, or by static coarse alignment.
 
-The initializer only *decides*: it watches IMU, GNSS and the autopilot's ATTITUDE and returns a
-``StartPoint`` once it has what a start needs; until then ``status`` says, in words an operator
-understands, what it is waiting for (e.g. a bad GNSS fix at start never starts the filter).
+The initializer watches IMU, GNSS and the autopilot's ATTITUDE and starts the filter (through
+``companion.nav.align``) once it has what a start needs; until then ``status`` says, in words an
+operator understands, what it is waiting for (a bad GNSS fix at start never starts the filter).
+GPS_RAW_INT carries no vertical velocity: a start takes it as 0 (level flight), and the filter's
+P0 velocity sigma covers a climb of a few m/s.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
 
+from companion.nav.align import align_from_gnss, align_static, heading_from_course
 from companion.nav.earth import gravity_mps2
-from companion.nav.rotations import euler_to_quat
+from companion.nav.filter import NavFilter
 from companion.service.config import InitConfig
 from companion.types import GnssFix, ImuSample
 
@@ -22,25 +25,6 @@ ATTITUDE_MAX_AGE_S = 1.0  # an ATTITUDE older than this is not used to start
 REST_GYRO_RADPS = 0.02  # mean |gyro| below this (and accel steady): at rest
 REST_ACCEL_STD_MPS2 = 0.2
 REST_MAX_SPEED_MPS = 0.5
-
-
-@dataclass(frozen=True, slots=True)
-class StartPoint:
-    """What ``NavFilter.initialize`` takes, plus how it was obtained (for the log)."""
-
-    t_s: float
-    lat_rad: float
-    lon_rad: float
-    height_m: float
-    vel_ned_mps: np.ndarray
-    q_nb: np.ndarray
-    how: str
-
-
-def level_from_accel(mean_accel_body_mps2: np.ndarray) -> tuple[float, float]:
-    """Roll and pitch from the mean specific force at rest (Groves 2013, eq. 5.101)."""
-    fx, fy, fz = (float(v) for v in mean_accel_body_mps2)
-    return math.atan2(-fy, -fz), math.atan2(fx, math.hypot(fy, fz))
 
 
 class Initializer:
@@ -94,8 +78,9 @@ class Initializer:
             return f"GNSS sigma {fix.sigma_h_m:.1f} m > {self.cfg.max_sigma_h_m:g} m"
         return ""
 
-    def gnss(self, fix: GnssFix) -> StartPoint | None:
-        """Try to start at this fix; on failure ``status`` says why."""
+    def try_start(self, nav: NavFilter, fix: GnssFix) -> str | None:
+        """Start ``nav`` at this fix if possible; return how (for the log), else None and
+        ``status`` says why."""
         problem = self._fix_problem(fix)
         if problem:
             self.status = f"waiting: {problem}"
@@ -108,7 +93,6 @@ class Initializer:
             return None
         att = self._recent_attitude(fix.t_s)
         if rest_accel is not None:
-            roll, pitch = level_from_accel(rest_accel)
             if math.isfinite(self.cfg.heading_deg):
                 yaw = math.radians(self.cfg.heading_deg)
             elif att is not None:
@@ -116,21 +100,21 @@ class Initializer:
             else:
                 self.status = "waiting: static alignment needs init.heading_deg or ATTITUDE"
                 return None
-            q = euler_to_quat(roll, pitch, yaw)
-            return StartPoint(fix.t_s, lat, lon, fix.height_m, np.zeros(3), q, "static")
+            align_static(nav, fix.t_s, lat, lon, fix.height_m, rest_accel, yaw)
+            return "static"
         vel = np.asarray(fix.vel_ned_mps, dtype=float).copy()
         if not np.all(np.isfinite(vel[:2])):
             self.status = "waiting: GNSS velocity unknown"
             return None
         if not math.isfinite(vel[2]):
             vel[2] = 0.0
+        fix = replace(fix, vel_ned_mps=vel)
         if att is not None:
-            q = euler_to_quat(*(float(a) for a in att))
-            how = "gnss+attitude"
-        elif float(np.hypot(vel[0], vel[1])) >= self.cfg.min_speed_mps:
-            q = euler_to_quat(0.0, 0.0, math.atan2(vel[1], vel[0]))
-            how = "gnss+course"
-        else:
+            align_from_gnss(nav, fix, float(att[2]), float(att[0]), float(att[1]))
+            return "gnss+attitude"
+        heading = heading_from_course(vel, self.cfg.min_speed_mps)
+        if heading is None:
             self.status = "waiting: no ATTITUDE and GNSS speed too low for a heading"
             return None
-        return StartPoint(fix.t_s, lat, lon, fix.height_m, vel, q, how)
+        align_from_gnss(nav, fix, heading)
+        return "gnss+course"

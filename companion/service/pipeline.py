@@ -140,20 +140,20 @@ class Pipeline:
         sigma_h = math.sqrt(max(cov[0, 0], 0.0) + max(cov[1, 1], 0.0))
         finite = (np.isfinite(cov).all() and math.isfinite(nav.lat_deg)
                   and math.isfinite(nav.lon_deg) and math.isfinite(nav.height_m))
-        if not finite or sigma_h > self.options.diverged_sigma_m:
+        diverged = nav.health.get("filter") == "diverged"
+        if diverged or not finite or sigma_h > self.options.diverged_sigma_m:
             self.reset("diverged")
             return None
         return nav
 
     def _start(self, fix: GnssFix) -> None:
-        start = self.initializer.gnss(fix)
-        if start is None:
+        nav = NavFilter(self.params)
+        how = self.initializer.try_start(nav, fix)
+        if how is None:
             return
-        self.filter = NavFilter(self.params)
-        self.filter.initialize(start.t_s, start.lat_rad, start.lon_rad, start.height_m,
-                               start.vel_ned_mps, start.q_nb)
-        self.started_how = start.how
-        self.counters[f"start_{start.how}"] += 1
+        self.filter = nav
+        self.started_how = how
+        self.counters[f"start_{how}"] += 1
 
     def _fuse_gnss(self, fix: GnssFix) -> None:
         assert self.filter is not None

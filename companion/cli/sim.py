@@ -1,0 +1,76 @@
+"""``companion sim``: the SITL loopback flight over the sample map, scored against truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+# (key, label, format) of the summary table
+ROWS = (
+    ("dialect", "autopilot dialect", "{}"),
+    ("imu_message", "IMU message used", "{}"),
+    ("duration_s", "flight (sim s)", "{:.0f}"),
+    ("wall_s", "wall time (s)", "{:.1f}"),
+    ("imu_rate_hz", "IMU rate received (Hz)", "{:.0f}"),
+    ("vpe_sent", "VISION_POSITION_ESTIMATE sent", "{}"),
+    ("vpe_received", "  received by the autopilot", "{}"),
+    ("vision_fixes_accepted", "vision fixes fused", "{}"),
+    ("vision_fixes_rejected", "vision fixes refused by the gate", "{}"),
+    ("vision_no_fix", "frames without a fix", "{}"),
+    ("vision_fix_median_err_m", "vision fix median error (m)", "{:.1f}"),
+    ("pos_rms_m", "horizontal position RMS (m)", "{:.2f}"),
+    ("pos_max_m", "horizontal position max (m)", "{:.2f}"),
+    ("denied_pos_rms_m", "GNSS denied: position RMS (m)", "{:.2f}"),
+    ("denied_pos_rms_without_vision_m", "  same inputs without vision (m)", "{:.2f}"),
+    ("spoof_detected_s", "spoofing flagged after (s)", "{:.1f}"),
+    ("spoof_false_alarms", "spoofing false alarms", "{}"),
+    ("vel_rms_mps", "velocity RMS (m/s)", "{:.3f}"),
+    ("att_rms_deg", "attitude RMS (deg)", "{:.2f}"),
+    ("resets", "filter resets", "{}"),
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "sim", help="SITL loopback: simulated autopilot + camera, the service, scored vs truth")
+    p.add_argument("--duration", type=float, default=240.0, metavar="S",
+                   help="flight length in sim seconds (default 240)")
+    p.add_argument("--speedup", type=float, default=4.0, metavar="K",
+                   help="sim seconds per wall second (default 4)")
+    p.add_argument("--dialect", choices=("ardupilot", "px4"), default="ardupilot")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--imu-rate", type=float, default=200.0, metavar="HZ")
+    p.add_argument("--no-camera", action="store_true", help="fly without the simulated camera")
+    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.set_defaults(func=handler)
+
+
+def _fmt(value: object, fmt: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return fmt.format(value)
+
+
+def handler(args: argparse.Namespace) -> int:
+    from companion.service.config import LoggingConfig
+    from companion.service.logsetup import configure_logging
+    from companion.sim.loopback import LoopbackPlan, run_loopback
+
+    if not (args.duration > 0 and args.speedup > 0 and args.imu_rate > 0):
+        print("companion sim: --duration, --speedup and --imu-rate must be > 0", file=sys.stderr)
+        return 2
+    configure_logging(LoggingConfig(level="warning"), args.verbose)
+    plan = LoopbackPlan(duration_s=args.duration, speedup=args.speedup, dialect=args.dialect,
+                        seed=args.seed, imu_rate_hz=args.imu_rate, camera=not args.no_camera)
+    result = run_loopback(plan, sys.stderr)
+    width = max(len(label) for _, label, _ in ROWS)
+    for key, label, fmt in ROWS:
+        print(f"{label:<{width}}  {_fmt(result.get(key), fmt)}")
+    if args.json:
+        clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                 for k, v in result.items()}
+        with open(args.json, "w") as fh:
+            json.dump(clean, fh, indent=2)
+    return 0

@@ -1,0 +1,364 @@
+"""The navigation service: link in, pipeline, output and health out, on one asyncio loop.
+
+``companion run`` and ``companion sim`` both build a ``Service``; they differ only in the
+connection string, the frame source and the clock (the sim runs ``speedup`` times faster).
+
+Tasks on the loop:
+
+* link consumer: decoded items from ``MavlinkLink`` (its I/O thread never blocks the loop) go to
+  the ``Pipeline``; after each IMU sample, when the output is due on IMU time (``output.rate_hz``),
+  the state is sent at once, so an output never waits for a timer;
+* health: verdicts, STATUSTEXT on change, NAMED_VALUE_FLOAT, heartbeat status, EKF source set;
+* status: a periodic structured log line.
+
+Map matching runs in ``VisionWorker``'s thread and hands fixes back with
+``call_soon_threadsafe``. Link loss and reconnection are the link's job (it re-requests streams);
+an autopilot reboot re-initialises the filter (``reset_counter`` incremented). SIGTERM/SIGINT set
+the stop event; shutdown stops the camera and worker threads and closes the link.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import contextlib
+import logging
+import math
+import signal
+import threading
+from collections import Counter, deque
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from companion.mavlink._pymavlink import mavlink
+from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
+from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
+from companion.mavlink.output import AutopilotOutput
+from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
+from companion.service.config import ServiceConfig
+from companion.service.health import Health, HealthMonitor
+from companion.service.logsetup import event
+from companion.service.pipeline import Pipeline, PipelineOptions
+from companion.service.vision_worker import Matcher, VisionWorker
+from companion.types import GnssFix, ImuSample, NavState, VisionFix
+
+log = logging.getLogger("companion.service")
+
+HISTORY_S = 5.0  # output states kept as priors for frames captured in the past
+ORIGIN_WAIT_S = 5.0  # navigating this long with no EKF origin: set it from our own position
+
+
+class ServiceObserver:
+    """Hooks for the simulator, benchmarks and tests; every method is a no-op here."""
+
+    def output(self, state: NavState, sent: bool) -> None: ...
+    def health(self, t_s: float, health: Health) -> None: ...
+    def vision(self, fix: VisionFix, accepted: bool) -> None: ...
+
+
+class StateHistory:
+    """Recent output states by time, readable from the vision thread."""
+
+    def __init__(self, horizon_s: float) -> None:
+        self.horizon_s = horizon_s
+        self._t: deque[float] = deque()
+        self._states: deque[NavState] = deque()
+        self._lock = threading.Lock()
+
+    def add(self, state: NavState) -> None:
+        with self._lock:
+            self._t.append(state.t_s)
+            self._states.append(state)
+            while self._t and self._t[0] < state.t_s - self.horizon_s:
+                self._t.popleft()
+                self._states.popleft()
+
+    def clear(self) -> None:
+        with self._lock:
+            self._t.clear()
+            self._states.clear()
+
+    def at(self, t_s: float) -> NavState | None:
+        """The state nearest to ``t_s``, or None if none within one output period or so."""
+        with self._lock:
+            if not self._t:
+                return None
+            i = bisect.bisect_left(self._t, t_s)
+            best = min((j for j in (i - 1, i) if 0 <= j < len(self._t)),
+                       key=lambda j: abs(self._t[j] - t_s))
+            state = self._states[best]
+        return state if abs(state.t_s - t_s) <= 0.5 else None
+
+
+def link_options(cfg: ServiceConfig) -> LinkOptions:
+    """The link's options from the ``[link]`` section (same names)."""
+    return LinkOptions(**asdict(cfg.link))
+
+
+def build_matcher(cfg: ServiceConfig) -> Matcher:
+    """The scene matcher for ``[vision]``/``[camera]``, adapted to (frame, prior state)."""
+    import numpy as np
+
+    from companion.nav.rotations import euler_to_dcm
+    from companion.vision.camera import C_BC_DOWN, load_calibration
+    from companion.vision.mapstore import MapStore
+    from companion.vision.matcher import MatcherConfig, SceneMatcher
+
+    calibration = cfg.camera.calibration or str(default_calibration())
+    mount = None
+    if any(cfg.camera.mount_rpy_deg):  # a rotation of the camera in the body frame
+        mount = euler_to_dcm(*(math.radians(a) for a in cfg.camera.mount_rpy_deg)) @ C_BC_DOWN
+    camera = load_calibration(calibration, mount)
+    matcher = SceneMatcher(MapStore.open(cfg.vision.map), camera,
+                           MatcherConfig.from_dict(cfg.vision.matcher))
+    ground_m = cfg.vision.ground_height_m if math.isfinite(cfg.vision.ground_height_m) else 0.0
+    min_agl_m = cfg.vision.min_height_agl_m
+
+    def match(frame: Any, prior: NavState) -> VisionFix:
+        agl_m = prior.height_m - ground_m
+        if agl_m < min_agl_m:
+            return VisionFix(t_s=frame.t_s, ok=False, reason="too_low")
+        return matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
+                             np.asarray(prior.cov[:2, :2]))
+
+    return match
+
+
+def default_calibration() -> Path:
+    """The shipped sim camera calibration (``maps/sim_camera_640x480.yaml``)."""
+    return Path(__file__).resolve().parents[2] / "maps" / "sim_camera_640x480.yaml"
+
+
+class Service:
+    """One navigation service instance; ``await run()`` until stopped."""
+
+    def __init__(
+        self,
+        cfg: ServiceConfig,
+        *,
+        clock: Clock | None = None,
+        frame_source: FrameSource | None = None,
+        matcher: Matcher | None = None,
+        observer: ServiceObserver | None = None,
+        record: bool = False,
+    ) -> None:
+        self.cfg = cfg
+        self.clock = clock or MonotonicClock()
+        self.observer = observer or ServiceObserver()
+        self.link = MavlinkLink(link_options(cfg), clock=self.clock.now)
+        self.output = (None if cfg.output.message == "none" else
+                       AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m))
+        vision_on = cfg.vision.enabled and frame_source is not None
+        self.pipeline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
+            use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record))
+        self.health = HealthMonitor(cfg.health, cfg.vision.stale_s, vision_on)
+        self.history = StateHistory(HISTORY_S)
+        self.counters: Counter[str] = Counter()
+        self.stop_event = asyncio.Event()
+        self._period_s = 1.0 / cfg.output.rate_hz
+        self._next_out_s = -math.inf
+        self._resets_seen = 0
+        self._nav_since_s = math.nan
+        self._origin_sent_s = -math.inf
+        self._frame_source = frame_source if vision_on else None
+        # built here, not in run(): a missing map or calibration fails before the loop starts
+        self._matcher = (matcher or build_matcher(cfg)) if vision_on else None
+        self.worker: VisionWorker | None = None
+        self.last_state: NavState | None = None
+
+    # ----- lifecycle ----------------------------------------------------------------------
+    def request_stop(self) -> None:
+        self.stop_event.set()
+
+    async def run(self, install_signals: bool = False) -> int:
+        """Run until ``request_stop()`` (or SIGTERM/SIGINT with ``install_signals``)."""
+        loop = asyncio.get_running_loop()
+        if install_signals:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                loop.add_signal_handler(sig, self.request_stop)
+        event(log, "service_start", connect=self.cfg.link.connect,
+              camera="none" if self._frame_source is None else self.cfg.camera.source,
+              output=self.cfg.output.message, rate_hz=self.cfg.output.rate_hz)
+        await self.link.start()
+        self._start_vision(loop)
+        tasks = [asyncio.create_task(coro, name=name) for name, coro in (
+            ("link", self._consume_link()), ("health", self._health_loop()),
+            ("status", self._status_loop()))]
+        stopper = asyncio.create_task(self.stop_event.wait())
+        try:
+            done, _ = await asyncio.wait([stopper, *tasks], return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                if t is not stopper and t.exception() is not None:
+                    raise t.exception()
+        finally:
+            for t in [stopper, *tasks]:
+                t.cancel()
+            await asyncio.gather(stopper, *tasks, return_exceptions=True)
+            await self._shutdown()
+            if install_signals:
+                for sig in (signal.SIGTERM, signal.SIGINT):
+                    loop.remove_signal_handler(sig)
+        return 0
+
+    def _start_vision(self, loop: asyncio.AbstractEventLoop) -> None:
+        if self._frame_source is None:
+            return
+        assert self._matcher is not None
+        matcher = self._matcher
+        capture = CaptureThread(self._frame_source, self.cfg.camera.fps, self.clock)
+
+        def deliver(fix: VisionFix) -> None:
+            if not loop.is_closed():
+                loop.call_soon_threadsafe(self._on_vision, fix)
+
+        self.worker = VisionWorker(capture, matcher, self.history.at, deliver, self.clock,
+                                   self.cfg.vision.max_frame_age_s)
+        self.worker.start()
+
+    async def _shutdown(self) -> None:
+        if self.worker is not None:
+            await asyncio.to_thread(self.worker.stop)
+        await self.link.close()
+        event(log, "service_stop", **self.summary())
+
+    # ----- inputs -------------------------------------------------------------------------
+    async def _consume_link(self) -> None:
+        async for item in self.link:
+            if isinstance(item, ImuSample):
+                self.pipeline.imu(item)
+                if item.t_s >= self._next_out_s:
+                    self._output(item.t_s)
+            elif isinstance(item, GnssFix):
+                self.pipeline.gnss(item)
+            elif isinstance(item, AutopilotAttitude):
+                self.pipeline.attitude(item.t_s, item.euler_rad)
+            elif isinstance(item, LinkEvent):
+                self._on_link_event(item)
+            elif isinstance(item, GlobalOrigin):
+                event(log, "ekf_origin", lat_deg=item.lat_deg, lon_deg=item.lon_deg,
+                      height_m=item.height_m)
+
+    def _on_link_event(self, ev: LinkEvent) -> None:
+        self.counters[f"link_{ev.kind}"] += 1
+        level = logging.WARNING if ev.kind in ("link_lost", "reboot", "stream_refused") \
+            else logging.INFO
+        event(log, f"link_{ev.kind}", level, detail=ev.detail)
+        if ev.kind == "reboot":
+            self.pipeline.reset("autopilot_reboot")
+
+    def _on_vision(self, fix: VisionFix) -> None:
+        accepted = self.pipeline.vision(fix)
+        self.observer.vision(fix, accepted)
+
+    # ----- outputs ------------------------------------------------------------------------
+    def _output(self, t_s: float) -> None:
+        """Send the state now (called on the IMU sample that makes the output due)."""
+        self._next_out_s = max(self._next_out_s + self._period_s, t_s - 0.5 * self._period_s)
+        state = self.pipeline.state()
+        self._sync_resets()
+        if state is None:
+            self._nav_since_s = math.nan
+            return
+        if math.isnan(self._nav_since_s):
+            self._nav_since_s = t_s
+            event(log, "navigating", how=self.pipeline.started_how, t_s=t_s,
+                  resets=self.pipeline.reset_counter)
+        self.last_state = state
+        self.history.add(state)
+        sent = self.output.send(state) if self.output is not None else False
+        if self.output is not None and not sent:
+            self._maybe_set_origin(state, t_s)
+        self.observer.output(state, sent)
+
+    def _sync_resets(self) -> None:
+        """Every pipeline reset bumps the output's reset_counter (the EKF resets, not fights)."""
+        while self._resets_seen < self.pipeline.reset_counter:
+            self._resets_seen += 1
+            self.history.clear()
+            if self.output is not None:
+                self.output.mark_reset()
+
+    def _maybe_set_origin(self, state: NavState, t_s: float) -> None:
+        """No EKF origin after ORIGIN_WAIT_S of navigation (no GPS on the autopilot): set it."""
+        if self.link.origin is not None or t_s - self._nav_since_s < ORIGIN_WAIT_S:
+            return
+        if t_s - self._origin_sent_s < ORIGIN_WAIT_S:
+            return
+        self._origin_sent_s = t_s
+        origin = GlobalOrigin(state.lat_deg, state.lon_deg, state.height_m)
+        event(log, "set_ekf_origin", logging.WARNING, lat_deg=origin.lat_deg,
+              lon_deg=origin.lon_deg, height_m=origin.height_m)
+        self.output.set_origin(origin)
+
+    async def _sleep(self, sim_s: float) -> None:
+        await asyncio.sleep(sim_s / self.clock.speedup)
+
+    async def _health_loop(self) -> None:
+        period_s = 1.0 / self.cfg.health.named_value_rate_hz
+        while True:
+            self._assess_health()
+            if self.output is not None:
+                values = self.health.named_values(self.last_state,
+                                                  self.pipeline.counters["vision_accepted"])
+                for name, value in values.items():
+                    self.output.named_value(name, value)
+            await self._sleep(period_s)
+
+    def _assess_health(self) -> None:
+        t_s = self.pipeline.t_s
+        nav = self.last_state if self.pipeline.filter is not None else None
+        changed = self.health.assess(t_s, self.pipeline.gnss_status, nav,
+                                     self.pipeline.last_vision_ok_t_s)
+        h = self.health.current
+        self.link.set_health(h.mav_state)
+        if changed is not None:
+            self.observer.health(t_s, changed)
+            event(log, "health", logging.WARNING if h.mav_state != 4 else logging.INFO,
+                  gnss=h.gnss, vision=h.vision, filter=h.filter, status=self.pipeline.status)
+            if self.cfg.health.statustext and self.output is not None:
+                severity = (mavlink.MAV_SEVERITY_INFO if h.mav_state == 4
+                            else mavlink.MAV_SEVERITY_WARNING)
+                self.output.statustext(changed.text(), severity)
+        wanted = self.health.wanted_source_set(t_s)
+        if wanted is not None and self.output is not None:
+            event(log, "ekf_source_set", logging.WARNING, source_set=wanted, gnss=h.gnss)
+            self.output.set_ekf_source_set(wanted)
+            self.output.statustext(f"companion: EKF source set {wanted}",
+                                   mavlink.MAV_SEVERITY_WARNING)
+
+    async def _status_loop(self) -> None:
+        while True:
+            await self._sleep(self.cfg.logging.status_s)
+            event(log, "status", **self.summary())
+
+    def summary(self) -> dict[str, Any]:
+        """Counters for logs, the sim's report and the benchmark."""
+        p = self.pipeline
+        out = {
+            "status": p.status,
+            "gnss": self.health.current.gnss,
+            "vision": self.health.current.vision,
+            "filter": self.health.current.filter,
+            "imu_source": self.link.imu_source or "none",
+            "resets": p.reset_counter,
+            "vpe_sent": self.output.sent if self.output is not None else 0,
+            "vision_accepted": p.counters["vision_accepted"],
+            "vision_rejected": sum(v for k, v in p.counters.items()
+                                   if k.startswith("vision_rejected")),
+            "vision_nofix": sum(v for k, v in p.counters.items()
+                                if k.startswith("vision_nofix")),
+            "queue_drops": self.link.counters["queue_drops"],
+        }
+        if self.worker is not None:
+            out.update({f"frames_{k}": v for k, v in self.worker.counters.items()})
+        if self.output is not None:
+            out.update({f"output_rejected_{k}": v for k, v in self.output.rejected.items()})
+        return out
+
+
+def run_service(service: Service, install_signals: bool = True) -> int:
+    """Run a service to completion on a fresh event loop (the CLI's entry)."""
+    with contextlib.suppress(KeyboardInterrupt):
+        return asyncio.run(service.run(install_signals=install_signals))
+    return 130

@@ -1,0 +1,360 @@
+"""The SITL loopback flight behind ``companion sim``.
+
+A simulated autopilot (``companion.sim.autopilot``) flies a seeded racetrack over the shipped map
+at 750 m above ground with Table 1 IMU and GNSS errors, a 60 s GNSS-denied segment (no fixes) and
+a slow spoofing ramp (1 m/s, position and velocity consistent). A simulated camera renders frames
+from the 2017 NAIP image (the map is 2020). The service runs exactly as ``companion run`` does
+(same ``Service``; only the connection string, the camera source and the clock differ: everything
+runs ``speedup`` times faster than real time on one shared clock).
+
+Scoring: positions as the autopilot received them (VISION_POSITION_ESTIMATE decoded through its
+EKF origin) against truth at the time of the state each message carries; velocity and attitude
+from the same states on the service side (VPE carries no velocity). The "without vision" figure
+is a second, offline pass of the very inputs the service's pipeline received (recorded) through
+the same ``Pipeline`` with vision off.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from companion.nav.params import NavParams
+from companion.service.camera import SimCameraSource
+from companion.service.config import ServiceConfig
+from companion.service.health import Health
+from companion.service.pipeline import Pipeline, PipelineOptions, replay
+from companion.service.service import Service, ServiceObserver
+from companion.sim import sensors
+from companion.sim.autopilot import ScaledClock, SimAutopilot
+from companion.sim.run import Scenario, SensorData, simulate
+from companion.sim.scoring import Truth
+from companion.sim.source import TrajectorySource
+from companion.sim.trajectory import Flight, Straight, Turn
+from companion.types import GnssFix, NavState, VisionFix
+
+REPO = Path(__file__).resolve().parents[2]
+MAP_DIR = REPO / "maps" / "naip2020"
+SIM_IMAGE_DIR = REPO / "maps" / "sim" / "naip2017"
+# West-centre of the shipped NAIP quarter-quad (m_4709963_se, UTM 14N), heading east.
+START_LAT_DEG, START_LON_DEG = 47.0185, -99.1690
+GROUND_HEIGHT_M = 500.0  # flat ground, ellipsoidal (the area is ~520 m MSL; geoid ~-25 m)
+SPOOF_RATE_NED_MPS = (0.7071, 0.7071, 0.0)  # 1 m/s horizontal drift
+
+
+@dataclass(frozen=True)
+class LoopbackPlan:
+    """One loopback flight; segment times scale with the duration (60 s denial at 240 s)."""
+
+    duration_s: float = 240.0
+    speedup: float = 4.0
+    dialect: str = "ardupilot"
+    seed: int = 1
+    imu_rate_hz: float = 200.0
+    agl_m: float = 750.0
+    speed_mps: float = 20.0
+    camera: bool = True
+    camera_fps: float = 2.0
+    denied: bool = True
+    spoof: bool = True
+
+    @property
+    def denied_s(self) -> tuple[float, float] | None:
+        if not self.denied:
+            return None
+        t0 = 0.25 * self.duration_s
+        return t0, t0 + min(60.0, 0.25 * self.duration_s)
+
+    @property
+    def spoof_s(self) -> tuple[float, float] | None:
+        return (0.625 * self.duration_s, 0.95 * self.duration_s) if self.spoof else None
+
+
+def racetrack(plan: LoopbackPlan) -> Flight:
+    """East/west legs joined by wide right turns (10 deg bank, ~230 m radius), over the map."""
+    segs: list[Any] = []
+    total_s = 0.0
+    turn_s = math.pi * plan.speed_mps / (9.80665 * math.tan(math.radians(10.0))) + 6.0
+    while total_s < plan.duration_s + 5.0:
+        segs += [Straight(80.0), Turn(180.0, 10.0)]
+        total_s += 80.0 + turn_s
+    return Flight(tuple(segs), lat_deg=START_LAT_DEG, lon_deg=START_LON_DEG,
+                  height_m=GROUND_HEIGHT_M + plan.agl_m, heading_deg=90.0,
+                  speed_mps=plan.speed_mps)
+
+
+def sensor_data(plan: LoopbackPlan, params: NavParams) -> SensorData:
+    """Truth and sensor errors for the plan (seeded)."""
+    gnss = sensors.GnssConfig.from_params(
+        params,
+        outages=(plan.denied_s,) if plan.denied_s else (),
+        spoof=sensors.SpoofRamp(plan.spoof_s[0], SPOOF_RATE_NED_MPS, plan.spoof_s[1])
+        if plan.spoof_s else None,
+        report_sigmas=True,
+    )
+    scenario = Scenario(flight=racetrack(plan), imu_rate_hz=plan.imu_rate_hz, gnss=gnss,
+                        optical=None)
+    return simulate(scenario, params, np.random.default_rng(plan.seed))
+
+
+class FreshGnssSource(TrajectorySource):
+    """TrajectorySource ending at ``end_s``, whose fix is carried forward to its send time.
+
+    The simulated autopilot stamps GPS_RAW_INT with its send time, up to one fix interval after
+    the fix epoch; without this a 20 m/s vehicle would see ~2 m of lag error. The fix keeps its
+    error and moves with the true velocity (a constant-velocity step over <= 0.2 s).
+    """
+
+    def __init__(self, data: SensorData, end_s: float) -> None:
+        super().__init__(data)
+        self.end_s = end_s
+
+    def next_imu(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        sample = super().next_imu()
+        return None if sample is None or sample[0] > self.end_s else sample
+
+    def gnss_at(self, t_s: float) -> GnssFix | None:
+        fix = super().gnss_at(t_s)
+        if fix is None or self.data.gnss is None:
+            return fix
+        i = int(np.searchsorted(self._fix_t, fix.t_s))
+        k = int(self.data.gnss.index[i])
+        dt_s = t_s - fix.t_s
+        lat, lon, h = sensors.offset_geodetic(
+            math.radians(fix.lat_deg), math.radians(fix.lon_deg), fix.height_m,
+            self.data.traj.vel_ned_mps[k] * dt_s)
+        return replace(fix, t_s=t_s, lat_deg=math.degrees(lat), lon_deg=math.degrees(lon),
+                       height_m=h)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def service_config(plan: LoopbackPlan, port: int) -> ServiceConfig:
+    """The configuration ``companion run`` would use, pointed at the simulated autopilot."""
+    cfg = ServiceConfig()
+    return replace(
+        cfg,
+        link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=plan.imu_rate_hz),
+        camera=replace(cfg.camera, source="sim" if plan.camera else "none",
+                       fps=plan.camera_fps),
+        vision=replace(cfg.vision, map=str(MAP_DIR), ground_height_m=GROUND_HEIGHT_M),
+        logging=replace(cfg.logging, status_s=1e9),
+    )
+
+
+class SimCamera:
+    """Renders the 2017 image at the true camera pose for a clock time (seeded photometry)."""
+
+    def __init__(self, truth: Truth, t0_s: float, seed: int) -> None:
+        from companion.service.service import default_calibration
+        from companion.sim.camera import Photometric
+        from companion.vision.camera import load_calibration
+        from companion.vision.mapstore import MapStore
+
+        self.truth = truth
+        self.t0_s = t0_s
+        self.camera = load_calibration(default_calibration())
+        self.source = MapStore.open(SIM_IMAGE_DIR)
+        self.photometric = Photometric()
+        self.rng = np.random.default_rng(seed + 1000)
+
+    def __call__(self, t_clock_s: float) -> np.ndarray | None:
+        from companion.sim.camera import render_view
+
+        pose = self.truth.pose_at(t_clock_s - self.t0_s)
+        if pose is None:
+            return None
+        lat_deg, lon_deg, height_m, euler = pose
+        return render_view(self.source, self.camera, lat_deg, lon_deg,
+                           height_m - GROUND_HEIGHT_M, *euler, self.photometric, self.rng)
+
+
+@dataclass
+class Recorder(ServiceObserver):
+    """What the service did, on the companion clock."""
+
+    states: list[NavState] = field(default_factory=list)
+    health_changes: list[tuple[float, Health]] = field(default_factory=list)
+    fixes: list[tuple[VisionFix, bool]] = field(default_factory=list)
+
+    def output(self, state: NavState, sent: bool) -> None:
+        self.states.append(state)
+
+    def health(self, t_s: float, health: Health) -> None:
+        self.health_changes.append((t_s, health))
+
+    def vision(self, fix: VisionFix, accepted: bool) -> None:
+        self.fixes.append((fix, accepted))
+
+
+class Progress:
+    """One updating line on a TTY, plain lines every ``plain_every_s`` otherwise."""
+
+    def __init__(self, stream: TextIO, duration_s: float, plain_every_s: float = 10.0) -> None:
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.duration_s = duration_s
+        self.plain_every_s = plain_every_s
+        self._next_plain_s = 0.0
+
+    def show(self, t_s: float, text: str) -> None:
+        line = f"sim {t_s:6.1f}/{self.duration_s:.0f} s  {text}"
+        if self.tty:
+            self.stream.write("\r" + line[:150].ljust(150))
+            self.stream.flush()
+        elif t_s >= self._next_plain_s:
+            self._next_plain_s = t_s + self.plain_every_s
+            self.stream.write(line + "\n")
+            self.stream.flush()
+
+    def done(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth,
+              progress: Progress | None) -> tuple[Service, SimAutopilot, Recorder, float]:
+    """Run autopilot + service until the flight ends; return them for scoring."""
+    port = free_udp_port()
+    cfg = service_config(plan, port)
+    clock = ScaledClock(plan.speedup)
+    recorder = Recorder()
+    camera = SimCamera(truth, clock.now(), plan.seed) if plan.camera else None
+    frames = SimCameraSource(camera, clock, plan.camera_fps) if camera is not None else None
+    service = Service(cfg, clock=clock, frame_source=frames, observer=recorder, record=True)
+    task = asyncio.create_task(service.run())
+    await asyncio.sleep(0.2)  # the link is bound before the autopilot sends
+    autopilot = SimAutopilot(FreshGnssSource(data, truth.end_s), plan.dialect,
+                             f"udpout:127.0.0.1:{port}", clock)
+    t0_s = clock.now() - autopilot.time_boot_s()  # source time 0 on the shared clock
+    if camera is not None:
+        camera.t0_s = t0_s
+    autopilot.start()
+    try:
+        while (t_src := clock.now() - t0_s) < truth.end_s + 0.5 and not task.done():
+            if progress is not None:
+                progress.show(t_src, status_text(service, recorder, truth, t0_s))
+            await asyncio.sleep(0.25)
+    finally:
+        service.request_stop()
+        await task
+        autopilot.stop()
+        if progress is not None:
+            progress.done()
+    return service, autopilot, recorder, t0_s
+
+
+def status_text(service: Service, recorder: Recorder, truth: Truth, t0_s: float) -> str:
+    h = service.health.current
+    err = ""
+    if recorder.states:
+        s = recorder.states[-1]
+        e = truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg)
+        err = f" err={e:5.1f} m" if math.isfinite(e) else ""
+    fixes = service.pipeline.counters["vision_accepted"]
+    vpe = service.output.sent if service.output is not None else 0
+    return f"gnss={h.gnss:<15} vision={h.vision:<5} fixes={fixes:4d} vpe={vpe:6d}{err}"
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
+
+
+def _in(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+    if window is None:
+        return np.zeros(len(t), bool)
+    return (t >= window[0]) & (t < window[1])
+
+
+def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAutopilot,
+          recorder: Recorder, t0_s: float, wall_s: float) -> dict[str, Any]:
+    """The summary figures (keys as documented in docs/service.md)."""
+    vpe = [v for v in autopilot.state.vpe if math.isfinite(v.lat_deg)]
+    # the state's own time on the source axis: usec is the state's companion time
+    t_vpe = np.array([v.usec * 1e-6 - (v.recv_t_s - v.time_boot_s) for v in vpe])
+    e_vpe = np.array([truth.horizontal_error_m(t, v.lat_deg, v.lon_deg)
+                      for t, v in zip(t_vpe, vpe, strict=True)])
+    ok = np.isfinite(e_vpe)
+    t_vpe, e_vpe = t_vpe[ok], e_vpe[ok]
+    states = recorder.states
+    t_st = np.array([s.t_s - t0_s for s in states])
+    vel_err = np.array([truth.velocity_error_mps(t, s.vel_ned_mps) for t, s in zip(t_st, states,
+                                                                                  strict=True)])
+    att_err = np.array([truth.attitude_error_deg(t, s.q_nb) for t, s in zip(t_st, states,
+                                                                           strict=True)])
+    # second pass: the recorded inputs through the same pipeline with vision off
+    cfg = service.cfg
+    offline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
+        use_vision=False, diverged_sigma_m=cfg.health.diverged_sigma_m))
+    no_vis = [(s.t_s - t0_s, truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg))
+              for s in replay(service.pipeline.events, offline, every_s=1.0 / cfg.output.rate_hz)]
+    t_nv = np.array([t for t, _ in no_vis])
+    e_nv = np.array([e for _, e in no_vis])
+    spoof_delay = math.nan
+    false_spoof = 0
+    for t, h in recorder.health_changes:
+        if h.gnss != "spoof_suspected":
+            continue
+        t_src = t - t0_s
+        if plan.spoof_s and t_src >= plan.spoof_s[0]:
+            spoof_delay = t_src - plan.spoof_s[0]
+            break
+        false_spoof += 1
+    fix_err = [truth.horizontal_error_m(f.t_s - t0_s, f.lat_deg, f.lon_deg)
+               for f, _ in recorder.fixes if f.ok]
+    summary = service.summary()
+    imu_rx = sum(v for k, v in service.link.counters.items()
+                 if k in ("rx_RAW_IMU", "rx_HIGHRES_IMU", "rx_SCALED_IMU"))
+    denied = _in(t_vpe, plan.denied_s)
+    return {
+        "dialect": plan.dialect,
+        "imu_message": summary["imu_source"],
+        "duration_s": round(truth.end_s, 3),
+        "speedup": plan.speedup,
+        "wall_s": round(wall_s, 1),
+        "imu_rate_hz": round(imu_rx / truth.end_s, 1),
+        "vpe_sent": summary["vpe_sent"],
+        "vpe_received": len(autopilot.state.vpe),
+        "vision_fixes_accepted": summary["vision_accepted"],
+        "vision_fixes_rejected": summary["vision_rejected"],
+        "vision_no_fix": summary["vision_nofix"],
+        "frames_dropped": summary.get("frames_dropped_stale", 0),
+        "vision_fix_median_err_m": float(np.median(fix_err)) if fix_err else math.nan,
+        "pos_rms_m": _rms(e_vpe),
+        "pos_max_m": float(e_vpe.max()) if len(e_vpe) else math.nan,
+        "denied_pos_rms_m": _rms(e_vpe[denied]),
+        "denied_pos_max_m": float(e_vpe[denied].max()) if denied.any() else math.nan,
+        "denied_pos_rms_without_vision_m": _rms(e_nv[_in(t_nv, plan.denied_s)]),
+        "spoof_detected_s": spoof_delay,
+        "spoof_false_alarms": false_spoof,
+        "vel_rms_mps": _rms(vel_err),
+        "att_rms_deg": _rms(att_err),
+        "resets": summary["resets"],
+        "denied_window_s": list(plan.denied_s) if plan.denied_s else None,
+        "spoof_window_s": list(plan.spoof_s) if plan.spoof_s else None,
+    }
+
+
+def run_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
+                 ) -> dict[str, Any]:
+    """Simulate, fly and score one loopback flight."""
+    params = NavParams()
+    data = sensor_data(plan, params)
+    truth = Truth(data.traj, plan.duration_s)
+    progress = Progress(progress_stream, truth.end_s) if progress_stream is not None else None
+    wall0 = time.monotonic()
+    service, autopilot, recorder, t0_s = asyncio.run(fly(plan, data, truth, progress))
+    wall_s = time.monotonic() - wall0
+    return score(plan, truth, service, autopilot, recorder, t0_s, wall_s)
