@@ -1,0 +1,21 @@
+"""MAVLink I/O with the autopilot: the async link, decoders, time sync and output encoders.
+
+The service uses ``MavlinkLink`` (inputs, events, HEARTBEAT, stream requests) and
+``AutopilotOutput`` (the navigation solution and health messages); see docs/mavlink.md.
+"""
+
+from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
+from companion.mavlink.link import HEALTH_STATES, LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.output import AutopilotOutput, VpeEncoder
+
+__all__ = [
+    "HEALTH_STATES",
+    "AutopilotAttitude",
+    "AutopilotOutput",
+    "GlobalOrigin",
+    "LinkEvent",
+    "LinkItem",
+    "LinkOptions",
+    "MavlinkLink",
+    "VpeEncoder",
+]

@@ -46,6 +46,15 @@ AUTOPILOT_KINDS = {
 }
 
 
+HEALTH_STATES = {  # service health → HEARTBEAT system_status
+    "starting": mavlink.MAV_STATE_BOOT,
+    "standby": mavlink.MAV_STATE_STANDBY,  # running, no solution output yet
+    "ok": mavlink.MAV_STATE_ACTIVE,
+    "degraded": mavlink.MAV_STATE_CRITICAL,  # output continues with reduced confidence
+    "failed": mavlink.MAV_STATE_EMERGENCY,  # no usable solution
+}
+
+
 @dataclass(frozen=True, slots=True)
 class LinkEvent:
     """Something the service must react to.
@@ -172,9 +181,13 @@ class MavlinkLink:
             await asyncio.to_thread(self._thread.join, 5.0)
         self._close_conn()
 
-    def set_health(self, mav_state: int) -> None:
-        """HEARTBEAT system_status from now on (MAV_STATE_ACTIVE, _CRITICAL, _EMERGENCY, ...)."""
-        self.health = int(mav_state)
+    def set_health(self, health: str | int) -> None:
+        """HEARTBEAT system_status from now on: a name from ``HEALTH_STATES`` or a MAV_STATE."""
+        if isinstance(health, str):
+            if health not in HEALTH_STATES:
+                raise ValueError(f"health {health!r} is not one of {sorted(HEALTH_STATES)}")
+            health = HEALTH_STATES[health]
+        self.health = int(health)
 
     def request_streams(self) -> None:
         """Ask for every stream again (also done automatically on reboot / link restored)."""

@@ -348,3 +348,50 @@ def test_bad_options_raise_clear_errors(tmp_path):
     short.write_text("abcd")
     with pytest.raises(ValueError, match="32 raw bytes or 64 hex"):
         MavlinkLink(LinkOptions(connect="udpin:127.0.0.1:14550", signing_key_file=str(short)))
+
+
+@run_async
+async def test_origin_set_by_us_then_every_output_form_reaches_the_autopilot(udp_port):
+    clock = ScaledClock()
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"), clock=clock)
+    await link.start()
+    ap = SimAutopilot(StationarySource(), "ardupilot", f"udpout:127.0.0.1:{udp_port}",
+                      clock=clock, origin_from_gnss=False).start()
+    try:
+        items = await collect(link, lambda it: count(it, ImuSample) >= 20)
+        assert link.origin is None and count(items, GlobalOrigin) == 0
+        out = AutopilotOutput(link)
+        imu_t = [i.t_s for i in items if isinstance(i, ImuSample)][-1]
+        state = NavState(imu_t, 47.001, 8.002, 520.0, np.array([3.0, 4.0, 0.0]),
+                         euler_to_quat(0.0, 0.0, 0.3), np.array([0.0, 0.0, 0.3]),
+                         np.zeros(3), np.zeros(3), np.diag([1.0] * 15))
+        assert not out.send(state) and out.rejected == {"no_ekf_origin": 1}
+        out.set_origin(GlobalOrigin(47.0, 8.0, 500.0))
+        items = await collect(link, lambda it: count(it, GlobalOrigin) == 1)
+        assert ap.origin == GlobalOrigin(47.0, 8.0, 500.0)
+        assert [e.detail for e in events(items, "command_ack")] == \
+            ["MAV_CMD_DO_SET_GLOBAL_ORIGIN MAV_RESULT_ACCEPTED"]
+        assert out.send(state)
+        for form in ("odometry", "external_position_estimate", "gps_input"):
+            other = AutopilotOutput(link, form)
+            state.t_s += 0.1
+            assert other.send(state), other.rejected
+        out.set_ekf_source_set(2)
+        out.statustext("companion: GNSS lost, vision aiding")
+        out.named_value("nav_sig_m", 1.25)
+
+        def arrived() -> set[str]:
+            return {m.get_type() for m in ap.state.messages} | ({"VPE"} if ap.state.vpe else set())
+
+        wanted = {"VPE", "ODOMETRY", "GPS_INPUT", "STATUSTEXT", "NAMED_VALUE_FLOAT"}
+        await collect(link, lambda it: wanted <= arrived())
+        vpe = ap.state.vpe[0]
+        assert (vpe.lat_deg, vpe.lon_deg) == pytest.approx((47.001, 8.002), abs=1e-9)
+        commands = {c for c, _ in ap.state.commands}
+        assert {mavlink.MAV_CMD_EXTERNAL_POSITION_ESTIMATE, mavlink.MAV_CMD_SET_EKF_SOURCE_SET,
+                mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN} <= commands
+        odo = next(m for m in ap.state.messages if m.get_type() == "ODOMETRY")
+        assert odo.frame_id == mavlink.MAV_FRAME_LOCAL_FRD
+    finally:
+        await link.close()
+        ap.stop()
