@@ -43,9 +43,10 @@ def _init_worker(scenario: Scenario) -> None:
     _TRAJ = generate(scenario.flight, scenario.imu_rate_hz)
 
 
-def _one(seed: int) -> RunResult:
+def _one(job: tuple[int, NavParams]) -> RunResult:
     assert _SCENARIO is not None
-    return run(_SCENARIO, NavParams(), seed=seed, traj=_TRAJ)
+    seed, params = job
+    return run(_SCENARIO, params, seed=seed, traj=_TRAJ)
 
 
 def _rms(x: np.ndarray) -> float:
@@ -144,26 +145,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gnss-hz", type=float, default=10.0)
     ap.add_argument("--optical-hz", type=float, default=1.0)
     ap.add_argument("--legs", type=int, default=4, help="straight legs of the paper-like flight")
+    ap.add_argument("--leg-s", type=float, default=40.0, help="length of each straight leg")
     ap.add_argument("--skip-s", type=float, default=60.0, help="convergence time not scored")
+    ap.add_argument("--cov-interval-s", type=float, default=0.0,
+                    help="NavParams.cov_interval_s (0: P propagated every IMU sample)")
     a = ap.parse_args(argv)
     if a.runs < 1:
         ap.error("--runs must be >= 1")
 
-    params = NavParams()
+    params = NavParams(cov_interval_s=a.cov_interval_s)
     scenario = Scenario(
-        flight=paper_flight(legs=a.legs), imu_rate_hz=a.imu_hz,
+        flight=paper_flight(legs=a.legs, leg_s=a.leg_s), imu_rate_hz=a.imu_hz,
         gnss=replace(sensors.GnssConfig.from_params(params), rate_hz=a.gnss_hz),
         optical=replace(sensors.OpticalConfig.from_params(params), rate_hz=a.optical_hz),
         record_hz=min(a.gnss_hz, 10.0))
-    seeds = [a.seed + i for i in range(a.runs)]
+    jobs = [(a.seed + i, params) for i in range(a.runs)]
     t0 = time.perf_counter()
     if a.workers > 1:
         with ProcessPoolExecutor(a.workers, initializer=_init_worker,
                                  initargs=(scenario,)) as ex:
-            results = list(ex.map(_one, seeds))
+            results = list(ex.map(_one, jobs))
     else:
         _init_worker(scenario)
-        results = [_one(s) for s in seeds]
+        results = [_one(j) for j in jobs]
     wall_s = time.perf_counter() - t0
 
     out = {"paper": PAPER, "paper_gnss": PAPER_GNSS, **summarise(results, a.skip_s)}
@@ -173,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
                       "att_arcmin": ss.att_sigma_rad * ARCMIN_PER_RAD}
     out["runs"] = a.runs
     out["config"] = {"imu_hz": a.imu_hz, "gnss_hz": a.gnss_hz, "optical_hz": a.optical_hz,
+                     "cov_interval_s": a.cov_interval_s,
                      "flight_s": float(results[0].t_s[-1]), "skip_s": a.skip_s,
                      "seed": a.seed, "wall_s": wall_s, "workers": a.workers}
     g, i = out["gnss_only"], out["integrated"]

@@ -104,9 +104,9 @@ class Flight:
     speed_mps: float = 20.0
 
 
-def paper_flight(legs: int = 4, leg_s: float = 60.0) -> Flight:
+def paper_flight(legs: int = 4, leg_s: float = 40.0) -> Flight:
     """Paper-like flight at 20 m/s and ~600 m: straight legs joined by 90 deg turns, a climb,
-    a descent and a figure-eight (about 9 minutes with the defaults)."""
+    a descent and a figure-eight (about 8 minutes with the defaults)."""
     segs: list[Segment] = [Straight(30.0), Climb(100.0, 5.0)]
     for i in range(legs):
         segs += [Straight(leg_s), Turn(90.0 if i % 2 == 0 else -90.0, 25.0)]
