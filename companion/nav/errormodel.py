@@ -26,7 +26,6 @@ import scipy.linalg
 
 from companion.nav import earth
 from companion.nav.params import NavParams
-from companion.nav.rotations import skew
 
 N_STATES = 15
 N_NOISE = 12
@@ -58,51 +57,70 @@ def continuous_model(
     """System matrix F (15x15) and noise input G (15x12) of paper eq. 4 at one nominal state.
 
     ``f_ned_mps2`` is the specific force resolved in NED (bias-corrected), ``c_nb`` the DCM.
+    Built from floats into a template: this runs at the covariance rate (tens of Hz).
     """
     r_n, r_e = earth.radii_m(lat_rad)
     rn_h, re_h = r_n + height_m, r_e + height_m
-    vn, ve, _ = (float(v) for v in vel_ned_mps)
+    vn, ve, vd = (float(v) for v in vel_ned_mps)
+    fn, fe, fd = (float(v) for v in f_ned_mps2)
     sl, cl = math.sin(lat_rad), math.cos(lat_rad)
     tl = sl / cl
-    w_ie = earth.earth_rate_ned_radps(lat_rad)
-    w_en = earth.transport_rate_ned_radps(lat_rad, height_m, vel_ned_mps)
     om = earth.OMEGA_IE_RADPS
+    # Earth rate (Groves 2.123) and transport rate (Groves 5.44) in NED
+    wie_n, wie_d = om * cl, -om * sl
+    wen_n, wen_e, wen_d = ve / re_h, -vn / rn_h, -ve * tl / re_h
+    # non-zero entries of d(omega_ie)/d(dp) (a), d(omega_en)/d(dp) (b), d(omega_en)/d(dv) (d)
+    a00, a20 = -om * sl / rn_h, -om * cl / rn_h
+    b02, b12 = ve / re_h**2, -vn / rn_h**2
+    b20, b22 = -ve / (cl * cl) / re_h / rn_h, -ve * tl / re_h**2
+    d01, d10, d21 = 1.0 / re_h, -1.0 / rn_h, -tl / re_h
+    # m = 2 a + b, the position sensitivity of the Coriolis rate 2 w_ie + w_en
+    m00, m20, m02, m12, m22 = 2.0 * a00, 2.0 * a20 + b20, b02, b12, b22
+    # c = 2 w_ie + w_en, w_in = w_ie + w_en
+    cn, ce, cd = 2.0 * wie_n + wen_n, wen_e, 2.0 * wie_d + wen_d
+    wn, we, wd = wie_n + wen_n, wen_e, wie_d + wen_d
 
-    # d(omega_ie)/d(dp) and d(omega_en)/d(dp), d(omega_en)/d(dv): Groves 14.64-14.65 terms
-    dwie_dp = np.zeros((3, 3))
-    dwie_dp[:, 0] = np.array([-om * sl, 0.0, -om * cl]) / rn_h
-    dwen_dp = np.zeros((3, 3))
-    dwen_dp[2, 0] = -ve / (cl * cl) / re_h / rn_h
-    dwen_dp[:, 2] = [ve / re_h**2, -vn / rn_h**2, -ve * tl / re_h**2]
-    dwen_dv = np.array([[0.0, 1.0 / re_h, 0.0], [-1.0 / rn_h, 0.0, 0.0], [0.0, -tl / re_h, 0.0]])
-
-    v_skew = skew(np.asarray(vel_ned_mps, dtype=float))
-    f = np.zeros((N_STATES, N_STATES))
-    # position: d(dp)/dt = dv - omega_en x dp (Titterton & Weston 12.13)
-    f[POS, POS] = -skew(w_en)
-    f[POS, VEL] = np.eye(3)
-    # velocity: Groves 14.65 with true-minus-estimate errors
-    g_m = earth.gravity_mps2(lat_rad, height_m)
-    f[VEL, POS] = v_skew @ (2.0 * dwie_dp + dwen_dp)
-    f[5, 2] += 2.0 * g_m / math.sqrt(r_n * r_e)  # gravity gradient, dh = -dp_D
-    f[VEL, VEL] = -skew(2.0 * w_ie + w_en) + v_skew @ dwen_dv
-    f[VEL, ATT] = -skew(np.asarray(f_ned_mps2, dtype=float))
+    # Written element by element: a few microseconds, against ~70 us for block algebra.
+    f = _F_TEMPLATE.copy()
+    # position: d(dp)/dt = dv - w_en x dp (Titterton & Weston 12.13); F[POS, VEL] = I
+    f[0, 1], f[0, 2], f[1, 0] = wen_d, -wen_e, -wen_d
+    f[1, 2], f[2, 0], f[2, 1] = wen_n, wen_e, -wen_n
+    # velocity (Groves 14.65, true-minus-estimate): [v x] m dp + gravity gradient
+    f[3, 0], f[4, 0], f[5, 0] = ve * m20, vd * m00 - vn * m20, -ve * m00
+    f[3, 2], f[4, 2] = -vd * m12 + ve * m22, vd * m02 - vn * m22
+    f[5, 2] = -ve * m02 + vn * m12 + 2.0 * earth.gravity_mps2(lat_rad, height_m) / math.sqrt(
+        r_n * r_e)  # dg/dh = -2 g / R with dh = -dp_D
+    # ... ([v x] d - [c x]) dv
+    f[3, 3], f[3, 4], f[3, 5] = -vd * d10, ve * d21 + cd, -ce
+    f[4, 3], f[4, 4], f[4, 5] = -cd, vd * d01 - vn * d21, cn
+    f[5, 3], f[5, 4], f[5, 5] = vn * d10 + ce, -ve * d01 - cn, 0.0
+    # ... -[f x] phi - C_nb dba
+    f[3, 7], f[3, 8], f[4, 6], f[4, 8], f[5, 6], f[5, 7] = fd, -fe, -fd, fn, fe, -fn
     f[VEL, BA] = -c_nb
-    # attitude: Groves 14.64 with true-minus-estimate errors
-    f[ATT, POS] = -(dwie_dp + dwen_dp)
-    f[ATT, VEL] = -dwen_dv
-    f[ATT, ATT] = -skew(w_ie + w_en)
+    # attitude (Groves 14.64, true-minus-estimate): -(a + b) dp - d dv - [w_in x] phi - C dbg
+    f[6, 0], f[8, 0], f[6, 2], f[7, 2], f[8, 2] = -a00, -(a20 + b20), -b02, -b12, -b22
+    f[6, 4], f[7, 3], f[8, 4] = -d01, -d10, -d21
+    f[6, 7], f[6, 8], f[7, 6], f[7, 8], f[8, 6], f[8, 7] = wd, -we, -wd, wn, we, -wn
     f[ATT, BG] = -c_nb
-    # first-order Gauss-Markov bias and drift (paper, Table 1)
-    f[BA, BA] = -np.eye(3) / params.accel_bias_tau_s
-    f[BG, BG] = -np.eye(3) / params.gyro_bias_tau_s
+    ka, kg = -1.0 / params.accel_bias_tau_s, -1.0 / params.gyro_bias_tau_s  # Gauss-Markov
+    f[9, 9] = f[10, 10] = f[11, 11] = ka
+    f[12, 12] = f[13, 13] = f[14, 14] = kg
 
-    g = np.zeros((N_STATES, N_NOISE))
+    g = _G_TEMPLATE.copy()
     g[VEL, 0:3] = -c_nb
     g[ATT, 3:6] = -c_nb
-    g[BA, 6:9] = np.eye(3)
-    g[BG, 9:12] = np.eye(3)
     return f, g
+
+
+def _skew3(x: float, y: float, z: float) -> np.ndarray:
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+_F_TEMPLATE = np.zeros((N_STATES, N_STATES))
+_F_TEMPLATE[POS, VEL] = np.eye(3)
+_G_TEMPLATE = np.zeros((N_STATES, N_NOISE))
+_G_TEMPLATE[BA, 6:9] = np.eye(3)  # first-order Gauss-Markov bias and drift (Table 1)
+_G_TEMPLATE[BG, 9:12] = np.eye(3)
 
 
 def discretize(
@@ -115,8 +133,14 @@ def discretize(
       (F Q + Q F^T) dt^2 / 2 (Groves eqs. 3.34 and 3.46 truncated at second order);
     * ``vanloan``: exact for constant F, G (Van Loan 1978; Brown & Hwang eq. 3.9.22).
     """
+    return discretize_q(f, g @ qc @ g.T, dt_s, method)
+
+
+def discretize_q(
+    f: np.ndarray, q: np.ndarray, dt_s: float, method: str = "euler"
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`discretize` given the continuous noise PSD in state space, Q = G Qc G^T."""
     n = f.shape[0]
-    q = g @ qc @ g.T
     if method == "euler":
         return np.eye(n) + f * dt_s, q * dt_s
     if method == "taylor2":
@@ -135,3 +159,10 @@ def discretize(
         qd = phi @ b[:n, n:]
         return phi, 0.5 * (qd + qd.T)
     raise ValueError(f"discretization: {method!r} is not one of euler, taylor2, vanloan")
+
+
+def state_noise_psd(params: NavParams) -> np.ndarray:
+    """Q = G Qc G^T (15x15). Constant: each noise block of Qc is isotropic and C_nb is
+    orthonormal, so C (q I) C^T = q I whatever the attitude."""
+    _, g = continuous_model(0.0, 0.0, np.zeros(3), np.eye(3), np.zeros(3), params)
+    return g @ noise_psd(params) @ g.T

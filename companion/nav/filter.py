@@ -24,11 +24,10 @@ from collections import Counter, deque
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from companion.nav import earth
 from companion.nav.aiding import Measurement, baro, gnss, optical
-from companion.nav.errormodel import N_STATES, continuous_model, discretize, noise_psd
+from companion.nav.errormodel import N_STATES, continuous_model, discretize_q, state_noise_psd
 from companion.nav.integrity import GnssIntegrity
 from companion.nav.kalman import UpdateResult, chi2_threshold, innovation_stats, joseph_update
 from companion.nav.params import NavParams
@@ -49,7 +48,7 @@ class NavFilter:
         self.params = params if params is not None else NavParams()
         self.integrity = GnssIntegrity(self.params)
         self._counters: Counter[str] = Counter()
-        self._qc = noise_psd(self.params)
+        self._q = state_noise_psd(self.params)
         self.ins: Strapdown | None = None
         self.p = np.zeros((N_STATES, N_STATES))
         self.ba = (0.0, 0.0, 0.0)
@@ -118,11 +117,11 @@ class NavFilter:
         dropped sample is bridged by holding the rates. False if rejected (counted).
         """
         try:
-            ax, ay, az = (float(v) for v in imu.accel_mps2)
-            wx, wy, wz = (float(v) for v in imu.gyro_radps)
+            ax, ay, az = _floats3(imu.accel_mps2)
+            wx, wy, wz = _floats3(imu.gyro_radps)
+            dt = self._check_imu(imu.t_s, imu.dt_s, ax, ay, az, wx, wy, wz)
         except (TypeError, ValueError):
             return self._reject_imu("imu_bad_shape")
-        dt = self._check_imu(imu.t_s, imu.dt_s, (ax, ay, az), (wx, wy, wz))
         if dt is None:
             return False
         self._propagate(imu.t_s, (wx * dt, wy * dt, wz * dt), (ax * dt, ay * dt, az * dt), dt)
@@ -133,15 +132,13 @@ class NavFilter:
     ) -> bool:
         """Propagate with delta-angle / delta-velocity increments over (previous t, t_s]."""
         try:
-            tx, ty, tz = (float(v) for v in dtheta_body_rad)
-            ux, uy, uz = (float(v) for v in dvel_body_mps)
+            tx, ty, tz = _floats3(dtheta_body_rad)
+            ux, uy, uz = _floats3(dvel_body_mps)
+            gap = t_s - self.t if self.initialized and t_s > self.t else 1.0  # rates for checks
+            dt = self._check_imu(t_s, 0.0, ux / gap, uy / gap, uz / gap, tx / gap, ty / gap,
+                                 tz / gap)
         except (TypeError, ValueError):
             return self._reject_imu("imu_bad_shape")
-        if not self.initialized or not math.isfinite(t_s) or not t_s > self.t:
-            return self._check_imu(t_s, 0.0, (0.0,) * 3, (0.0,) * 3) is not None
-        gap = t_s - self.t
-        dt = self._check_imu(t_s, gap, (ux / gap, uy / gap, uz / gap), (tx / gap, ty / gap,
-                                                                          tz / gap))
         if dt is None:
             return False
         self._propagate(t_s, (tx, ty, tz), (ux, uy, uz), dt)
@@ -151,22 +148,25 @@ class NavFilter:
         self._count(reason)
         return False
 
-    def _check_imu(self, t_s: float, dt_s: float, acc: tuple, gyr: tuple) -> float | None:
+    def _check_imu(self, t_s: float, dt_s: float, ax: float, ay: float, az: float,
+                   wx: float, wy: float, wz: float) -> float | None:
         """Interval to integrate over, or None (rejection counted, gap handled)."""
-        if not self.initialized:
+        if self.ins is None:
             self._count("imu_not_initialized")
             return None
-        p = self.params
-        if not (math.isfinite(t_s) and all(math.isfinite(v) for v in (*acc, *gyr))):
+        isf = math.isfinite
+        if not (isf(t_s) and isf(ax) and isf(ay) and isf(az) and isf(wx) and isf(wy)
+                and isf(wz)):
             self._count("imu_not_finite")
             return None
-        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+        if not (isf(dt_s) and dt_s >= 0.0):
             self._count("imu_bad_dt")
             return None
-        if max(abs(v) for v in acc) > p.max_accel_mps2:
+        p = self.params
+        if max(abs(ax), abs(ay), abs(az)) > p.max_accel_mps2:
             self._count("imu_accel_range")
             return None
-        if max(abs(v) for v in gyr) > p.max_gyro_radps:
+        if max(abs(wx), abs(wy), abs(wz)) > p.max_gyro_radps:
             self._count("imu_gyro_range")
             return None
         gap = t_s - self.t
@@ -223,8 +223,8 @@ class NavFilter:
 
     def _transition(self, dt: float, f_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ins = self.ins
-        f, g = continuous_model(ins.lat, ins.h, ins.v, ins.c_nb(), f_ned, self.params)
-        return discretize(f, g, self._qc, dt, self.params.discretization)
+        f, _ = continuous_model(ins.lat, ins.h, ins.v, ins.c_nb(), f_ned, self.params)
+        return discretize_q(f, self._q, dt, self.params.discretization)
 
     def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
         phi, qd = self._transition(dt, f_ned)
@@ -362,24 +362,26 @@ class NavFilter:
         vel = gnss.velocity_model(self.ins, fix, self.params)
         if vel is not None:
             parts.append(vel)
+        stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
         if allowed is None:
-            stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
             nis = [(s[2] if s is not None else math.nan, len(m.innovation))
                    for s, m in zip(stats, parts, strict=True)]
             allowed = self.integrity.assess(fix.t_s, nis, fix.sigma_h_m)
         if not allowed:
             innov = np.concatenate([m.innovation for m in parts])
             return self._rejected("gnss", "integrity", innov), allowed
-        return self._gated_update("gnss", parts), allowed
+        return self._gated_update("gnss", parts, stats), allowed
 
-    def _gated_update(self, kind: str, parts: list[Measurement]) -> UpdateResult:
+    def _gated_update(self, kind: str, parts: list[Measurement],
+                      part_stats: list | None = None) -> UpdateResult:
         """Gate each part on its own chi-square test; fuse all parts together only if all pass.
 
         One receiver solution whose position or velocity fails is distrusted as a whole.
         """
         innov_all = np.concatenate([m.innovation for m in parts])
-        for m in parts:
-            stats = innovation_stats(self.p, m.h, m.r, m.innovation)
+        if part_stats is None:
+            part_stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
+        for m, stats in zip(parts, part_stats, strict=True):
             reason = ""
             if stats is None:
                 reason, nis = f"{m.kind}_not_pd", math.nan
@@ -388,9 +390,12 @@ class NavFilter:
             if reason:
                 self._count(reason, f"nis {nis:.1f}")
                 return UpdateResult(False, nis, len(m.innovation), reason, innov_all)
-        h = np.vstack([m.h for m in parts])
-        r = scipy.linalg.block_diag(*[m.r for m in parts])
-        stats = innovation_stats(self.p, h, r, innov_all)
+        if len(parts) == 1:
+            h, r, stats = parts[0].h, parts[0].r, part_stats[0]
+        else:
+            h = np.vstack([m.h for m in parts])
+            r = _block_diag([m.r for m in parts])
+            stats = innovation_stats(self.p, h, r, innov_all)
         upd = None if stats is None else joseph_update(self.p, h, r, innov_all, stats[0],
                                                        stats[1])
         if upd is None:
@@ -452,3 +457,22 @@ def initial_covariance(params: NavParams) -> np.ndarray:
          *[params.init_accel_bias_sigma_mps2] * 3, *[params.init_gyro_bias_sigma_radps] * 3]
     return np.diag(np.square(s))
 
+
+def _floats3(v: Any) -> list[float]:
+    """Three Python floats from an array or sequence (ValueError/TypeError otherwise)."""
+    out = v.tolist() if isinstance(v, np.ndarray) else list(v)
+    if len(out) != 3:
+        raise ValueError("needs 3 numbers")
+    return out  # non-numbers raise TypeError in the finiteness check
+
+
+def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
+    """Block-diagonal R of independent parts (scipy.linalg.block_diag costs ~0.2 ms here)."""
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    i = 0
+    for b in blocks:
+        k = b.shape[0]
+        out[i:i + k, i:i + k] = b
+        i += k
+    return out

@@ -39,9 +39,9 @@ class NavParams:
     accel_bias_tau_s: float = 1e4
     gyro_bias_var_rad2ps2: float = 1.3e5 * DEG_PER_H_TO_RADPS**2
     gyro_bias_tau_s: float = 2000.0
-    # discretisation of the error model: "euler" is paper eq. 8
-    discretization: str = "euler"
-    cov_interval_s: float = 0.0  # P propagated each sample (0) or at this interval via Phi products
+    # discretisation of the error model ("euler" is paper eq. 8; see docs/filter.md)
+    discretization: str = "taylor2"
+    cov_interval_s: float = 0.05  # P propagated at this interval (0: each IMU sample)
     # innovation gate: chi-square probability per measurement type
     gate_probability: float = 0.9995
     # lever arms, body FRD, m (from the IMU to the antenna / camera centre)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 from companion.nav import earth
 from companion.nav.params import NavParams
@@ -87,6 +88,65 @@ def make_flight(duration_s: float, rate_hz: float = 100.0, vel_ned=(15.0, 5.0, 0
     return Flight(imu, np.arange(n + 1) * dt, llh, vel, q, ba, bg)
 
 
+def circle_flight(speed_mps: float, turn_radps: float, climb_mps: float, psi0: float,
+                  duration_s: float, dt_s: float):
+    """Level-attitude climbing circle on the ellipsoid: yaw = course = psi0 + turn * t.
+
+    Returns the dense truth solution (lat, lon, h), the velocity function, and the exact
+    IMU increments (4-point Gauss-Legendre integrals of the closed-form rates) per interval.
+    """
+
+    def vel(t):
+        psi = psi0 + turn_radps * t
+        return np.array([speed_mps * np.cos(psi), speed_mps * np.sin(psi),
+                         -climb_mps * np.ones_like(psi)])
+
+    def rhs(t, y):
+        lat, _, h = y
+        r_n, r_e = earth.radii_m(lat)
+        vn, ve, vd = vel(t)
+        return [vn / (r_n + h), ve / ((r_e + h) * math.cos(lat)), -vd]
+
+    sol = solve_ivp(rhs, (0.0, duration_s), [LAT0, LON0, H0], method="DOP853", rtol=1e-13,
+                    atol=1e-15, dense_output=True)
+
+    def imu(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Body specific force and angular rate, (N, 3) each (Groves 5.54 and 5.44 inverted)."""
+        lat, _, h = sol.sol(t)
+        psi = psi0 + turn_radps * t
+        v = vel(t).T
+        vdot = np.stack([-speed_mps * turn_radps * np.sin(psi),
+                         speed_mps * turn_radps * np.cos(psi), np.zeros_like(t)], axis=1)
+        w_ie = np.stack([earth.earth_rate_ned_radps(x) for x in lat])
+        w_en = np.stack([earth.transport_rate_ned_radps(x, y, z) for x, y, z in zip(lat, h, v,
+                                                                                    strict=True)])
+        g = np.stack([earth.gravity_ned_mps2(x, y) for x, y in zip(lat, h, strict=True)])
+        f_n = vdot - g + np.cross(2.0 * w_ie + w_en, v)
+        w_n = w_ie + w_en
+        c, s = np.cos(psi), np.sin(psi)
+        # C_bn = Rz(psi)^T applied row-wise
+        f_b = np.stack([c * f_n[:, 0] + s * f_n[:, 1], -s * f_n[:, 0] + c * f_n[:, 1],
+                        f_n[:, 2]], axis=1)
+        w_b = np.stack([c * w_n[:, 0] + s * w_n[:, 1], -s * w_n[:, 0] + c * w_n[:, 1],
+                        w_n[:, 2] + turn_radps], axis=1)
+        return f_b, w_b
+
+    nodes, weights = np.polynomial.legendre.leggauss(4)
+    n = round(duration_s / dt_s)
+    t_a = np.arange(n) * dt_s
+    dth, dv = np.zeros((n, 3)), np.zeros((n, 3))
+    for x, w in zip(nodes, weights, strict=True):
+        fb, wb = imu(t_a + 0.5 * dt_s * (x + 1.0))
+        dv += 0.5 * dt_s * w * fb
+        dth += 0.5 * dt_s * w * wb
+    return sol, vel, dth, dv
+
+
 @pytest.fixture(scope="session")
 def flight_120s() -> Flight:
     return make_flight(120.0, seed=7)
+
+
+@pytest.fixture(scope="session")
+def circle():
+    return circle_flight

@@ -10,7 +10,7 @@ from companion.nav import earth
 from companion.nav.aiding import geodetic_offset_ned_m
 from companion.nav.errormodel import continuous_model, discretize, noise_psd
 from companion.nav.params import NavParams
-from companion.nav.rotations import euler_to_quat, quat_mult, quat_to_dcm, rotvec_to_quat
+from companion.nav.rotations import euler_to_quat, quat_mult, quat_to_dcm, rotvec_to_quat, skew
 from companion.nav.strapdown import Strapdown
 
 LAT0, LON0, H0 = math.radians(50.45), math.radians(30.52), 500.0
@@ -94,3 +94,51 @@ def test_unknown_discretisation_rejected() -> None:
     f_mat = np.zeros((15, 15))
     with pytest.raises(ValueError, match="discretization"):
         discretize(f_mat, np.zeros((15, 12)), np.eye(12), 0.01, "rk4")
+
+
+def _reference_f(lat: float, h: float, v: np.ndarray, c_nb: np.ndarray, f_ned: np.ndarray,
+                 params: NavParams) -> np.ndarray:
+    """Groves 14.64-14.66 (signs flipped to true-minus-estimate) in readable block form."""
+    r_n, r_e = earth.radii_m(lat)
+    rn_h, re_h = r_n + h, r_e + h
+    sl, cl, tl = math.sin(lat), math.cos(lat), math.tan(lat)
+    om = earth.OMEGA_IE_RADPS
+    w_ie = earth.earth_rate_ned_radps(lat)
+    w_en = earth.transport_rate_ned_radps(lat, h, v)
+    dwie_dp = np.zeros((3, 3))
+    dwie_dp[:, 0] = np.array([-om * sl, 0.0, -om * cl]) / rn_h
+    dwen_dp = np.zeros((3, 3))
+    dwen_dp[2, 0] = -v[1] / cl**2 / re_h / rn_h
+    dwen_dp[:, 2] = [v[1] / re_h**2, -v[0] / rn_h**2, -v[1] * tl / re_h**2]
+    dwen_dv = np.array([[0, 1 / re_h, 0], [-1 / rn_h, 0, 0], [0, -tl / re_h, 0]])
+    f = np.zeros((15, 15))
+    f[0:3, 0:3] = -skew(w_en)
+    f[0:3, 3:6] = np.eye(3)
+    f[3:6, 0:3] = skew(v) @ (2 * dwie_dp + dwen_dp)
+    f[5, 2] += 2 * earth.gravity_mps2(lat, h) / math.sqrt(r_n * r_e)
+    f[3:6, 3:6] = -skew(2 * w_ie + w_en) + skew(v) @ dwen_dv
+    f[3:6, 6:9] = -skew(f_ned)
+    f[3:6, 9:12] = -c_nb
+    f[6:9, 0:3] = -(dwie_dp + dwen_dp)
+    f[6:9, 3:6] = -dwen_dv
+    f[6:9, 6:9] = -skew(w_ie + w_en)
+    f[6:9, 12:15] = -c_nb
+    f[9:12, 9:12] = -np.eye(3) / params.accel_bias_tau_s
+    f[12:15, 12:15] = -np.eye(3) / params.gyro_bias_tau_s
+    return f
+
+
+def test_f_matches_block_form_entry_by_entry() -> None:
+    """The fast element-wise F against the block formulas, including the 1e-9 s^-1 terms."""
+    params = NavParams()
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        lat = rng.uniform(-1.3, 1.3)
+        h = rng.uniform(-100, 5000)
+        v = rng.normal(0, 30, 3)
+        c_nb = quat_to_dcm(euler_to_quat(*rng.uniform(-1, 1, 3)))
+        f_ned = rng.normal(0, 5, 3)
+        f_mat, g = continuous_model(lat, h, v, c_nb, f_ned, params)
+        ref = _reference_f(lat, h, v, c_nb, f_ned, params)
+        assert np.abs(f_mat - ref).max() < 1e-15 + 1e-12 * np.abs(ref).max()
+        assert np.array_equal(g[3:6, 0:3], -c_nb) and np.array_equal(g[9:15, 6:12], np.eye(6))

@@ -243,9 +243,9 @@ def test_late_vision_fix_equals_on_time_fusion(flight_120s) -> None:
 
 
 def test_reduced_rate_covariance_matches_every_sample(flight_120s) -> None:
-    """P propagated every 20 ms from the interval's mean specific force vs every sample."""
+    """P propagated every 50 ms from the interval's mean specific force vs every sample."""
     sig = []
-    for interval in (0.0, 0.02):
+    for interval in (0.0, 0.05):
         f = start(flight_120s, NavParams(cov_interval_s=interval))
         fly(f, flight_120s, 0, 6000, np.random.default_rng(1))
         sig.append(np.sqrt(np.diag(f.state().cov)))
@@ -268,6 +268,22 @@ def test_divergence_reported_in_health() -> None:
     f = NavFilter()
     p0 = np.eye(15) * 1e12
     f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]), p0=p0)
-    f.predict(ImuSample(0.01, np.array([0.0, 0.0, -9.81]), np.zeros(3), 0.01))
+    for k in range(1, 11):
+        f.predict(ImuSample(0.01 * k, np.array([0.0, 0.0, -9.81]), np.zeros(3), 0.01))
     assert f.state().health["filter"] == "diverged"
     assert f.counters["filter_diverged"] == 1
+
+
+def test_reduced_rate_covariance_in_a_turn(circle) -> None:
+    """Same check while turning at 0.1 rad/s and climbing, with heading aiding at 1 Hz."""
+    _, vel, dth, dv = circle(20.0, 0.1, 2.0, 0.3, 30.0, 0.01)
+    sig = []
+    for interval in (0.0, 0.05):
+        f = NavFilter(NavParams(cov_interval_s=interval))
+        f.initialize(0.0, 0.8805, 0.5327, 300.0, vel(0.0), np.array([1.0, 0, 0, 0]))
+        for k in range(len(dth)):
+            f.predict_increments((k + 1) * 0.01, dth[k], dv[k])
+            if (k + 1) % 100 == 0:
+                f.update_heading(f.t, f.state().euler_rad[2], 1e-4)
+        sig.append(np.sqrt(np.diag(f.state().cov)))
+    assert np.allclose(sig[0], sig[1], rtol=2e-3, atol=0)

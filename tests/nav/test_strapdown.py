@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from companion.nav import earth
 from companion.nav.aiding import geodetic_offset_ned_m
@@ -40,50 +39,8 @@ def test_stationary_perfect_imu_stays_put() -> None:
     assert np.abs(s.euler_rad - quat_to_euler(q0)).max() < 1e-9
 
 
-def _circle_truth(speed_mps: float, turn_radps: float, climb_mps: float, psi0: float,
-                  duration_s: float):
-    """Level-attitude climbing circle on the ellipsoid: yaw = course = psi0 + turn * t."""
-
-    def vel(t):
-        psi = psi0 + turn_radps * t
-        return np.array([speed_mps * np.cos(psi), speed_mps * np.sin(psi),
-                         -climb_mps * np.ones_like(psi)])
-
-    def rhs(t, y):
-        lat, _, h = y
-        r_n, r_e = earth.radii_m(lat)
-        vn, ve, vd = vel(t)
-        return [vn / (r_n + h), ve / ((r_e + h) * math.cos(lat)), -vd]
-
-    sol = solve_ivp(rhs, (0.0, duration_s), [LAT0, LON0, H0], method="DOP853", rtol=1e-13,
-                    atol=1e-15, dense_output=True)
-
-    def imu(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Body specific force and angular rate, (N, 3) each (Groves 5.54 and 5.44 inverted)."""
-        lat, _, h = sol.sol(t)
-        psi = psi0 + turn_radps * t
-        v = vel(t).T
-        vdot = np.stack([-speed_mps * turn_radps * np.sin(psi),
-                         speed_mps * turn_radps * np.cos(psi), np.zeros_like(t)], axis=1)
-        w_ie = np.stack([earth.earth_rate_ned_radps(x) for x in lat])
-        w_en = np.stack([earth.transport_rate_ned_radps(x, y, z) for x, y, z in zip(lat, h, v,
-                                                                                    strict=True)])
-        g = np.stack([earth.gravity_ned_mps2(x, y) for x, y in zip(lat, h, strict=True)])
-        f_n = vdot - g + np.cross(2.0 * w_ie + w_en, v)
-        w_n = w_ie + w_en
-        c, s = np.cos(psi), np.sin(psi)
-        # C_bn = Rz(psi)^T applied row-wise
-        f_b = np.stack([c * f_n[:, 0] + s * f_n[:, 1], -s * f_n[:, 0] + c * f_n[:, 1],
-                        f_n[:, 2]], axis=1)
-        w_b = np.stack([c * w_n[:, 0] + s * w_n[:, 1], -s * w_n[:, 0] + c * w_n[:, 1],
-                        w_n[:, 2] + turn_radps], axis=1)
-        return f_b, w_b
-
-    return sol, vel, imu
-
-
 @pytest.mark.parametrize("entry", ["increments", "rates"])
-def test_climbing_circle_perfect_imu(entry: str) -> None:
+def test_climbing_circle_perfect_imu(entry: str, circle) -> None:
     """60 s of a 200 m radius turn at 20 m/s climbing 2 m/s, IMU at 200 Hz.
 
     Increments are exact integrals (4-point Gauss-Legendre of the closed-form rates), so the
@@ -92,17 +49,10 @@ def test_climbing_circle_perfect_imu(entry: str) -> None:
     Rates (= increment / dt) are exact too; tolerances are ~5x the errors measured.
     """
     speed, turn, climb, psi0, dur, dt = 20.0, 0.1, 2.0, 0.3, 60.0, 0.005
-    sol, vel, imu = _circle_truth(speed, turn, climb, psi0, dur)
+    sol, vel, dth, dv = circle(speed, turn, climb, psi0, dur, dt)
     f = NavFilter()
     f.initialize(0.0, LAT0, LON0, H0, vel(0.0), euler_to_quat(0.0, 0.0, psi0))
-    nodes, weights = np.polynomial.legendre.leggauss(4)
-    n = round(dur / dt)
-    t_a = np.arange(n) * dt
-    dth, dv = np.zeros((n, 3)), np.zeros((n, 3))
-    for x, w in zip(nodes, weights, strict=True):
-        fb, wb = imu(t_a + 0.5 * dt * (x + 1.0))
-        dv += 0.5 * dt * w * fb
-        dth += 0.5 * dt * w * wb
+    n = len(dth)
     for k in range(n):
         tb = (k + 1) * dt
         if entry == "increments":

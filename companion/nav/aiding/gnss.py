@@ -58,7 +58,7 @@ def velocity_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measureme
         return None
     c = ins.c_nb()
     lever = np.asarray(params.lever_arm_gnss_body_m)
-    v_lever_ned = c @ np.cross(np.asarray(ins.w_body), lever)
+    v_lever_ned = c @ (skew(np.asarray(ins.w_body)) @ lever)  # C (w x l); np.cross is slow
     h = np.zeros((3, N_STATES))
     h[:, VEL] = np.eye(3)
     h[:, ATT] = -skew(v_lever_ned)
