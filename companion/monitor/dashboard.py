@@ -14,7 +14,7 @@ from companion.monitor.fleet import FleetModel, VehicleView
 
 CLEAR = "\x1b[H\x1b[2J"
 _COLOURS = {"green": "32", "yellow": "33", "red": "31", "dim": "2", "bold": "1"}
-_BAD_WORDS = ("lost", "fail", "spoof", "diverg", "error", "offline", "dead")
+_BAD_WORDS = ("lost", "fail", "spoof", "diverg", "error", "offline", "dead", "no-link")
 _OK_WORDS = ("ok", "online", "tracking", "good", "healthy", "aiding")
 STALE_S = 3.0  # no state for this long: the age is shown as a warning
 
@@ -76,7 +76,8 @@ def render(model: FleetModel, now_s: float, *, colour: bool = False, title: str 
 
 def _row(view: VehicleView, now_s: float, colour: bool) -> str:
     s = view.state or {}
-    status = _paint(f"{view.status:<8}", _word_colour(view.status), colour)
+    word = view.link_status()
+    status = _paint(f"{word:<8}", _word_colour(word), colour)
     age = _age(view, now_s)
     stale = now_s - view.last_state_rx_s > STALE_S
     age_txt = _paint(f"{age:>6}", "yellow" if stale else None, colour)

@@ -34,6 +34,7 @@ class VehicleView:
 
     vehicle: str
     status: str = "unknown"  # online / offline (retained status, Last Will) / unknown
+    bridge: str = ""  # "up"/"down" from a Mosquitto bridge's notifications; "" = no bridge
     state: dict[str, Any] | None = None
     health: dict[str, Any] | None = None
     last_fix: dict[str, Any] | None = None
@@ -50,6 +51,10 @@ class VehicleView:
     fixes_ok: int = 0
     fixes_rejected: int = 0
     version: int = 0
+
+    def link_status(self) -> str:
+        """The status word to show: a bridge that reports its link down overrides ``online``."""
+        return "no-link" if self.bridge == "down" else self.status
 
     def fix_rate_hz(self) -> tuple[float, float]:
         """(results per second, accepted fraction) over the last FIX_RATE_WINDOW_S, vehicle time."""
@@ -87,7 +92,8 @@ class FleetModel:
             return False
         view = self.vehicles.get(vehicle) or self.vehicles.setdefault(vehicle, VehicleView(vehicle))
         value, errors = decode_message(name, payload)
-        if not errors and name != topics.STATUS.name and value.get("vehicle") != vehicle:
+        plain = name in (topics.STATUS.name, topics.BRIDGE)  # bare words, no JSON header
+        if not errors and not plain and value.get("vehicle") != vehicle:
             errors = [f"payload names vehicle {value.get('vehicle')!r}"]
         if errors:
             view.invalid += 1
@@ -96,7 +102,7 @@ class FleetModel:
             return False
         self.version += 1
         view.version = self.version
-        view.received[name] += 1
+        view.received[name] = view.received.get(name, 0) + 1
         view.last_rx_s = rx_s
         getattr(self, f"_on_{name}")(view, value, rx_s)
         return True
@@ -126,6 +132,9 @@ class FleetModel:
     def _on_status(self, view: VehicleView, status: str, rx_s: float) -> None:
         view.status = status
 
+    def _on_bridge(self, view: VehicleView, state: str, rx_s: float) -> None:
+        view.bridge = "up" if state == "1" else "down"
+
     def recent_events(self, limit: int = 10) -> list[dict[str, Any]]:
         """The newest events of all vehicles, newest last (ordered by the vehicles' wall clock)."""
         merged = [e for v in self.vehicles.values() for e in v.events]
@@ -138,7 +147,7 @@ class FleetModel:
         for vid, view in sorted(self.vehicles.items()):
             rate, ok_ratio = view.fix_rate_hz()
             out["vehicles"][vid] = {
-                "status": view.status,
+                "status": view.link_status(),
                 "age_s": round(now_s - view.last_rx_s, 2) if view.last_rx_s > -1e300 else None,
                 "state": view.state,
                 "health": view.health,

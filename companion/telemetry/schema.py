@@ -107,12 +107,14 @@ def decode_message(topic_name: str, payload: bytes) -> tuple[Any, list[str]]:
 
     Returns ``(value, errors)``: the parsed JSON (or the status word) and the violations.
     """
-    if topic_name not in topics.TOPICS:
+    if topic_name not in topics.TOPICS and topic_name != topics.BRIDGE:
         return None, [f"unknown topic {topic_name!r}"]
     try:
         text = payload.decode("utf-8")
     except UnicodeDecodeError:
         return None, ["payload is not UTF-8"]
+    if topic_name == topics.BRIDGE:
+        return text, [] if text in ("0", "1") else [f"bridge state {text!r} is not 0 or 1"]
     if topic_name == topics.STATUS.name:
         value: Any = text
     else:

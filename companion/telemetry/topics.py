@@ -28,6 +28,11 @@ EVENTS = TopicSpec("events", qos=1, retain=False, schema="companion/event/1")
 STATUS = TopicSpec("status", qos=1, retain=True, schema="companion/status/1")
 TOPICS: dict[str, TopicSpec] = {t.name: t for t in (STATE, FIX, HEALTH, EVENTS, STATUS)}
 
+# Written by a Mosquitto bridge, not by companion: with ``notification_topic
+# <prefix>/<vehicle>/bridge`` the ground broker holds "1" while the vehicle's bridge is up and
+# "0" (the bridge's Last Will, retained) once the radio link drops (docs/fleet.md).
+BRIDGE = "bridge"
+
 STATUS_ONLINE = b"online"
 STATUS_OFFLINE = b"offline"
 
@@ -61,6 +66,6 @@ def split_topic(prefix: str, name: str) -> tuple[str, str] | None:
     if not name.startswith(head):
         return None
     rest = name[len(head):].split("/")
-    if len(rest) != 2 or not rest[0] or rest[1] not in TOPICS:
+    if len(rest) != 2 or not rest[0] or (rest[1] not in TOPICS and rest[1] != BRIDGE):
         return None
     return rest[0], rest[1]

@@ -21,16 +21,17 @@ def free_port() -> int:
 
 
 class Broker:
-    """``mosquitto -c <temp config>`` on 127.0.0.1:port, no persistence, anonymous allowed."""
+    """``mosquitto -c <config>``: by default on 127.0.0.1:port, no persistence, anonymous;
+    or a given configuration text whose plain loopback listener is ``port``."""
 
-    def __init__(self, workdir: Path) -> None:
-        self.port = free_port()
+    def __init__(self, workdir: Path, conf: str | None = None, port: int | None = None,
+                 name: str = "mosquitto") -> None:
+        self.port = port or free_port()
         self.url = f"mqtt://127.0.0.1:{self.port}"
-        self.conf = workdir / "mosquitto.conf"
-        self.conf.write_text(
-            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-        )
-        self.log = workdir / "mosquitto.log"
+        self.conf = workdir / f"{name}.conf"
+        self.conf.write_text(conf if conf is not None else (
+            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"))
+        self.log = workdir / f"{name}.log"
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> None:
@@ -62,3 +63,31 @@ def broker(tmp_path: Path) -> Iterator[Broker]:
     b.start()
     yield b
     b.kill()
+
+
+class BrokerFactory:
+    """For tests that run several brokers with their own configurations (killed at teardown)."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.workdir = workdir
+        self.started: list[Broker] = []
+
+    @staticmethod
+    def free_port() -> int:
+        return free_port()
+
+    def start(self, conf: str, port: int, name: str) -> Broker:
+        broker = Broker(self.workdir, conf, port=port, name=name)
+        self.started.append(broker)
+        broker.start()
+        return broker
+
+
+@pytest.fixture
+def brokers(tmp_path: Path) -> Iterator[BrokerFactory]:
+    if not Path(MOSQUITTO).exists():
+        pytest.skip("mosquitto is not installed (apt-get install mosquitto)")
+    factory = BrokerFactory(tmp_path)
+    yield factory
+    for broker in factory.started:
+        broker.kill()

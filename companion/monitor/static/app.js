@@ -151,7 +151,7 @@ function drawVehicle(v, left, top) {
     ctx.save();
     ctx.translate(x, y);
     ctx.rotate(yaw);
-    ctx.fillStyle = v.summary.status === "offline" ? "#777777" : v.colour;
+    ctx.fillStyle = v.summary.status === "online" ? v.colour : "#777777";
     ctx.strokeStyle = "#000000";
     ctx.beginPath();
     ctx.moveTo(0, -10); ctx.lineTo(6, 7); ctx.lineTo(0, 3); ctx.lineTo(-6, 7); ctx.closePath();
@@ -210,7 +210,7 @@ function fmt(value, digits, unit = "") {
 }
 function wordClass(word) {
   const w = String(word).toLowerCase();
-  if (/(lost|fail|spoof|diverg|error|offline|dead)/.test(w)) return "bad";
+  if (/(lost|fail|spoof|diverg|error|offline|dead|no-link)/.test(w)) return "bad";
   if (/^(ok|online|tracking|good|healthy|aiding)/.test(w)) return "ok";
   return "warn";
 }
