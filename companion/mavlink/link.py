@@ -89,6 +89,7 @@ class LinkOptions:
     timeout_s: float = 3.0  # no autopilot HEARTBEAT for this long = link lost
     reconnect_s: float = 1.0
     system_time_rate_hz: float = 1.0
+    autopilot_component: int = 1  # MAV_COMP_ID_AUTOPILOT1: other components' HEARTBEATs ignored
     imu_candidates: tuple[str, ...] = IMU_CANDIDATES
     uere_m: float = 3.0
     reboot_threshold_s: float = 1.0
@@ -369,8 +370,9 @@ class MavlinkLink:
             self.counters[exc.reason] += 1
 
     def _on_heartbeat(self, msg: object, sysid: int, compid: int, now: float) -> None:
-        if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:
-            return  # another companion or a ground station, not the vehicle
+        if (msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS
+                or compid != self.options.autopilot_component):
+            return  # a ground station, another companion, a gimbal: not the autopilot
         if self._sysid and sysid != self._sysid:
             self.counters["ignored_source"] += 1
             return
