@@ -15,22 +15,22 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, as on a busy companion
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import cProfile  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import pstats  # noqa: E402
-import resource  # noqa: E402
-import time  # noqa: E402
+import argparse
+import cProfile
+import json
+import math
+import pstats
+import resource
+import time
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from companion.nav import earth  # noqa: E402
-from companion.nav.aiding import geodetic_offset_ned_m  # noqa: E402
-from companion.nav.filter import NavFilter  # noqa: E402
-from companion.nav.params import NavParams  # noqa: E402
-from companion.nav.rotations import euler_to_quat, quat_to_dcm  # noqa: E402
-from companion.types import GnssFix, ImuSample  # noqa: E402
+from companion.nav import earth
+from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.filter import NavFilter
+from companion.nav.params import NavParams
+from companion.nav.rotations import euler_to_quat, quat_to_dcm
+from companion.types import GnssFix, ImuSample
 
 IMU_HZ, GNSS_HZ = 200, 5
 LAT0, LON0, H0 = math.radians(50.45), math.radians(30.52), 300.0
@@ -104,6 +104,7 @@ def run(minutes: float, params: NavParams, seed: int = 0) -> dict:
         "final_pos_error_m": [round(float(x), 2) for x in err],
         "counters": f.counters,
         "integrity": f.integrity.status,
+        "integrity_flags": f.integrity.flags,
     }
 
 
@@ -124,9 +125,10 @@ def main() -> None:
         res = run(a.minutes, params)
     print(f"{'quantity':32s} value   (one core; machine shared, timings noisy)")
     for key in ("imu_samples_per_s", "us_per_imu_sample_incl_gnss", "peak_rss_mb", "imu_samples",
-                "gnss_fixes", "cov_interval_s", "final_pos_error_m", "integrity"):
+                "gnss_fixes", "cov_interval_s", "final_pos_error_m", "integrity",
+                "integrity_flags"):
         v = res[key]
-        print(f"{key:32s} {v:.1f}" if isinstance(v, float) else f"{key:32s} {v}")
+        print(f"{key:32s} {v:.4g}" if isinstance(v, float) else f"{key:32s} {v}")
     print(f"{'rss_mb_per_minute':32s} {res['rss_mb_per_minute']}")
     print(f"{'counters':32s} {res['counters']}")
     if a.json:
