@@ -112,3 +112,24 @@ def test_watchdog_interval(monkeypatch):
     for bad in ("", "abc", "0", "-5"):
         monkeypatch.setenv("WATCHDOG_USEC", bad)
         assert sdnotify.watchdog_interval_s() is None
+
+
+INSTALLER = REPO / "tools" / "install_pi.sh"
+
+
+def test_install_script_parses_and_dry_runs_every_step():
+    assert subprocess.run(["bash", "-n", str(INSTALLER)], timeout=30).returncode == 0
+    result = subprocess.run(["bash", str(INSTALLER), "--dry-run", "--with-mosquitto"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 0, result.stderr
+    steps = [line[2:] for line in result.stdout.splitlines() if line.startswith("+ ")]
+    joined = "\n".join(steps)
+    assert "useradd --system --user-group --home-dir /var/lib/companion" in joined
+    assert "usermod -a -G dialout,video companion" in joined
+    assert f"/opt/companion/venv/bin/python -m pip install -q --upgrade {REPO}" in joined
+    assert "companion config --check /etc/companion/companion.toml" in joined
+    assert f"install -m 0644 {UNIT} /etc/systemd/system/companion.service" in joined
+    assert steps[-1] == "systemctl enable companion.service"  # not started unless --start
+    bad = subprocess.run(["bash", str(INSTALLER), "--bogus"], capture_output=True, text=True,
+                         timeout=30)
+    assert bad.returncode == 2 and "unknown option" in bad.stderr
