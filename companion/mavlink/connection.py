@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from importlib.util import find_spec
 from pathlib import Path
 
 from companion.mavlink._pymavlink import mavutil
@@ -31,6 +32,8 @@ def open_connection(
 ) -> mavutil.mavfile:
     """A pymavlink connection (MAVLink 2, robust parsing: bad bytes become BAD_DATA)."""
     check_connection_string(connect)
+    if connect.partition(":")[0] not in NETWORK_SCHEMES and find_spec("serial") is None:
+        raise RuntimeError(f"{connect}: serial devices need the pyserial package")
     conn = mavutil.mavlink_connection(
         connect,
         baud=baud,

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import os
 import socket
+import tty
 from collections.abc import Callable
 
 import numpy as np
@@ -395,3 +397,29 @@ async def test_origin_set_by_us_then_every_output_form_reaches_the_autopilot(udp
     finally:
         await link.close()
         ap.stop()
+
+
+@run_async
+async def test_serial_device_through_a_pseudo_terminal(encoder):
+    pytest.importorskip("serial", reason="pyserial (pymavlink's serial backend) not installed")
+    master_fd, slave_fd = os.openpty()
+    tty.setraw(master_fd)
+    tty.setraw(slave_fd)
+    link = MavlinkLink(LinkOptions(connect=os.ttyname(slave_fd), baud=115200))
+    await link.start()
+    try:
+        os.write(master_fd, encoder(_heartbeat()))
+        for k in range(10):
+            os.write(master_fd, encoder(_raw_imu(3.0 + 0.005 * k)))
+        items = await collect(link, lambda it: count(it, ImuSample) >= 10)
+        assert events(items, "vehicle")
+        assert link.imu_source == "RAW_IMU"
+        # our HEARTBEAT goes out on the serial line too
+        out = await asyncio.to_thread(os.read, master_fd, 4096)
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        assert "HEARTBEAT" in {m.get_type() for m in parser.parse_buffer(out) or []}
+    finally:
+        await link.close()
+        os.close(master_fd)
+        os.close(slave_fd)
