@@ -2,8 +2,9 @@
 
 The IMU stream is generated one second at a time (perfect IMU of a straight, level,
 constant-velocity flight from a closed-form truth, plus Table 1 noise and biases), so
-nothing of the hour is kept in memory; only the filter calls are timed. RSS is sampled
-every simulated minute to show it stays flat.
+nothing of the hour is kept in memory; only the filter calls are timed, by this process's
+CPU time (the machine is shared, wall time is also printed). RSS is sampled every
+simulated minute to show it stays flat.
 
     python tools/bench_filter.py [--minutes 60] [--json PATH] [--profile]
 """
@@ -56,7 +57,7 @@ def run(minutes: float, params: NavParams, seed: int = 0) -> dict:
     f = NavFilter(params)
     f.initialize(0.0, LAT0, LON0, H0, VEL, q)
     lat, lon, h = LAT0, LON0, H0
-    busy_s = 0.0
+    busy_s = cpu_s = 0.0
     n_imu = 0
     rss = [rss_mb()]
     seconds = round(minutes * 60)
@@ -79,13 +80,14 @@ def run(minutes: float, params: NavParams, seed: int = 0) -> dict:
                 math.degrees(lat + dlat * frac + e[0] / (r_n + h)),
                 math.degrees(lon + dlon * frac + e[1] / ((r_e + h) * math.cos(lat))),
                 h - e[2], VEL + rng.normal(0.0, sig_vel, 3))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for k, sample in enumerate(imu):
             f.predict(sample)
             fix = fixes.get(k)
             if fix is not None:
                 f.update_gnss(fix)
         busy_s += time.perf_counter() - t0
+        cpu_s += time.process_time() - c0
         n_imu += IMU_HZ
         lat, lon = lat + dlat, lon + dlon
         if (sec + 1) % 60 == 0:
@@ -94,8 +96,9 @@ def run(minutes: float, params: NavParams, seed: int = 0) -> dict:
     err = geodetic_offset_ned_m(math.radians(s.lat_deg), math.radians(s.lon_deg), s.height_m,
                                 (lat, lon, h))
     return {
-        "imu_samples_per_s": n_imu / busy_s,
-        "us_per_imu_sample_incl_gnss": 1e6 * busy_s / n_imu,
+        "imu_samples_per_s": n_imu / cpu_s,  # CPU time of this process: the one-core cost
+        "imu_samples_per_s_wall": n_imu / busy_s,  # includes waiting for the shared cores
+        "us_per_imu_sample_incl_gnss": 1e6 * cpu_s / n_imu,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
         "rss_mb_per_minute": [round(x, 1) for x in rss],
         "imu_samples": n_imu,
@@ -124,9 +127,9 @@ def main() -> None:
     else:
         res = run(a.minutes, params)
     print(f"{'quantity':32s} value   (one core; machine shared, timings noisy)")
-    for key in ("imu_samples_per_s", "us_per_imu_sample_incl_gnss", "peak_rss_mb", "imu_samples",
-                "gnss_fixes", "cov_interval_s", "final_pos_error_m", "integrity",
-                "integrity_flags"):
+    for key in ("imu_samples_per_s", "imu_samples_per_s_wall", "us_per_imu_sample_incl_gnss",
+                "peak_rss_mb", "imu_samples", "gnss_fixes", "cov_interval_s",
+                "final_pos_error_m", "integrity", "integrity_flags"):
         v = res[key]
         print(f"{key:32s} {v:.4g}" if isinstance(v, float) else f"{key:32s} {v}")
     print(f"{'rss_mb_per_minute':32s} {res['rss_mb_per_minute']}")
