@@ -5,7 +5,14 @@ The service uses ``MavlinkLink`` (inputs, events, HEARTBEAT, stream requests) an
 """
 
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
-from companion.mavlink.link import HEALTH_STATES, LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.link import (
+    HEALTH_STATES,
+    LinkClosed,
+    LinkEvent,
+    LinkItem,
+    LinkOptions,
+    MavlinkLink,
+)
 from companion.mavlink.output import AutopilotOutput, VpeEncoder
 
 __all__ = [
@@ -13,6 +20,7 @@ __all__ = [
     "AutopilotAttitude",
     "AutopilotOutput",
     "GlobalOrigin",
+    "LinkClosed",
     "LinkEvent",
     "LinkItem",
     "LinkOptions",

@@ -71,6 +71,11 @@ class LinkEvent:
 
 
 LinkItem = ImuSample | GnssFix | AutopilotAttitude | GlobalOrigin | LinkEvent
+_CLOSED = object()  # queued by close() to end iteration
+
+
+class LinkClosed(Exception):
+    """``MavlinkLink.get`` after ``close()``."""
 
 
 @dataclass(frozen=True)
@@ -147,6 +152,7 @@ class MavlinkLink:
         self._outbox: list[LinkItem] = []
         self._flush_scheduled = False
         self._stop = threading.Event()
+        self._restart_requested = threading.Event()
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._queue: asyncio.Queue[LinkItem] | None = None
@@ -165,22 +171,36 @@ class MavlinkLink:
         self._thread.start()
 
     async def get(self) -> LinkItem:
+        """The next item; raises ``LinkClosed`` once ``close()`` was called."""
         assert self._queue is not None, "call start() first"
-        return await self._queue.get()
+        if self._stop.is_set():
+            raise LinkClosed("the link was closed")
+        item = await self._queue.get()
+        if item is _CLOSED:
+            raise LinkClosed("the link was closed")
+        return item
 
     def __aiter__(self) -> AsyncIterator[LinkItem]:
         return self._iterate()
 
     async def _iterate(self) -> AsyncIterator[LinkItem]:
+        """Items until ``close()``."""
         while True:
-            yield await self.get()
+            try:
+                yield await self.get()
+            except LinkClosed:
+                return
 
     async def close(self) -> None:
-        """Stop the I/O thread and close the connection."""
+        """Stop the I/O thread, close the connection and end any ``async for``."""
         self._stop.set()
         if self._thread is not None:
             await asyncio.to_thread(self._thread.join, 5.0)
         self._close_conn()
+        if self._queue is not None:
+            if self._queue.full():
+                self._queue.get_nowait()
+            self._queue.put_nowait(_CLOSED)
 
     def set_health(self, health: str | int) -> None:
         """HEARTBEAT system_status from now on: a name from ``HEALTH_STATES`` or a MAV_STATE."""
@@ -192,7 +212,7 @@ class MavlinkLink:
 
     def request_streams(self) -> None:
         """Ask for every stream again (also done automatically on reboot / link restored)."""
-        self.plan.restart()
+        self._restart_requested.set()  # the I/O thread owns the plan
 
     def request_origin(self) -> None:
         """Ask the autopilot for GPS_GLOBAL_ORIGIN now (MAV_CMD_REQUEST_MESSAGE)."""
@@ -336,6 +356,9 @@ class MavlinkLink:
             while len(self._pending_sync_ns) > 8:
                 self._pending_sync_ns.pop(next(iter(self._pending_sync_ns)))
             self.send(mavlink.MAVLink_timesync_message(0, ts1))
+        if self._restart_requested.is_set():
+            self._restart_requested.clear()
+            self.plan.restart()
         due = self.plan.due(now)
         if due is not None:
             self.send(self._command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *due))

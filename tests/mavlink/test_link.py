@@ -14,7 +14,7 @@ import pytest
 
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import G0_MPS2, AutopilotAttitude, GlobalOrigin
-from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.link import LinkClosed, LinkEvent, LinkItem, LinkOptions, MavlinkLink
 from companion.mavlink.output import AutopilotOutput
 from companion.nav.rotations import euler_to_quat
 from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
@@ -280,6 +280,29 @@ async def test_faster_than_real_time_with_a_shared_sim_clock(udp_port):
         # companion times follow the autopilot's stamps on the shared sim clock
         assert span_s == pytest.approx(sum(s.dt_s for s in imu[1:]), abs=0.05)
         assert link.time_synced
+    finally:
+        await link.close()
+        ap.stop()
+
+
+@run_async
+async def test_request_streams_and_close_ends_iteration(udp_port):
+    link, ap = await start_pair(udp_port)
+    try:
+        await collect(link, lambda it: count(it, ImuSample) >= 10)
+        n = len(ap.state.interval_requests)
+        link.request_streams()
+        await collect(link, lambda it: len(ap.state.interval_requests) >= n + 4)
+
+        async def consume() -> int:
+            return sum([1 async for _ in link])
+
+        task = asyncio.create_task(consume())
+        await asyncio.sleep(0.1)
+        await link.close()
+        assert await asyncio.wait_for(task, 5.0) > 0  # the async for ended
+        with pytest.raises(LinkClosed):
+            await link.get()
     finally:
         await link.close()
         ap.stop()
