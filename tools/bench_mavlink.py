@@ -1,8 +1,9 @@
 """MAVLink link figures against the simulated autopilot on 127.0.0.1 UDP.
 
 For each dialect: IMU samples delivered per second, time-mapping error of ImuSample.t_s
-against the true send time on the shared clock, queue drops, process CPU per delivered IMU
-sample (link + simulated autopilot threads), and the VPE encode rate. Prints a table;
+against the sample's stamp on the shared clock, queue drops, process CPU per delivered IMU
+sample (link + simulated autopilot + event loop), the link I/O thread's share of one core,
+and the VPE encode rate. Prints a table;
 ``--json PATH`` writes the figures. Timings are noisy on a shared machine.
 
     python tools/bench_mavlink.py --seconds 5 --imu-rate 400 --speedup 1
@@ -13,7 +14,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import socket
+import threading
 import time
 
 import numpy as np
@@ -23,6 +26,16 @@ from companion.mavlink.link import LinkOptions, MavlinkLink
 from companion.mavlink.output import VpeEncoder
 from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
 from companion.types import ImuSample, NavState
+
+
+def _thread_cpu_s(thread: threading.Thread) -> float:
+    """CPU time (user + system) of one thread from /proc (Linux), 0 where unavailable."""
+    try:
+        with open(f"/proc/self/task/{thread.native_id}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _free_port() -> int:
@@ -63,6 +76,7 @@ async def _run_link(dialect: str, seconds: float, imu_rate_hz: float, speedup: f
         item, boot_s = item
         if t_wall0 is None and link.time_synced:  # measure after sync has settled
             t_wall0, cpu0 = time.perf_counter(), time.process_time()
+            io0 = _thread_cpu_s(link._thread)
             end = loop.time() + seconds
         if t_wall0 is None:
             continue
@@ -72,6 +86,7 @@ async def _run_link(dialect: str, seconds: float, imu_rate_hz: float, speedup: f
         errors_s.append(item.t_s - true_t_s)
     wall_s = time.perf_counter() - t_wall0
     cpu_s = time.process_time() - cpu0
+    io_s = _thread_cpu_s(link._thread) - io0
     counters = dict(link.counters)
     await link.close()
     ap.stop()
@@ -84,6 +99,7 @@ async def _run_link(dialect: str, seconds: float, imu_rate_hz: float, speedup: f
         "map_err_p95_ms": float(np.percentile(err_ms, 95)),
         "queue_drops": counters.get("queue_drops", 0),
         "cpu_us_per_imu": 1e6 * cpu_s / max(n_imu, 1),
+        "io_thread_cpu_pct": 100.0 * io_s / wall_s,
     }
 
 
@@ -109,11 +125,11 @@ def main() -> None:
             for d in ("ardupilot", "px4")]
     vpe_per_s = _vpe_rate()
     print(f"{'dialect':10} {'imu msg':12} {'imu/s':>8} {'map err med ms':>15} "
-          f"{'p95 ms':>8} {'drops':>6} {'cpu us/imu':>11}")
+          f"{'p95 ms':>8} {'drops':>6} {'cpu us/imu':>11} {'io thread %':>12}")
     for r in rows:
         print(f"{r['dialect']:10} {r['imu_message']:12} {r['imu_per_s']:8.1f} "
               f"{r['map_err_median_ms']:15.3f} {r['map_err_p95_ms']:8.3f} "
-              f"{r['queue_drops']:6d} {r['cpu_us_per_imu']:11.1f}")
+              f"{r['queue_drops']:6d} {r['cpu_us_per_imu']:11.1f} {r['io_thread_cpu_pct']:12.1f}")
     print(f"VPE encode: {vpe_per_s:.0f} msgs/s (one core, noisy shared machine)")
     if args.json:
         with open(args.json, "w") as f:
