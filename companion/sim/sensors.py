@@ -225,6 +225,7 @@ class OpticalConfig:
     pos_sigma_m: float | None = None
     latency_s: float = 0.15
     outages: tuple[tuple[float, float], ...] = ()
+    lever_arm_body_m: Vec3 = (0.0, 0.0, 0.0)  # IMU to camera centre, body FRD
 
     @classmethod
     def from_params(cls, p: NavParams, **overrides) -> OpticalConfig:
@@ -242,8 +243,9 @@ class OpticalFix:
 
 def simulate_optical(traj: Trajectory, cfg: OpticalConfig,
                      rng: np.random.Generator) -> list[OpticalFix]:
-    """Optical fixes at the camera (lever arm neglected: the camera sits at the IMU)."""
+    """Optical fixes of the camera centre (IMU position + C_nb lever arm)."""
     out: list[OpticalFix] = []
+    lever = np.asarray(cfg.lever_arm_body_m, float)
     for k in _epochs(traj, cfg.rate_hz):
         t = float(traj.t_s[k])
         if any(t0 <= t < t1 for t0, t1 in cfg.outages):
@@ -254,7 +256,8 @@ def simulate_optical(traj: Trajectory, cfg: OpticalConfig,
         cov[2, 2] = cfg.heading_var_rad2
         lat = lon = math.nan
         if cfg.pos_sigma_m is not None:
-            d = np.append(rng.standard_normal(2) * cfg.pos_sigma_m, 0.0)
+            d = quat_to_dcm(traj.q_nb[k]) @ lever
+            d[:2] += rng.standard_normal(2) * cfg.pos_sigma_m
             lat_r, lon_r, _ = offset_geodetic(traj.lat_rad[k], traj.lon_rad[k],
                                               traj.height_m[k], d)
             lat, lon = math.degrees(lat_r), math.degrees(lon_r)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from companion.nav.params import NavParams
 from companion.sim import sensors
 from companion.sim import trajectory as tr
 from companion.sim.run import RunResult, Scenario, run
@@ -106,3 +107,27 @@ def test_spoof_ramp_stays_excluded() -> None:
     r = _faulty_run(sensors.GnssConfig(
         rate_hz=5.0, spoof=sensors.SpoofRamp(40.0, (0.0, 1.0, 0.0))))
     assert np.abs(r.err[r.t_s >= 40.0, 1]).max() < 5.0
+
+
+def test_vision_fixes_bound_the_error_without_gnss() -> None:
+    """GNSS lost after 20 s: late (0.2 s) 5 m map-matching fixes hold the position to a few
+    metres with consistent NIS, where heading-only aiding drifts tens of metres."""
+    gnss = sensors.GnssConfig(rate_hz=5.0, outages=((20.0, 1e9),))
+    worst = {}
+    for name, optical in (("vision", sensors.OpticalConfig(pos_sigma_m=5.0, latency_s=0.2,
+                                                           lever_arm_body_m=(0.1, 0.0, 0.2))),
+                          ("heading", sensors.OpticalConfig())):
+        sc = Scenario(flight=tr.short_flight(), imu_rate_hz=IMU_HZ, gnss=gnss, optical=optical,
+                      record_hz=5.0)
+        params = NavParams(lever_arm_camera_body_m=(0.1, 0.0, 0.2))
+        r = run(sc, params, seed=3)
+        late = r.t_s > 20.0
+        worst[name] = np.abs(r.err[late, :2]).max()
+        if name == "vision":
+            log = r.updates["vision"]
+            assert all(log.accepted) and len(log.nis) > 40
+            assert 2.0 < np.mean(log.nis) < 4.0  # dof 3: north, east, heading
+            assert (np.abs(r.err[late, :2]) < 3.5 * r.sigma[late, :2]).mean() > 0.99
+            assert r.counters.get("vision_delayed", 0) == len(log.nis)
+    # measured: 3.9 m with vision fixes, 46 m with heading only
+    assert worst["vision"] < 10.0 < worst["heading"]
