@@ -140,6 +140,7 @@ class MavlinkLink:
         self._next_sync_s = 0.0
         self._next_origin_req_s = 0.0
         self._next_stall_check_s = 0.0
+        self._stall_wait_s = options.stall_s
         self._pending_sync_ns: dict[int, None] = {}
         self._last_imu_boot_s: float | None = None
         self._last_imu_arrival_s = 0.0
@@ -363,8 +364,12 @@ class MavlinkLink:
         if due is not None:
             self.send(self._command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, *due))
         if now >= self._next_stall_check_s:
-            self._next_stall_check_s = now + self.options.stall_s
-            if now - self._last_imu_arrival_s > self.options.stall_s and self.plan.idle:
+            stalled = now - self._last_imu_arrival_s > self.options.stall_s and self.plan.idle
+            # back off while the autopilot keeps ignoring us: 2, 4, 8 ... ≤ 30 s
+            self._stall_wait_s = min(2.0 * self._stall_wait_s, 30.0) if stalled \
+                else self.options.stall_s
+            self._next_stall_check_s = now + self._stall_wait_s
+            if stalled:
                 self.counters["stream_stalls"] += 1
                 self._event("streams_stalled", "no IMU message: streams requested again")
                 self.plan.restart()

@@ -123,6 +123,9 @@ class VpeEncoder:
     encoding: Encoding = "ardupilot"
     min_sigma_m: float = 0.2
     jump_m: float = 2.0
+    # ODOMETRY frame_id: ArduPilot takes only LOCAL_FRD; PX4 reads LOCAL_NED as north-aligned
+    # and LOCAL_FRD as of unknown heading
+    odometry_frame: int = mavlink.MAV_FRAME_LOCAL_FRD
 
     def __post_init__(self) -> None:
         self.reset_counter = Counter(self.jump_m)
@@ -156,9 +159,9 @@ class VpeEncoder:
         )
 
     def encode_odometry(self, state: NavState) -> object:
-        """ODOMETRY in MAV_FRAME_LOCAL_FRD / child MAV_FRAME_BODY_FRD (the pair ArduPilot
-        accepts); position origin-relative and north-aligned, velocity in the body frame,
-        angular rates unknown (NaN, as NavState carries none)."""
+        """ODOMETRY, frame ``odometry_frame`` / child MAV_FRAME_BODY_FRD; position
+        origin-relative and north-aligned, velocity in the body frame (ArduPilot rotates it
+        back with q), angular rates unknown (NaN: NavState carries none)."""
         _require_finite(state)
         ned_m = self.local_ned_m(state)
         usec = self._usec(state.t_s)
@@ -171,7 +174,7 @@ class VpeEncoder:
         )
         vel_cov = encode_covariance(vel_cov_body, np.zeros((3, 3)), self.encoding, 0.0)
         return mavlink.MAVLink_odometry_message(
-            usec, mavlink.MAV_FRAME_LOCAL_FRD, mavlink.MAV_FRAME_BODY_FRD,
+            usec, self.odometry_frame, mavlink.MAV_FRAME_BODY_FRD,
             *(float(v) for v in ned_m), [float(q) for q in state.q_nb],
             *(float(v) for v in vel_body), math.nan, math.nan, math.nan,
             pose_cov, vel_cov, counter, mavlink.MAV_ESTIMATOR_TYPE_VIO, 0,
@@ -319,10 +322,10 @@ class AutopilotOutput:
             return None
         if self._encoder is None or self._encoder.origin != origin:
             old = self._encoder
-            encoding = self.encoding or (
-                "variance" if self.link.autopilot_kind() == "px4" else "ardupilot"
-            )
-            self._encoder = VpeEncoder(origin, encoding, self.min_sigma_m, self.jump_m)
+            px4 = self.link.autopilot_kind() == "px4"
+            encoding = self.encoding or ("variance" if px4 else "ardupilot")
+            frame = mavlink.MAV_FRAME_LOCAL_NED if px4 else mavlink.MAV_FRAME_LOCAL_FRD
+            self._encoder = VpeEncoder(origin, encoding, self.min_sigma_m, self.jump_m, frame)
             if old is not None:  # a new origin moves every local position: a jump
                 self._encoder.reset_counter.value = (old.reset_counter.value + 1) % 256
         return self._encoder

@@ -118,14 +118,17 @@ async def test_ardupilot_streams_decode_and_vpe_round_trip(udp_port):
 async def test_px4_refuses_raw_imu_and_link_falls_back_to_highres(udp_port):
     link, ap = await start_pair(udp_port, "px4")
     try:
-        items = await collect(link, lambda it: count(it, ImuSample) >= 50)
+        items = await collect(link, lambda it: count(it, ImuSample) >= 50
+                              and count(it, GlobalOrigin) == 1)
         assert [e.detail for e in events(items, "stream_refused")] == ["RAW_IMU MAV_RESULT_FAILED"]
         assert link.imu_source == "HIGHRES_IMU"
         assert link.autopilot_kind() == "px4"
         assert ap.state.timesync_replies > 0  # we answered PX4's TIMESYNC requests
         imu = [i for i in items if isinstance(i, ImuSample)]
         assert abs(np.mean([s.accel_mps2[2] for s in imu]) + 9.806) < 0.01  # SI, unquantised
-        assert AutopilotOutput(link).encoder().encoding == "variance"
+        enc = AutopilotOutput(link).encoder()
+        assert enc.encoding == "variance"  # PX4 reads the slots as variances
+        assert enc.odometry_frame == mavlink.MAV_FRAME_LOCAL_NED
     finally:
         await link.close()
         ap.stop()
