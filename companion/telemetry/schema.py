@@ -28,7 +28,7 @@ _TYPES = {
     "boolean": lambda v: isinstance(v, bool),
     "null": lambda v: v is None,
     "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-    "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+    "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
 }
 # schema file per topic name (the events topic carries "event" payloads)
 _FILES = {"state": "state", "fix": "fix", "health": "health", "events": "event", "status": "status"}

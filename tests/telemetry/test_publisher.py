@@ -238,7 +238,9 @@ def test_broker_killed_and_restarted_mid_stream(broker):
         await pub.stop()
         stats = pub.stats
         assert stats.reconnects >= 1 and stats.connects >= 2
-        assert worst_enqueue_s < 0.05, worst_enqueue_s  # order of magnitude only
+        # order of magnitude only: a call that waited on the dead broker would take the 2 s
+        # connect timeout; 0.2 s leaves room for preemption on a loaded 2-core CI machine
+        assert worst_enqueue_s < 0.2, worst_enqueue_s
         assert seqs == sorted(seqs)
         assert all(not errors for _, _, errors in col.messages)
 
