@@ -131,3 +131,17 @@ def test_vision_fixes_bound_the_error_without_gnss() -> None:
             assert r.counters.get("vision_delayed", 0) == len(log.nis)
     # measured: 3.9 m with vision fixes, 46 m with heading only
     assert worst["vision"] < 10.0 < worst["heading"]
+
+
+def test_baro_aiding_tightens_height() -> None:
+    base = Scenario(flight=tr.short_flight(), imu_rate_hz=IMU_HZ,
+                    gnss=sensors.GnssConfig(rate_hz=5.0))
+    without = run(base, seed=2)
+    with_baro = run(Scenario(flight=base.flight, imu_rate_hz=IMU_HZ, gnss=base.gnss,
+                             baro=sensors.BaroConfig(rate_hz=10.0, sigma_m=0.5)), seed=2)
+    log = with_baro.updates["baro"]
+    assert all(log.accepted) and 0.8 < np.mean(log.nis) < 1.2
+    # measured: final height sigma 0.55 m -> 0.06 m, RMS error 1.0 m -> 0.06 m
+    assert with_baro.sigma[-1, 2] < 0.3 * without.sigma[-1, 2]
+    late = with_baro.t_s > 20.0
+    assert np.sqrt(np.mean(with_baro.err[late, 2] ** 2)) < 3.0 * with_baro.sigma[-1, 2]
