@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from companion.nav import earth
-from companion.nav.filter import NavFilter
+from companion.nav.filter import NavFilter, UpdateResult
 from companion.nav.params import NavParams
 from companion.nav.rotations import quat_mult, rotvec_to_quat
 from companion.sim import sensors
@@ -121,7 +121,7 @@ class UpdateLog:
     accepted: list[bool] = field(default_factory=list)
     reason: list[str] = field(default_factory=list)
 
-    def add(self, t_s: float, r) -> None:
+    def add(self, t_s: float, r: UpdateResult) -> None:
         self.t_s.append(t_s)
         self.nis.append(float(r.nis))
         self.dof.append(int(r.dof))
