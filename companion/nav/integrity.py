@@ -12,11 +12,15 @@ fix is fused (so a fix that is not fused still counts):
   Under a consistent filter the unclipped sum is chi-square with that many degrees of
   freedom, so the threshold bounds the per-epoch false-alarm probability.
 
-Once flagged (``spoof_suspected``) GNSS is not fused until ``integrity_recover_epochs``
-consecutive epochs pass their gates again: meanwhile the filter coasts on INS + vision and
-its growing covariance lets a genuinely good GNSS back in. ``lost``: no usable fix for
-``integrity_lost_s``; ``degraded``: a recent gate rejection or a receiver sigma above
-``integrity_max_sigma_h_m``.
+Once flagged (``spoof_suspected``) GNSS is not fused until it is consistent again over the
+whole suspicion: ``integrity_recover_epochs`` consecutive epochs pass their gates *and* the
+clipped NIS summed over every epoch since the flag passes the same chi-square test. The
+first condition alone would re-admit a continuing spoof as soon as the coasting covariance
+has grown enough to hide it (~20 s with the Table 1 gyro and heading-only aiding); the
+second remembers that the discrepancy appeared as a step the INS could not have made, while
+after a false alarm (a few rejected epochs) it passes within seconds of consistent data.
+``lost``: no usable fix for ``integrity_lost_s``; ``degraded``: a recent gate rejection or a
+receiver sigma above ``integrity_max_sigma_h_m``.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ class GnssIntegrity:
         self._consecutive_rejects = 0
         self._consistent_run = 0
         self._suspected = False
+        self._since_flag = [0.0, 0]  # clipped NIS sum and dof since the flag
         self._last_fix_t = -math.inf
         self._last_sigma_h_m = math.nan
         self._now = -math.inf
@@ -86,7 +91,12 @@ class GnssIntegrity:
         self._consistent_run = 0 if rejected else self._consistent_run + 1
 
         if self._suspected:
-            if self._consistent_run >= self.params.integrity_recover_epochs:
+            self._since_flag[0] += clipped
+            self._since_flag[1] += dof
+            total, total_dof = self._since_flag
+            if (self._consistent_run >= self.params.integrity_recover_epochs
+                    and total <= chi2_threshold(1.0 - self.params.integrity_false_alarm,
+                                                total_dof)):
                 log.warning("GNSS consistent again after spoofing suspicion at t=%.2f", t_s)
                 self._suspected = False
                 self._window.clear()
@@ -106,6 +116,8 @@ class GnssIntegrity:
             log.warning("GNSS spoofing suspected at t=%.2f (%s)", t_s, reason)
             self._suspected = True
             self._consistent_run = 0
+            self._since_flag = [sum(c for c, _, _ in self._window),
+                                sum(n for _, n, _ in self._window)]
             self.flags += 1
             self.last_reason = reason
             return False

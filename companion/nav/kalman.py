@@ -20,7 +20,7 @@ class UpdateResult:
     innovation: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=4096)
 def chi2_threshold(probability: float, dof: int) -> float:
     """Chi-square quantile: the innovation gate for ``dof`` rows at ``probability``."""
     return float(scipy.stats.chi2.ppf(probability, dof))

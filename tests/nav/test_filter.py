@@ -92,8 +92,7 @@ def test_gnss_jump_of_50m_is_rejected(flight_120s) -> None:
 def test_spoofing_ramp_flagged_within_10s_and_gnss_blocked(flight_120s) -> None:
     """1 m/s position drift with matching velocity, from zero offset, after 40 s clean.
 
-    Vision fixes (1 Hz) keep the coasting INS honest: without them the Table 1 gyro lets P
-    grow so fast that after ~12 s the spoofed stream looks consistent again (docs/filter.md).
+    With 1 Hz vision fixes the coasting filter also stays close to the truth.
     """
     rng = np.random.default_rng(13)
     f = start(flight_120s)
@@ -118,6 +117,39 @@ def test_spoofing_ramp_flagged_within_10s_and_gnss_blocked(flight_120s) -> None:
     assert f.counters["gnss_integrity"] > 150
     # coasting on INS + vision, the 40 m spoofed offset did not enter the estimate
     assert abs(pos_error_m(f, flight_120s)[0]) < 5.0
+
+
+def test_spoof_stays_excluded_without_vision(flight_120s) -> None:
+    """Coasting on the INS alone, P grows until single epochs pass their gates (~20 s); the
+    evidence summed since the flag still keeps the spoofed stream out for the 60 s tested."""
+    rng = np.random.default_rng(14)
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 4000, rng)
+    statuses = []
+    for k in range(4000, 10000):
+        imu = flight_120s.imu[k]
+        f.predict(imu)
+        if (k + 1) % GNSS_EVERY == 0:
+            dt = imu.t_s - 40.0
+            f.update_gnss(flight_120s.gnss(imu.t_s, rng, f.params,
+                                           offset_ned_m=np.array([dt, 0.0, 0.0]),
+                                           vel_offset_mps=np.array([1.0, 0.0, 0.0])))
+            statuses.append(f.integrity.status)
+    assert statuses.index("spoof_suspected") <= 50  # within 10 s
+    assert set(statuses[50:]) == {"spoof_suspected"}
+    assert f.counters.get("gnss_pos_gate", 0) + f.counters.get("gnss_vel_gate", 0) <= 10
+
+
+def test_short_glitch_flag_clears_on_clean_data(flight_120s) -> None:
+    """A 1.2 s, 50 m glitch trips the consecutive-rejection test; clean data re-admits GNSS."""
+    rng = np.random.default_rng(15)
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 4000, rng)
+    fly(f, flight_120s, 4000, 4120, rng, offset_ned_m=np.array([50.0, 0.0, 0.0]))
+    assert f.integrity.status == "spoof_suspected"
+    fly(f, flight_120s, 4120, 5620, rng)  # 15 s clean
+    assert f.integrity.status == "good"
+    assert np.abs(pos_error_m(f, flight_120s)).max() < 5.0
 
 
 def test_clean_gnss_raises_no_integrity_flag(flight_120s) -> None:
