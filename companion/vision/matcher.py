@@ -46,18 +46,20 @@ class MatcherConfig:
     coarse_template_px: int = 140  # longest template side at the coarse level
     fine_template_px: int = 280  # longest template side at the fine level
     search_sigma: float = 3.0  # search half-width in prior sigmas
-    heading_search_deg: float = 4.0  # INS yaw uncertainty searched (+/-)
+    heading_search_deg: float = 6.0  # INS yaw uncertainty searched (+/-)
     heading_step_px: float = 1.5  # yaw step: template edge moves at most this many pixels
     blur_sigma_px: float = 1.0  # smoothing before gradients, matching-level pixels
     saturation: float = 1.0  # edge-weight knee, multiple of the median gradient
-    min_overlap: float = 0.5  # share of the template that must fall on valid map
+    min_overlap: float = 0.3  # share of the template that must fall on valid map
     min_frame_texture: float = 0.02  # mean edge energy of the orthorectified frame
     min_map_valid: float = 0.05  # share of the search window with map data
-    min_peak: float = 0.10  # normalised orientation correlation of an accepted match
-    max_peak_ratio: float = 0.80  # second-best / best peak above this is ambiguous
+    min_peak: float = 0.14  # normalised orientation correlation of an accepted match
+    max_peak_ratio: float = 0.75  # second-best / best peak above this is ambiguous
     exclusion_px: float = 4.0  # radius around the best peak not counted as a rival
+    stable_px: float = 2.0  # the peak may move this far between adjacent heading hypotheses
     max_tilt_deg: float = 35.0
     cov_scale: float = 1.0  # calibrates the curvature covariance (see docs/vision.md)
+    attitude_sigma_deg: float = 0.2  # INS roll/pitch error: moves the fix by h*sigma
     min_sigma_px: float = 0.3  # floor on the position sigma, fine-level pixels
     min_sigma_heading_deg: float = 0.1
 
@@ -68,8 +70,10 @@ class MatcherConfig:
                 raise ValueError(f"matcher.{f.name} must be a finite number, got {v!r}")
         if self.coarse_template_px < 32 or self.fine_template_px < self.coarse_template_px:
             raise ValueError("need 32 <= coarse_template_px <= fine_template_px")
+        if self.attitude_sigma_deg < 0:
+            raise ValueError("matcher.attitude_sigma_deg must be >= 0")
         positive = ("search_sigma", "heading_step_px", "cov_scale", "min_sigma_px",
-                    "min_sigma_heading_deg", "saturation", "exclusion_px")
+                    "min_sigma_heading_deg", "saturation", "exclusion_px", "stable_px")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"matcher.{name} must be > 0")
@@ -115,6 +119,7 @@ class _Peak:
     rival: float  # best other local maximum
     noise: float  # robust std of the score surface
     edges: int = 0  # template pixels with a strong edge: the support of the fit
+    on_border: bool = False  # at the search area's edge or next to unscored positions
 
 
 class SceneMatcher:
@@ -180,8 +185,6 @@ class SceneMatcher:
             raise NoFix(f"tilt: camera {math.degrees(tilt):.0f} deg off vertical")
 
         col0, row0 = self.map.latlon_to_pixel(lat0, lon0)
-        if not (-0.5 <= col0 < self.map.width and -0.5 <= row0 < self.map.height):
-            raise NoFix("no map coverage: prior position is outside the map")
         jac = self.map.jacobian_px_per_ne(lat0, lon0)  # level-0 px per (n, e) m
         gsd0 = 1.0 / math.sqrt(abs(np.linalg.det(jac)))
         sigma_m = math.sqrt(max(eig[1], 0.0))
@@ -208,12 +211,18 @@ class SceneMatcher:
         best = peaks[best_k]
         if best.score < cfg.min_peak:
             raise NoFix(f"weak match: peak {best.score:.3f} < {cfg.min_peak}")
+        if best.on_border:
+            raise NoFix("edge: best match on the border of the searched area")
         rival = max([best.rival] + [p.score for k, p in enumerate(peaks)
                                     if abs(k - best_k) > 1 and _far(p, best, cfg.exclusion_px)])
         if rival > cfg.max_peak_ratio * best.score:
             raise NoFix(f"ambiguous: second peak {rival:.3f} vs best {best.score:.3f}")
         if len(offsets) > 1 and best_k in (0, len(offsets) - 1):
             raise NoFix("heading: best match at the edge of the heading search")
+        # A true match barely moves when the heading changes by one step; a chance peak jumps.
+        for k in (best_k - 1, best_k + 1):
+            if 0 <= k < len(peaks) and _far(peaks[k], best, cfg.stable_px):
+                raise NoFix("unstable: the peak moves between heading hypotheses")
         d_yaw = offsets[best_k] + _parabola_offset([p.score for p in peaks], best_k) * step
         col_c, row_c = win_c.to_level0(best.j + grid_c.nadir_j, best.i + grid_c.nadir_i)
 
@@ -235,6 +244,9 @@ class SceneMatcher:
         ne_per_px0 = np.linalg.inv(jac)
         d_ne = ne_per_px0 @ np.array([col - col0, row - row0])
         cov = self._covariance(pf, scores_f, kf, fine_step, dec_f, ne_per_px0)
+        # A tilt error d rotates every ray and moves the ground fix by h d / cos^2(tilt).
+        att_m = height_agl_m * math.radians(cfg.attitude_sigma_deg) / math.cos(tilt) ** 2
+        cov[:2, :2] += att_m**2 * np.eye(2)
         quality = float(np.clip(best.score * (1.0 - rival / best.score), 0.0, 1.0))
         return VisionFix(
             t_s=float(frame.t_s), ok=True, lat_deg=lat, lon_deg=lon,
@@ -372,6 +384,9 @@ def _peak(score: np.ndarray, exclusion_px: float) -> _Peak:
     i, j = np.unravel_index(int(np.argmax(score)), score.shape)
     s0 = float(score[i, j])
     h, w = score.shape
+    # The surface is 0 exactly where it was not scored (too little overlap with valid map).
+    on_border = not (0 < i < h - 1 and 0 < j < w - 1) or bool(
+        np.any(score[i - 1:i + 2, j - 1:j + 2] == 0.0))
     dj = di = 0.0
     hess = np.zeros((2, 2))
     if 0 < i < h - 1 and 0 < j < w - 1:
@@ -390,4 +405,5 @@ def _peak(score: np.ndarray, exclusion_px: float) -> _Peak:
     rival = float(rivals.max()) if rivals.size else 0.0
     rest = score[far]
     noise = float(1.4826 * np.median(np.abs(rest - np.median(rest)))) if rest.size else 0.0
-    return _Peak(s0, float(j + dj), float(i + di), hess, rival, max(noise, 1e-4))
+    return _Peak(s0, float(j + dj), float(i + di), hess, rival, max(noise, 1e-4),
+                 on_border=on_border)

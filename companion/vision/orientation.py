@@ -68,18 +68,22 @@ def orientation_field(
 def correlate(
     search: OrientationField, template: OrientationField, min_overlap: float
 ) -> np.ndarray:
-    """Normalised orientation correlation of ``template`` at every position inside ``search``.
+    """Masked normalised orientation correlation of ``template`` at every position in ``search``.
 
-    ``score = sum Re(conj(T) S) / sqrt(sum |T|^2 * sum |S|^2 under T's support)`` lies in
-    [-1, 1] (Cauchy-Schwarz); positions where less than ``min_overlap`` of the template's
-    support falls on valid map are scored 0. Output shape follows ``cv2.matchTemplate``.
+    ``score = sum Re(conj(T) S) / sqrt(sum_overlap |T|^2 * sum_overlap |S|^2)`` over the pixels
+    where both are defined (a masked normalised cross-correlation, Padfield, IEEE TIP 2012), so
+    frame content over map nodata (trees a point-cloud map could not see) neither helps nor
+    hurts; it lies in [-1, 1] (Cauchy-Schwarz). Positions where less than ``min_overlap`` of
+    the template's support falls on valid map score 0. Output shape follows
+    ``cv2.matchTemplate``.
     """
     num = cv2.matchTemplate(search.re, template.re, cv2.TM_CCORR)
     num += cv2.matchTemplate(search.im, template.im, cv2.TM_CCORR)
     e_search = cv2.matchTemplate(search.energy, template.support, cv2.TM_CCORR)
+    e_tpl = cv2.matchTemplate(search.support, template.energy, cv2.TM_CCORR)
     overlap = cv2.matchTemplate(search.support, template.support, cv2.TM_CCORR)
     n_t = float(template.support.sum())
-    e_t = template.total_energy
-    score = num / np.sqrt(np.maximum(e_search, 1e-6) * max(e_t, 1e-6))
-    score[(overlap < min_overlap * n_t) | (e_search < 1e-3 * max(e_t, 1e-6))] = 0.0
+    floor = 1e-3 * max(template.total_energy, 1e-6)
+    score = num / np.sqrt(np.maximum(e_search, floor) * np.maximum(e_tpl, floor))
+    score[(overlap < min_overlap * n_t) | (e_search < floor) | (e_tpl < floor)] = 0.0
     return score
