@@ -220,6 +220,7 @@ class NavFilter:
         self._acc = [0.0, 0.0, 0.0]
         self._acc_dt = 0.0
         self._last_p_t = self.t
+        self.integrity.set_time(self.t)  # so that "lost" shows without a state() call
 
     def _transition(self, dt: float, f_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ins = self.ins

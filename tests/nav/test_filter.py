@@ -319,3 +319,12 @@ def test_reduced_rate_covariance_in_a_turn(circle) -> None:
                 f.update_heading(f.t, f.state().euler_rad[2], 1e-4)
         sig.append(np.sqrt(np.diag(f.state().cov)))
     assert np.allclose(sig[0], sig[1], rtol=2e-3, atol=0)
+
+
+def test_gnss_status_lost_without_fixes(flight_120s) -> None:
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 1000, np.random.default_rng(3))
+    assert f.integrity.status == "good"
+    fly(f, flight_120s, 1000, 1300, np.random.default_rng(3), gnss=False)  # 3 s without
+    assert f.integrity.status == "lost"
+    assert f.state().health["gnss"] == "lost"
