@@ -1,0 +1,71 @@
+"""Measurement models: lever arms and H matrices against finite differences."""
+
+import math
+
+import numpy as np
+
+from companion.nav import earth
+from companion.nav.aiding import baro, gnss, optical
+from companion.nav.params import NavParams
+from companion.nav.rotations import euler_to_quat, quat_mult, rotvec_to_quat
+from companion.nav.strapdown import Strapdown
+from companion.types import GnssFix, VisionFix
+
+LAT, LON, H = math.radians(50.45), math.radians(30.52), 300.0
+Q = euler_to_quat(0.2, -0.15, 2.0)
+LEVER = (0.4, -0.2, -0.3)
+
+
+def _ins(q=Q) -> Strapdown:
+    ins = Strapdown(LAT, LON, H, [10.0, -3.0, 1.0], q)
+    ins.w_body = (0.1, -0.2, 0.3)
+    return ins
+
+
+def _geodetic(ned: np.ndarray) -> tuple[float, float, float]:
+    r_n, r_e = earth.radii_m(LAT)
+    return (math.degrees(LAT + ned[0] / (r_n + H)),
+            math.degrees(LON + ned[1] / ((r_e + H) * math.cos(LAT))), H - ned[2])
+
+
+def test_gnss_lever_arm_predicts_antenna_position_and_velocity() -> None:
+    params = NavParams(lever_arm_gnss_body_m=LEVER)
+    ins = _ins()
+    c = ins.c_nb()
+    l_ned = c @ np.array(LEVER)
+    v_ant = ins.vel_ned() + c @ np.cross(ins.w_body, LEVER)
+    fix = GnssFix(0.0, *_geodetic(l_ned), vel_ned_mps=v_ant)
+    assert np.abs(gnss.position_model(ins, fix, params).innovation).max() < 1e-6
+    assert np.abs(gnss.velocity_model(ins, fix, params).innovation).max() < 1e-12
+
+
+def test_attitude_columns_of_h_match_finite_differences() -> None:
+    """Rotate the INS by a small phi: the predicted measurement moves by H_att phi."""
+    params = NavParams(lever_arm_gnss_body_m=LEVER, lever_arm_camera_body_m=LEVER)
+    ins0 = _ins()
+    fix = GnssFix(0.0, *_geodetic(np.array([3.0, -2.0, 1.0])), vel_ned_mps=np.ones(3))
+    vis = VisionFix(0.0, True, *_geodetic(np.array([3.0, -2.0, 0.0]))[:2], heading_rad=2.1,
+                    cov_neh=np.eye(3))
+    models = [lambda i: gnss.position_model(i, fix, params),
+              lambda i: gnss.velocity_model(i, fix, params),
+              lambda i: optical.vision_model(i, vis, params)]
+    eps = 1e-6
+    for model in models:
+        m0 = model(ins0)
+        for j in range(3):
+            phi = np.zeros(3)
+            phi[j] = eps
+            m1 = model(_ins(quat_mult(rotvec_to_quat(phi), Q)))
+            # nu = z - h(x_est); a true attitude change of +phi lowers nu by H phi
+            numeric = (m0.innovation - m1.innovation) / eps
+            assert np.allclose(numeric, m0.h[:, 6 + j], atol=1e-5), (m0.kind, j)
+
+
+def test_heading_model_wraps_and_rejects() -> None:
+    ins = _ins()
+    yaw = float(np.arctan2(ins.c_nb()[1, 0], ins.c_nb()[0, 0]))
+    m = optical.heading_model(ins, yaw + 2 * math.pi - 0.01, 1e-4)
+    assert abs(m.innovation[0] + 0.01) < 1e-12
+    assert optical.heading_model(ins, 0.1, 0.0) == "heading_bad_variance"
+    assert baro.height_model(ins, 1e6, 1.0) == "baro_not_finite"
+    assert baro.height_model(ins, 310.0, 1.0).innovation[0] == 10.0
