@@ -185,9 +185,10 @@ class NavFilter:
         return gap
 
     def _coast_gap(self, t_s: float, gap: float) -> None:
-        """Bridge an IMU outage: no mechanization, but P grows for the time that passed."""
+        """Bridge an IMU outage: position dead-reckoned at constant velocity, P grown over it."""
         self._propagate_p()
         self._propagate_p_over(gap, self._f_ned)
+        self.ins.coast(gap)
         self.t = t_s
         self._last_p_t = t_s
         self._new_epoch()

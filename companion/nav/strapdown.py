@@ -67,6 +67,15 @@ class Strapdown:
     def c_nb(self) -> np.ndarray:
         return quat_to_dcm(np.array(self.q))
 
+    def coast(self, dt: float) -> None:
+        """Dead-reckon position at constant velocity and attitude across an IMU outage."""
+        r_n, r_e = earth.radii_m(self.lat)
+        vn, ve, vd = self.v
+        self.h -= vd * dt
+        self.lon += ve * dt / ((r_e + self.h) * math.cos(self.lat))
+        self.lat += vn * dt / (r_n + self.h)
+        self.dth_prev = self.dv_prev = (0.0, 0.0, 0.0)  # no coning/sculling across the gap
+
     def step(self, dth: tuple[float, float, float], dv: tuple[float, float, float],
              dt: float) -> tuple[float, float, float]:
         """Integrate one interval; returns the specific-force increment resolved in NED (m/s)."""

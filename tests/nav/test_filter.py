@@ -187,13 +187,18 @@ def test_bad_imu_rejected_and_counted(sample: ImuSample, reason: str) -> None:
 
 def test_imu_gap_resets_time_base_and_grows_p() -> None:
     f = NavFilter(NavParams(max_imu_gap_s=0.1))
-    f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    f.initialize(0.0, 0.88, 0.53, 100.0, np.array([10.0, 0.0, 0.0]), np.array([1.0, 0, 0, 0]))
     acc = np.array([0.0, 0.0, -9.81])
     assert f.predict(ImuSample(0.01, acc, np.zeros(3), 0.01))
-    p_before = f.state().cov
+    before = f.state()
+    p_before = before.cov
     assert not f.predict(ImuSample(2.0, acc, np.zeros(3), 0.01))
     assert f.counters["imu_gap_reset"] == 1
     assert f.t == 2.0
+    moved = geodetic_offset_ned_m(math.radians(f.state().lat_deg), math.radians(
+        f.state().lon_deg), f.state().height_m, (math.radians(before.lat_deg),
+                                                  math.radians(before.lon_deg), before.height_m))
+    assert np.allclose(moved, [10.0 * 1.99, 0.0, 0.0], atol=0.01)  # dead-reckoned
     assert np.all(np.diag(f.state().cov)[3:6] > np.diag(p_before)[3:6])
     assert f.predict(ImuSample(2.01, acc, np.zeros(3), 0.01))  # runs on from the new base
 
