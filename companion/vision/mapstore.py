@@ -149,7 +149,7 @@ class MapStore:
         for f, crs, t, w, h in metas:
             if crs != crs0 or not (math.isclose(t.a, t0.a) and math.isclose(t.e, t0.e)):
                 raise ValueError(f"{f}: tiles must share one CRS and pixel size ({root})")
-            c, r = inv * (t.c, t.f)
+            c, r = inv @ (t.c, t.f)
             if abs(c - round(c)) > 1e-3 or abs(r - round(r)) > 1e-3:
                 raise ValueError(f"{f}: tile is not aligned to the map's pixel grid")
             tiles.append(TileInfo(f, round(c), round(r), w, h))
@@ -161,12 +161,12 @@ class MapStore:
     def latlon_to_pixel(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         """Level-0 (col, row), centre convention, of a WGS-84 point."""
         x, y = self._to_map.transform(lon_deg, lat_deg)
-        c, r = self._inv * (x, y)
+        c, r = self._inv @ (x, y)
         return c - 0.5, r - 0.5
 
     def pixel_to_latlon(self, col: float, row: float) -> tuple[float, float]:
         """WGS-84 (lat, lon) of a level-0 pixel position (centre convention)."""
-        x, y = self.transform * (col + 0.5, row + 0.5)
+        x, y = self.transform @ (col + 0.5, row + 0.5)
         lon, lat = self._to_geo.transform(x, y)
         return float(lat), float(lon)
 

@@ -1,0 +1,53 @@
+"""``companion locate`` end to end on a rendered frame and the shipped map."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+
+from companion.cli import main
+from companion.sim.camera import Photometric, render_view
+
+from .conftest import ROOT
+
+MAP = str(ROOT / "maps" / "naip2020")
+CALIB = str(ROOT / "maps" / "sim_camera_640x480.yaml")
+
+
+def _frame(tmp_path, naip2017, sim_camera, lat, lon):
+    img = render_view(naip2017, sim_camera, lat, lon, 900.0, 0.0, math.radians(2.0),
+                      math.radians(-120.0), Photometric(), np.random.default_rng(4))
+    path = tmp_path / "frame.png"
+    cv2.imwrite(str(path), img)
+    return str(path)
+
+
+def test_locate_json(tmp_path, capsys, naip2020, naip2017, sim_camera):
+    lat, lon = naip2020.pixel_to_latlon(500.0, 380.0)
+    image = _frame(tmp_path, naip2017, sim_camera, lat, lon)
+    rc = main(["locate", image, "--map", MAP, "--camera", CALIB, "--height-agl", "900",
+               "--attitude=0,2,-119", f"--prior={lat + 0.0003},{lon - 0.0004},40", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["ok"], out["reason"]
+    assert set(out) == {"ok", "lat_deg", "lon_deg", "heading_deg", "sigma_n_m", "sigma_e_m",
+                        "sigma_heading_deg", "quality", "inliers", "ms", "reason"}
+    assert abs(out["lat_deg"] - lat) * 111e3 < 10 and abs(out["heading_deg"] - 240.0) < 1.0
+
+
+def test_locate_no_fix_and_bad_args(tmp_path, capsys, naip2020, naip2017, sim_camera):
+    lat, lon = naip2020.pixel_to_latlon(500.0, 380.0)
+    image = _frame(tmp_path, naip2017, sim_camera, lat, lon)
+    rc = main(["locate", image, "--map", MAP, "--camera", CALIB, "--height-agl", "900",
+               "--attitude=0,2,-119", f"--prior={lat + 1.0},{lon},40", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 1 and not out["ok"] and out["reason"].startswith("no map coverage")
+    assert out["lat_deg"] is None
+    rc = main(["locate", str(tmp_path / "missing.png"), "--map", MAP, "--camera", CALIB,
+               "--height-agl", "900", "--attitude=0,0,0", f"--prior={lat},{lon},40"])
+    assert rc == 2 and "cannot read image" in capsys.readouterr().err
+    rc = main(["locate", image, "--map", MAP, "--camera", CALIB, "--height-agl", "900",
+               "--attitude=0,0", f"--prior={lat},{lon},40"])
+    assert rc == 2

@@ -1,0 +1,132 @@
+"""Scene matcher on the shipped maps: a rendered frame of known pose, and every kind of no-fix."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.sim.camera import Photometric, render_view
+from companion.types import Frame
+from companion.vision.matcher import MatcherConfig, SceneMatcher
+
+ATT = (math.radians(3.0), math.radians(-2.0), math.radians(40.0))
+H_M = 900.0
+
+
+@pytest.fixture(scope="module")
+def matcher(naip2020, sim_camera):
+    return SceneMatcher(naip2020, sim_camera)
+
+
+@pytest.fixture(scope="module")
+def truth(naip2020):
+    return naip2020.pixel_to_latlon(430.0, 330.0)
+
+
+@pytest.fixture(scope="module")
+def frame_2017(naip2017, sim_camera, truth):
+    """A 2017 view (another year than the 2020 map) with photometric change; seeded."""
+    img = render_view(naip2017, sim_camera, *truth, H_M, *ATT, Photometric(),
+                      np.random.default_rng(5))
+    return Frame(12.5, img)
+
+
+def _prior(store, lat, lon, north_m, east_m):
+    col, row = store.latlon_to_pixel(lat, lon)
+    d = store.jacobian_px_per_ne(lat, lon) @ [north_m, east_m]
+    return store.pixel_to_latlon(col + d[0], row + d[1])
+
+
+def _err_ne(store, fix, lat, lon):
+    c, r = store.latlon_to_pixel(fix.lat_deg, fix.lon_deg)
+    ct, rt = store.latlon_to_pixel(lat, lon)
+    return np.linalg.solve(store.jacobian_px_per_ne(lat, lon), [c - ct, r - rt])
+
+
+def test_cross_year_frame_is_located(matcher, naip2020, frame_2017, truth):
+    plat, plon = _prior(naip2020, *truth, 60.0, -45.0)
+    att_ins = (ATT[0], ATT[1], ATT[2] + math.radians(1.5))  # INS yaw 1.5 deg off
+    fix = matcher.match(frame_2017, att_ins, H_M, plat, plon, np.eye(2) * 40.0**2)
+    assert fix.ok, fix.reason
+    assert fix.t_s == 12.5
+    err = _err_ne(naip2020, fix, *truth)
+    assert np.hypot(*err) < 10.0
+    assert abs(math.degrees(math.remainder(fix.heading_rad - ATT[2], math.tau))) < 1.0
+    # north_m/east_m: the fix minus the prior, so prior + offset = truth (within the error).
+    np.testing.assert_allclose([fix.north_m, fix.east_m], [-60.0, 45.0], atol=10.0)
+    cov = fix.cov_neh
+    assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
+    assert 0.5 < math.sqrt(cov[0, 0]) < 20.0
+    assert 0.0 < fix.quality <= 1.0 and fix.inliers > 0 and fix.ms > 0
+
+
+def test_blank_frame(matcher, truth, sim_camera):
+    blank = Frame(0.0, np.full((480, 640, 3), 128, np.uint8))
+    fix = matcher.match(blank, ATT, H_M, *truth, np.eye(2) * 1600.0)
+    assert not fix.ok and fix.reason.startswith("low texture")
+    assert np.isnan(fix.lat_deg) and matcher.rejections["low texture"] >= 1
+
+
+def test_noise_frame_gives_no_fix(matcher, truth):
+    rng = np.random.default_rng(2)
+    noise = Frame(0.0, rng.integers(0, 255, (480, 640), dtype=np.uint8))
+    fix = matcher.match(noise, ATT, H_M, *truth, np.eye(2) * 1600.0)
+    assert not fix.ok and fix.reason
+
+
+@pytest.mark.parametrize(
+    ("image", "reason"),
+    [
+        (np.zeros((100, 100, 3), np.uint8), "bad image"),
+        (np.full((480, 640), np.nan, np.float32), "bad image"),
+        (np.zeros((480, 640, 7), np.uint8), "bad image"),
+        ("not an image", "bad image"),
+    ],
+)
+def test_corrupted_frames(matcher, truth, image, reason):
+    fix = matcher.match(Frame(0.0, image), ATT, H_M, *truth, np.eye(2) * 1600.0)
+    assert not fix.ok and fix.reason.startswith(reason)
+
+
+@pytest.mark.parametrize(
+    ("att", "h", "cov", "reason"),
+    [
+        ((0.0, 0.0, math.nan), H_M, np.eye(2), "bad input"),
+        ((0.0, 0.0), H_M, np.eye(2), "bad input"),
+        (ATT, -5.0, np.eye(2), "bad input"),
+        (ATT, H_M, -np.eye(2), "bad input"),
+        (ATT, H_M, np.eye(3), "bad input"),
+        ((math.radians(60.0), 0.0, 0.0), H_M, np.eye(2), "tilt"),
+    ],
+)
+def test_bad_inputs(matcher, frame_2017, truth, att, h, cov, reason):
+    fix = matcher.match(frame_2017, att, h, *truth, cov)
+    assert not fix.ok and fix.reason.startswith(reason), fix.reason
+
+
+def test_non_overlapping_frame(matcher, naip2020, frame_2017, truth):
+    """The frame shows one place, the prior claims another 1.4 km away: no false fix."""
+    plat, plon = _prior(naip2020, *truth, -1000.0, -1000.0)
+    fix = matcher.match(frame_2017, ATT, H_M, plat, plon, np.eye(2) * 30.0**2)
+    assert not fix.ok, "accepted a fix for a place the frame does not show"
+
+
+def test_prior_outside_map(matcher, frame_2017, truth):
+    fix = matcher.match(frame_2017, ATT, H_M, truth[0] + 0.5, truth[1], np.eye(2) * 1600.0)
+    assert not fix.ok and fix.reason.startswith("no map coverage")
+
+
+def test_config_validation():
+    cfg = MatcherConfig.from_dict({"min_peak": 0.2, "coarse_template_px": 128})
+    assert cfg.min_peak == 0.2 and isinstance(cfg.coarse_template_px, int)
+    assert MatcherConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="unknown"):
+        MatcherConfig.from_dict({"min_peek": 0.2})
+    with pytest.raises(ValueError):
+        MatcherConfig.from_dict({"min_peak": 1.5})
+    with pytest.raises(ValueError):
+        MatcherConfig.from_dict({"min_peak": "high"})
+    with pytest.raises(ValueError):
+        MatcherConfig(coarse_template_px=400, fine_template_px=200)
