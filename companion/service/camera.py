@@ -2,8 +2,9 @@
 
 Sources: an OpenCV device index ("0"), a GStreamer pipeline ("gst:..."), a network stream
 (rtsp://, http://), a video file, a directory of images named by capture time ("dir:PATH", e.g.
-``12.250.png``), and the simulated camera. Reading blocks, so ``CaptureThread`` runs a source off
-the event loop and keeps only the newest frame: a slow consumer never builds a queue of old frames.
+``12.250.png``), and frames scheduled in advance (the simulated camera). Reading blocks, so
+``CaptureThread`` runs a source off the event loop and keeps only the newest frame: a slow
+consumer never builds a queue of old frames.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -125,27 +126,28 @@ class DirectorySource:
         pass
 
 
-class SimCameraSource:
-    """The simulated camera: ``render(t_s)`` draws what the camera sees at clock time ``t_s``."""
+class ScheduledFrameSource:
+    """Frames known in advance (the simulated camera), each released when the clock reaches its
+    capture time and stamped with it; a frame that arrives late is released at once, still
+    stamped at capture, so the worker sees its true age."""
 
-    def __init__(self, render: Callable[[float], np.ndarray | None], clock: Clock, fps: float,
+    def __init__(self, frames: Iterable[tuple[float, np.ndarray]], clock: Clock,
                  camera_id: str = "sim") -> None:
-        self.render = render
+        self._frames: Iterator[tuple[float, np.ndarray]] = iter(frames)
         self.clock = clock
-        self.period_s = 1.0 / fps
         self.camera_id = camera_id
-        self.next_t_s = clock.now()
         self.closed = threading.Event()
 
     def read(self) -> Frame | None:
-        while not self.closed.is_set():
-            sleep_clock(self.clock, self.next_t_s - self.clock.now())
-            t_s = self.clock.now()
-            self.next_t_s = max(self.next_t_s + self.period_s, t_s)
-            image = self.render(t_s)
-            if image is not None:
-                return Frame(t_s, image, self.camera_id)
-        return None
+        if self.closed.is_set():
+            return None
+        item = next(self._frames, None)
+        if item is None:
+            return None
+        t_s, image = item
+        while not self.closed.is_set() and (wait_s := t_s - self.clock.now()) > 0:
+            sleep_clock(self.clock, min(wait_s, 0.1 * self.clock.speedup))
+        return None if self.closed.is_set() else Frame(t_s, image, self.camera_id)
 
     def close(self) -> None:
         self.closed.set()

@@ -31,6 +31,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
@@ -98,8 +100,6 @@ def link_options(cfg: ServiceConfig) -> LinkOptions:
 
 def build_matcher(cfg: ServiceConfig) -> Matcher:
     """The scene matcher for ``[vision]``/``[camera]``, adapted to (frame, prior state)."""
-    import numpy as np
-
     from companion.nav.rotations import euler_to_dcm
     from companion.vision.camera import C_BC_DOWN, load_calibration
     from companion.vision.mapstore import MapStore
@@ -119,10 +119,28 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
         agl_m = prior.height_m - ground_m
         if agl_m < min_agl_m:
             return VisionFix(t_s=frame.t_s, ok=False, reason="too_low")
-        return matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
-                             np.asarray(prior.cov[:2, :2]))
+        fix = matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
+                            np.asarray(prior.cov[:2, :2]))
+        return with_tilt_uncertainty(fix, prior, agl_m)
 
     return match
+
+
+def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float) -> VisionFix:
+    """Add the prior's tilt uncertainty to a fix's north/east covariance.
+
+    The matcher orthorectifies with the INS attitude; a tilt error phi = (phi_N, phi_E) moves
+    the ground point under a down-looking camera by agl * (phi_E, -phi_N) (small angles), an
+    error the matcher's own covariance cannot see: at 750 m, 1 deg is 13 m. Added as
+    independent noise (J P_att J^T), which ignores its correlation with the attitude states.
+    """
+    if not fix.ok or not np.all(np.isfinite(fix.cov_neh)):
+        return fix
+    j = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]) * agl_m
+    cov = fix.cov_neh.copy()
+    cov[:2, :2] += j @ prior.cov[6:9, 6:9] @ j.T
+    fix.cov_neh = cov
+    return fix
 
 
 def default_calibration() -> Path:

@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import asyncio
 import math
+import multiprocessing
+import queue
 import socket
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -28,7 +31,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from companion.nav.params import NavParams
-from companion.service.camera import SimCameraSource
+from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
 from companion.service.health import Health
 from companion.service.pipeline import Pipeline, PipelineOptions, replay
@@ -62,9 +65,11 @@ class LoopbackPlan:
     agl_m: float = 750.0
     speed_mps: float = 20.0
     camera: bool = True
-    camera_fps: float = 2.0
+    camera_fps: float = 1.0
     denied: bool = True
     spoof: bool = True
+    spoof_start_s: float | None = None  # default: 62.5 % of the flight
+    jumps: tuple[sensors.GnssJump, ...] = ()
 
     @property
     def denied_s(self) -> tuple[float, float] | None:
@@ -75,7 +80,10 @@ class LoopbackPlan:
 
     @property
     def spoof_s(self) -> tuple[float, float] | None:
-        return (0.625 * self.duration_s, 0.95 * self.duration_s) if self.spoof else None
+        if not self.spoof:
+            return None
+        start = 0.625 * self.duration_s if self.spoof_start_s is None else self.spoof_start_s
+        return start, max(start, 0.95 * self.duration_s)
 
 
 def racetrack(plan: LoopbackPlan) -> Flight:
@@ -96,6 +104,7 @@ def sensor_data(plan: LoopbackPlan, params: NavParams) -> SensorData:
     gnss = sensors.GnssConfig.from_params(
         params,
         outages=(plan.denied_s,) if plan.denied_s else (),
+        jumps=plan.jumps,
         spoof=sensors.SpoofRamp(plan.spoof_s[0], SPOOF_RATE_NED_MPS, plan.spoof_s[1])
         if plan.spoof_s else None,
         report_sigmas=True,
@@ -142,43 +151,102 @@ def free_udp_port() -> int:
 
 
 def service_config(plan: LoopbackPlan, port: int) -> ServiceConfig:
-    """The configuration ``companion run`` would use, pointed at the simulated autopilot."""
+    """The configuration ``companion run`` would use, pointed at the simulated autopilot.
+
+    Time budgets that are wall time in reality scale with the speedup: the history for late
+    fixes and the frame age limit get the default 0.5 s of a real-time run, or 0.25 s of wall
+    time, whichever is longer in sim time.
+    """
     cfg = ServiceConfig()
+    budget_s = max(cfg.nav.max_delay_s, 0.25 * plan.speedup)
     return replace(
         cfg,
-        link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=plan.imu_rate_hz),
+        nav=replace(cfg.nav, max_delay_s=budget_s),
+        link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=plan.imu_rate_hz,
+                     timeout_s=max(cfg.link.timeout_s, 1.0 * plan.speedup)),
         camera=replace(cfg.camera, source="sim" if plan.camera else "none",
                        fps=plan.camera_fps),
-        vision=replace(cfg.vision, map=str(MAP_DIR), ground_height_m=GROUND_HEIGHT_M),
+        vision=replace(cfg.vision, map=str(MAP_DIR), ground_height_m=GROUND_HEIGHT_M,
+                       max_frame_age_s=budget_s),
         logging=replace(cfg.logging, status_s=1e9),
     )
 
 
+def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, out: Any) -> None:
+    """Render process: one frame per pose row (t, lat, lon, agl, roll, pitch, yaw), in order.
+
+    A frame that could no longer be ready by its capture time (``t0`` + t on ``clock``) is
+    skipped: a camera slower than the sim runs delivers fewer frames, never stale ones.
+    """
+    from companion.service.service import default_calibration
+    from companion.sim.camera import Photometric, render_view
+    from companion.vision.camera import load_calibration
+    from companion.vision.mapstore import MapStore
+
+    camera = load_calibration(default_calibration())
+    source = MapStore.open(SIM_IMAGE_DIR)
+    photometric = Photometric()
+    rng = np.random.default_rng(seed + 1000)
+    render_sim_s = 0.0
+    for t_s, lat, lon, agl, roll, pitch, yaw in poses:
+        while math.isnan(t0.value):
+            time.sleep(0.01)
+        if clock.now() + render_sim_s > t0.value + t_s:
+            out.put((float(t_s), None))  # skipped: counted by the reader
+            continue
+        start = time.monotonic()
+        image = render_view(source, camera, lat, lon, agl, roll, pitch, yaw, photometric, rng)
+        render_sim_s = (time.monotonic() - start) * clock.speedup
+        out.put((float(t_s), image))
+    out.put(None)
+
+
 class SimCamera:
-    """Renders the 2017 image at the true camera pose for a clock time (seeded photometry)."""
+    """The simulated camera: the 2017 image rendered at the true pose, seeded photometry.
 
-    def __init__(self, truth: Truth, t0_s: float, seed: int) -> None:
-        from companion.service.service import default_calibration
-        from companion.sim.camera import Photometric
-        from companion.vision.camera import load_calibration
-        from companion.vision.mapstore import MapStore
+    Rendering runs in its own process (the camera is other hardware: it must not share the
+    service's interpreter); frames wait in a bounded queue and are released at their capture
+    time on the shared clock (``t0_s`` + flight time).
+    """
 
-        self.truth = truth
-        self.t0_s = t0_s
-        self.camera = load_calibration(default_calibration())
-        self.source = MapStore.open(SIM_IMAGE_DIR)
-        self.photometric = Photometric()
-        self.rng = np.random.default_rng(seed + 1000)
+    def __init__(self, truth: Truth, fps: float, seed: int, clock: ScaledClock) -> None:
+        times = np.arange(1.0, truth.end_s, 1.0 / fps)
+        rows = []
+        for t in times:
+            lat, lon, h, euler = truth.pose_at(float(t))
+            rows.append((t, lat, lon, h - GROUND_HEIGHT_M, *euler))
+        # fork, before any thread exists (run_loopback builds the camera first): spawn would
+        # re-run the parent's __main__ (the CLI) in the child
+        ctx = multiprocessing.get_context("fork")
+        self._t0 = ctx.Value("d", math.nan)
+        self.queue = ctx.Queue(maxsize=8)
+        self.process = ctx.Process(
+            target=_render_frames, args=(np.array(rows), seed, clock, self._t0, self.queue),
+            name="sim-camera", daemon=True)
+        self.process.start()
+        self.skipped = 0
 
-    def __call__(self, t_clock_s: float) -> np.ndarray | None:
-        from companion.sim.camera import render_view
+    def start_at(self, t0_s: float) -> None:
+        """Flight time 0 on the shared clock: rendering starts."""
+        self._t0.value = t0_s
 
-        pose = self.truth.pose_at(t_clock_s - self.t0_s)
-        if pose is None:
-            return None
-        lat_deg, lon_deg, height_m, euler = pose
-        return render_view(self.source, self.camera, lat_deg, lon_deg,
-                           height_m - GROUND_HEIGHT_M, *euler, self.photometric, self.rng)
+    def __iter__(self) -> Iterator[tuple[float, np.ndarray]]:
+        while True:
+            try:
+                item = self.queue.get(timeout=30.0)
+            except queue.Empty:
+                return
+            if item is None:
+                return
+            if item[1] is None:
+                self.skipped += 1
+                continue
+            yield self._t0.value + item[0], item[1]
+
+    def close(self) -> None:
+        if self.process.is_alive():
+            self.process.terminate()
+        self.process.join(timeout=2.0)
 
 
 @dataclass
@@ -224,15 +292,14 @@ class Progress:
             self.stream.write("\n")
 
 
-async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth,
-              progress: Progress | None) -> tuple[Service, SimAutopilot, Recorder, float]:
+async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,
+              camera: SimCamera | None, progress: Progress | None
+              ) -> tuple[Service, SimAutopilot, Recorder, float]:
     """Run autopilot + service until the flight ends; return them for scoring."""
     port = free_udp_port()
     cfg = service_config(plan, port)
-    clock = ScaledClock(plan.speedup)
     recorder = Recorder()
-    camera = SimCamera(truth, clock.now(), plan.seed) if plan.camera else None
-    frames = SimCameraSource(camera, clock, plan.camera_fps) if camera is not None else None
+    frames = ScheduledFrameSource(camera, clock) if camera is not None else None
     service = Service(cfg, clock=clock, frame_source=frames, observer=recorder, record=True)
     task = asyncio.create_task(service.run())
     await asyncio.sleep(0.2)  # the link is bound before the autopilot sends
@@ -240,7 +307,7 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth,
                              f"udpout:127.0.0.1:{port}", clock)
     t0_s = clock.now() - autopilot.time_boot_s()  # source time 0 on the shared clock
     if camera is not None:
-        camera.t0_s = t0_s
+        camera.start_at(t0_s)
     autopilot.start()
     try:
         while (t_src := clock.now() - t0_s) < truth.end_s + 0.5 and not task.done():
@@ -251,6 +318,8 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth,
         service.request_stop()
         await task
         autopilot.stop()
+        if camera is not None:
+            camera.close()
         if progress is not None:
             progress.done()
     return service, autopilot, recorder, t0_s
@@ -269,6 +338,7 @@ def status_text(service: Service, recorder: Recorder, truth: Truth, t0_s: float)
 
 
 def _rms(x: np.ndarray) -> float:
+    x = np.asarray(x)[np.isfinite(x)]
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
 
 
@@ -279,7 +349,8 @@ def _in(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
 
 
 def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAutopilot,
-          recorder: Recorder, t0_s: float, wall_s: float) -> dict[str, Any]:
+          recorder: Recorder, t0_s: float, wall_s: float, camera_skipped: int = 0
+          ) -> dict[str, Any]:
     """The summary figures (keys as documented in docs/service.md)."""
     vpe = [v for v in autopilot.state.vpe if math.isfinite(v.lat_deg)]
     # the state's own time on the source axis: usec is the state's companion time
@@ -331,6 +402,7 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         "vision_fixes_rejected": summary["vision_rejected"],
         "vision_no_fix": summary["vision_nofix"],
         "frames_dropped": summary.get("frames_dropped_stale", 0),
+        "frames_not_rendered": camera_skipped,
         "vision_fix_median_err_m": float(np.median(fix_err)) if fix_err else math.nan,
         "pos_rms_m": _rms(e_vpe),
         "pos_max_m": float(e_vpe.max()) if len(e_vpe) else math.nan,
@@ -342,19 +414,43 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         "vel_rms_mps": _rms(vel_err),
         "att_rms_deg": _rms(att_err),
         "resets": summary["resets"],
+        "gnss_rejected": sum(v for k, v in service.pipeline.counters.items()
+                             if k.startswith("gnss_rejected")),
         "denied_window_s": list(plan.denied_s) if plan.denied_s else None,
         "spoof_window_s": list(plan.spoof_s) if plan.spoof_s else None,
     }
 
 
-def run_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
-                 ) -> dict[str, Any]:
+@dataclass
+class LoopbackRun:
+    """Everything a flight produced, for tests that look further than the summary."""
+
+    result: dict[str, Any]
+    service: Service
+    autopilot: SimAutopilot
+    recorder: Recorder
+    truth: Truth
+    t0_s: float
+
+
+def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr) -> LoopbackRun:
     """Simulate, fly and score one loopback flight."""
     params = NavParams()
     data = sensor_data(plan, params)
     truth = Truth(data.traj, plan.duration_s)
     progress = Progress(progress_stream, truth.end_s) if progress_stream is not None else None
     wall0 = time.monotonic()
-    service, autopilot, recorder, t0_s = asyncio.run(fly(plan, data, truth, progress))
+    clock = ScaledClock(plan.speedup)
+    camera = SimCamera(truth, plan.camera_fps, plan.seed, clock) if plan.camera else None
+    service, autopilot, recorder, t0_s = asyncio.run(
+        fly(plan, data, truth, clock, camera, progress))
     wall_s = time.monotonic() - wall0
-    return score(plan, truth, service, autopilot, recorder, t0_s, wall_s)
+    result = score(plan, truth, service, autopilot, recorder, t0_s, wall_s,
+                   camera.skipped if camera is not None else 0)
+    return LoopbackRun(result, service, autopilot, recorder, truth, t0_s)
+
+
+def run_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
+                 ) -> dict[str, Any]:
+    """The summary of one loopback flight (``companion sim``)."""
+    return fly_loopback(plan, progress_stream).result

@@ -1,0 +1,133 @@
+"""The deterministic core: start conditions, GNSS ordering, resets and replay determinism."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from companion.nav.params import NavParams
+from companion.service.config import InitConfig
+from companion.service.pipeline import Pipeline, PipelineOptions, replay
+from companion.sim import sensors
+from companion.sim.run import Scenario, epochs, simulate
+from companion.sim.scoring import Truth
+from companion.sim.trajectory import Flight, Straight, Turn, generate
+from companion.types import GnssFix, ImuSample
+
+
+@pytest.fixture(scope="module")
+def flight_data():
+    params = NavParams()
+    flight = Flight((Straight(10.0), Turn(90.0, 20.0), Straight(10.0)), lat_deg=47.02,
+                    lon_deg=-99.15, height_m=1250.0, heading_deg=90.0, speed_mps=20.0)
+    traj = generate(flight, 100.0)
+    gnss = sensors.GnssConfig.from_params(params, report_sigmas=True)
+    data = simulate(Scenario(flight=flight, imu_rate_hz=100.0, gnss=gnss, optical=None), params,
+                    np.random.default_rng(3), traj)
+    return params, data
+
+
+def feed(pipeline: Pipeline, data, attitude: bool = True) -> list:
+    """Drive the pipeline as the service does; return (t, state) at 10 Hz."""
+    out = []
+    for k, (imu, items) in enumerate(epochs(data)):
+        if attitude and k % 10 == 0:
+            pipeline.attitude(imu.t_s, data.traj.euler_rad[k])
+        pipeline.imu(imu)
+        for item in items:
+            if isinstance(item, GnssFix):
+                pipeline.gnss(item)
+        if k % 10 == 0 and pipeline.filter is not None:
+            out.append(pipeline.state())
+    return out
+
+
+def test_navigates_and_replays_identically(flight_data):
+    params, data = flight_data
+    live = Pipeline(params, InitConfig(), PipelineOptions(record=True))
+    states = feed(live, data)
+    assert live.status == "navigating"
+    assert live.started_how == "gnss+attitude"
+    truth = Truth(data.traj)
+    err = [truth.horizontal_error_m(s.t_s, s.lat_deg, s.lon_deg) for s in states]
+    assert np.sqrt(np.mean(np.square(err))) < 6.0
+    again = list(replay(live.events, Pipeline(params, InitConfig()), every_s=0.1))
+    first = list(replay(live.events, Pipeline(params, InitConfig()), every_s=0.1))
+    assert len(again) == len(first) > 100
+    for a, b in zip(again, first, strict=True):
+        assert a.t_s == b.t_s and a.lat_deg == b.lat_deg and a.lon_deg == b.lon_deg
+
+
+def test_bad_gnss_at_start_waits_with_reason(flight_data):
+    params, data = flight_data
+    p = Pipeline(params, InitConfig(max_sigma_h_m=2.0))
+    imu, _ = next(epochs(data))
+    p.imu(imu)
+    p.gnss(GnssFix(imu.t_s, 47.0, -99.0, 1250.0, np.array([0.0, 20.0, math.nan]),
+                   sigma_h_m=25.0, fix_type=3))
+    assert p.filter is None
+    assert "sigma" in p.status and "waiting" in p.status
+    p.gnss(GnssFix(imu.t_s, 47.0, -99.0, 1250.0, fix_type=1))
+    assert p.filter is None and "fix type 1" in p.status
+
+
+def test_start_from_course_without_attitude(flight_data):
+    params, data = flight_data
+    p = Pipeline(params, InitConfig(mode="gnss"))
+    feed(p, data, attitude=False)
+    assert p.status == "navigating" and p.started_how == "gnss+course"
+
+
+def test_static_alignment_needs_rest_and_heading():
+    params = NavParams()
+    p = Pipeline(params, InitConfig(mode="static", static_s=1.0, heading_deg=30.0))
+    lat = math.radians(47.0)
+    from companion.nav import earth
+
+    f_body = -earth.gravity_ned_mps2(lat, 500.0)
+    rng = np.random.default_rng(0)
+    for k in range(1, 201):
+        t = k * 0.01
+        p.imu(ImuSample(t, f_body + rng.normal(0, 0.01, 3), rng.normal(0, 1e-4, 3), 0.01))
+        if k % 20 == 0:
+            p.gnss(GnssFix(t, 47.0, 8.0, 500.0, np.zeros(3), sigma_h_m=3.0, fix_type=3))
+    assert p.started_how == "static"
+    nav = p.state()
+    assert abs(math.degrees(nav.euler_rad[2]) - 30.0) < 0.5
+    assert abs(nav.euler_rad[0]) < 0.01 and abs(nav.euler_rad[1]) < 0.01
+
+
+def test_gnss_held_until_imu_reaches_it(flight_data):
+    params, data = flight_data
+    p = Pipeline(params, InitConfig())
+    items = list(epochs(data))
+    for k, (imu, due) in enumerate(items[:300]):
+        p.attitude(imu.t_s, data.traj.euler_rad[k])
+        p.imu(imu)
+        for item in due:
+            p.gnss(item)
+    assert p.filter is not None
+    fix = data.gnss.fixes[20]
+    early = replace(fix, t_s=p.t_s + 0.05)  # ahead of the IMU: held, not fused now
+    before = p.counters["gnss_accepted"]
+    p.gnss(early)
+    assert p.counters["gnss_accepted"] == before
+    imu = items[300][0]
+    p.imu(replace(imu, t_s=p.t_s + 0.06, dt_s=0.06))
+    assert p.counters["gnss_accepted"] + sum(
+        v for k, v in p.counters.items() if k.startswith("gnss_rejected")) == before + 1
+
+
+def test_reset_counts_and_restarts(flight_data):
+    params, data = flight_data
+    p = Pipeline(params, InitConfig())
+    feed(p, data)
+    assert p.reset_counter == 0
+    p.reset("autopilot_reboot")
+    assert p.filter is None and p.reset_counter == 1
+    assert "reset: autopilot_reboot" in p.status
+    feed(p, data)
+    assert p.status == "navigating"
