@@ -25,7 +25,7 @@ M_RATIO = OMEGA_IE_RADPS**2 * A_M**2 * B_M / GM_M3PS2  # m = w^2 a^2 b / GM
 
 
 def radii_m(lat_rad: float) -> tuple[float, float]:
-    """Meridian (north-south) and prime-vertical (east-west) radii of curvature, Groves 2.105-2.106."""
+    """Meridian (N-S) and prime-vertical (E-W) radii of curvature, Groves 2.105-2.106."""
     s2 = math.sin(lat_rad) ** 2
     d = 1.0 - E2 * s2
     r_n = A_M * (1.0 - E2) / d**1.5
@@ -83,7 +83,7 @@ def geodetic_to_ecef(lat_rad: float, lon_rad: float, height_m: float) -> np.ndar
 
 
 def ecef_to_geodetic(xyz_m: np.ndarray) -> tuple[float, float, float]:
-    """ECEF to geodetic by fixed-point iteration on latitude (converges to < 1e-12 rad in 5 steps)."""
+    """ECEF to geodetic by fixed-point iteration on latitude (< 1e-12 rad within 5 steps)."""
     x, y, z = (float(v) for v in xyz_m)
     lon = math.atan2(y, x)
     p = math.hypot(x, y)
@@ -117,7 +117,7 @@ def dcm_ecef_to_ned(lat_rad: float, lon_rad: float) -> np.ndarray:
 def geodetic_to_ned(
     lat_rad: float, lon_rad: float, height_m: float, origin: tuple[float, float, float]
 ) -> np.ndarray:
-    """Local tangent-plane NED coordinates of a point relative to a geodetic origin (rad, rad, m)."""
+    """Local tangent-plane NED of a point relative to a geodetic origin (rad, rad, m)."""
     lat0, lon0, h0 = origin
     d = geodetic_to_ecef(lat_rad, lon_rad, height_m) - geodetic_to_ecef(lat0, lon0, h0)
     return dcm_ecef_to_ned(lat0, lon0) @ d
