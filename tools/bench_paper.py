@@ -175,6 +175,13 @@ def main(argv: list[str] | None = None) -> int:
     out["riccati"] = {"lat_m": float(ss.pos_sigma_ned_m[0]), "lon_m": float(ss.pos_sigma_ned_m[1]),
                       "alt_m": float(ss.pos_sigma_ned_m[2]), "vel_rms_mps": ss.vel_sigma_mps,
                       "att_arcmin": ss.att_sigma_rad * ARCMIN_PER_RAD}
+    # the GNSS rate at which each paper figure would be the steady-state sigma: the paper's
+    # figures need very different rates, so no single white-noise set-up reaches them all
+    names = {"lat_m": "lat_m", "lon_m": "lon_m", "alt_m": "alt_m", "vel_rms_mps": "vel_mps",
+             "att_arcmin": "att_rad"}
+    out["riccati_gnss_hz_for_paper"] = {
+        k: riccati.rate_for_sigma(params, names[k], PAPER[k] / (ARCMIN_PER_RAD if k ==
+                                  "att_arcmin" else 1.0), a.optical_hz) for k in KEYS}
     out["runs"] = a.runs
     out["config"] = {"imu_hz": a.imu_hz, "gnss_hz": a.gnss_hz, "optical_hz": a.optical_hz,
                      "cov_interval_s": a.cov_interval_s,
@@ -203,6 +210,9 @@ def main(argv: list[str] | None = None) -> int:
     for kind, v in out["nis"].items():
         print(f"NIS {kind}: mean {v['mean']:.3f} (dof {v['dof_mean']:.2f}), n {v['n']}, "
               f"rejected {v['rejected']}")
+    rates = out["riccati_gnss_hz_for_paper"]
+    print("GNSS rate at which the Riccati sigma equals the paper's figure: " + ", ".join(
+        f"{k} {'out of range' if v is None else f'{v:.3g} Hz'}" for k, v in rates.items()))
     ic = out["integrity_clean"]
     print(f"integrity on clean data: {ic['runs_flagged']} of {a.runs} runs flagged spoofing, "
           f"{ic['epochs_not_good']} of {ic['epochs']} GNSS epochs not 'good'")

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from companion.nav import earth
 from companion.nav.aiding.optical import heading_row
@@ -68,3 +69,23 @@ def steady_state(params: NavParams, gnss_rate_hz: float, heading_rate_hz: float 
     d = np.diag(p_post)
     return SteadyState(np.sqrt(d[POS]), math.sqrt(d[VEL].mean()), math.sqrt(d[ATT].sum()),
                        p_post)
+
+
+def rate_for_sigma(params: NavParams, quantity: str, target: float, heading_rate_hz: float | None,
+                   lo_hz: float = 0.05, hi_hz: float = 1000.0) -> float | None:
+    """GNSS rate (Hz) at which the steady-state sigma of ``quantity`` ("lat_m", "lon_m",
+    "alt_m", "vel_mps", "att_rad") equals ``target``; None if outside [lo_hz, hi_hz]."""
+
+    def value(rate_hz: float) -> float:
+        ss = steady_state(params, rate_hz, heading_rate_hz)
+        return {"lat_m": ss.pos_sigma_ned_m[0], "lon_m": ss.pos_sigma_ned_m[1],
+                "alt_m": ss.pos_sigma_ned_m[2], "vel_mps": ss.vel_sigma_mps,
+                "att_rad": ss.att_sigma_rad}[quantity]
+
+    def f(log_rate: float) -> float:
+        return math.log(value(math.exp(log_rate)) / target)
+
+    a, b = math.log(lo_hz), math.log(hi_hz)
+    if f(a) * f(b) > 0.0:
+        return None
+    return math.exp(scipy.optimize.brentq(f, a, b, xtol=1e-3))
