@@ -13,6 +13,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+import aiomqtt
 import cv2
 import numpy as np
 import pytest
@@ -262,6 +263,11 @@ def test_monitor_once_text_capture_and_exit_codes(broker):
 CHROMIUM = Path("/usr/bin/chromium")
 
 
+async def _publish_retained(port: int, topic_name: str, payload: bytes) -> None:
+    async with aiomqtt.Client("127.0.0.1", port) as client:
+        await client.publish(topic_name, payload, qos=1, retain=True)
+
+
 @pytest.mark.timeout(60)
 def test_web_page_renders_the_track_in_headless_chromium(broker, geotiff, tmp_path):
     if not CHROMIUM.exists():
@@ -273,11 +279,12 @@ def test_web_page_renders_the_track_in_headless_chromium(broker, geotiff, tmp_pa
         line = proc.stdout.readline()
         assert line.startswith("web monitor on http://127.0.0.1:"), proc.stderr.read()
         base = line.split()[3].rstrip("/")
+        # a retained status (no track) tells when the monitor has subscribed
+        asyncio.run(_publish_retained(broker.port, "companion/warmup/status", b"online"))
         deadline = time.monotonic() + 10
-        while json.loads(_get(base + "/api/fleet")[1])["vehicles"] == {}:  # subscribed yet?
-            _publish_track(broker.url, "warmup", 1)
+        while json.loads(_get(base + "/api/fleet")[1])["vehicles"] == {}:
             assert time.monotonic() < deadline
-            time.sleep(0.1)
+            time.sleep(0.05)
         _publish_track(broker.url, "uav3", n)
         while len(json.loads(_get(base + "/api/fleet")[1])["vehicles"].get("uav3", {}).get(
                 "track", [])) < n:
@@ -299,7 +306,7 @@ def test_web_page_renders_the_track_in_headless_chromium(broker, geotiff, tmp_pa
         return int(dom[start:dom.index("<", start)])
 
     assert counter("vehicle-count") == 2  # warmup + uav3
-    assert counter("points-drawn") == n + 1  # uav3's track and warmup's single point
-    assert counter("fixes-drawn") == n // 5 + 1
+    assert counter("points-drawn") == n  # uav3's whole track
+    assert counter("fixes-drawn") == n // 5
     assert counter("tiles-drawn") > 0  # the map tiles were fetched and drawn under the track
     assert 'data-vehicle="uav3"' in dom
