@@ -147,13 +147,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--legs", type=int, default=4, help="straight legs of the paper-like flight")
     ap.add_argument("--leg-s", type=float, default=40.0, help="length of each straight leg")
     ap.add_argument("--skip-s", type=float, default=60.0, help="convergence time not scored")
-    ap.add_argument("--cov-interval-s", type=float, default=0.0,
-                    help="NavParams.cov_interval_s (0: P propagated every IMU sample)")
+    ap.add_argument("--cov-interval-s", type=float, default=None,
+                    help="override NavParams.cov_interval_s (0: P propagated every IMU sample)")
     a = ap.parse_args(argv)
     if a.runs < 1:
         ap.error("--runs must be >= 1")
 
-    params = NavParams(cov_interval_s=a.cov_interval_s)
+    params = NavParams() if a.cov_interval_s is None else NavParams(
+        cov_interval_s=a.cov_interval_s)
     scenario = Scenario(
         flight=paper_flight(legs=a.legs, leg_s=a.leg_s), imu_rate_hz=a.imu_hz,
         gnss=replace(sensors.GnssConfig.from_params(params), rate_hz=a.gnss_hz),
@@ -184,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
                                   "att_arcmin" else 1.0), a.optical_hz) for k in KEYS}
     out["runs"] = a.runs
     out["config"] = {"imu_hz": a.imu_hz, "gnss_hz": a.gnss_hz, "optical_hz": a.optical_hz,
-                     "cov_interval_s": a.cov_interval_s,
+                     "cov_interval_s": params.cov_interval_s,
+                     "discretization": params.discretization,
                      "flight_s": float(results[0].t_s[-1]), "skip_s": a.skip_s,
                      "seed": a.seed, "wall_s": wall_s, "workers": a.workers}
     g, i = out["gnss_only"], out["integrated"]
@@ -195,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     }
 
     cols = ("paper", "paper_gnss", "gnss_only", "integrated", "sigma", "riccati")
-    print(f"{a.runs} runs x {out['config']['flight_s']:.0f} s, IMU {a.imu_hz:g} Hz, GNSS "
+    print(f"{a.runs} runs x {out['config']['flight_s']:.0f} s, IMU {a.imu_hz:g} Hz (P every "
+          f"{params.cov_interval_s:g} s, {params.discretization}), GNSS "
           f"{a.gnss_hz:g} Hz, optical heading {a.optical_hz:g} Hz; scored after {a.skip_s:g} s; "
           f"wall {wall_s:.1f} s on {a.workers} worker(s) (shared machine: noisy)")
     print(f"{'quantity (RMS)':<16}" + "".join(f"{c:>14}" for c in cols))
