@@ -47,6 +47,9 @@ from companion.types import GnssFix, NavState, VisionFix
 REPO = Path(__file__).resolve().parents[2]
 MAP_DIR = REPO / "maps" / "naip2020"
 SIM_IMAGE_DIR = REPO / "maps" / "sim" / "naip2017"
+# The shipped 640x480 sim calibration scaled by 0.5: a quarter of the rendering cost, still finer
+# (1.4-2.7 m/px at 750 m) than the 5 m/px map the matcher works at.
+SIM_CALIBRATION = REPO / "config" / "sim_camera_320x240.yaml"
 # West-centre of the shipped NAIP quarter-quad (m_4709963_se, UTM 14N), heading east.
 START_LAT_DEG, START_LON_DEG = 47.0185, -99.1690
 GROUND_HEIGHT_M = 500.0  # flat ground, ellipsoidal (the area is ~520 m MSL; geoid ~-25 m)
@@ -65,7 +68,7 @@ class LoopbackPlan:
     agl_m: float = 750.0
     speed_mps: float = 20.0
     camera: bool = True
-    camera_fps: float = 1.0
+    camera_fps: float = 2.0
     denied: bool = True
     spoof: bool = True
     spoof_start_s: float | None = None  # default: 62.5 % of the flight
@@ -165,7 +168,7 @@ def service_config(plan: LoopbackPlan, port: int) -> ServiceConfig:
         link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=plan.imu_rate_hz,
                      timeout_s=max(cfg.link.timeout_s, 1.0 * plan.speedup)),
         camera=replace(cfg.camera, source="sim" if plan.camera else "none",
-                       fps=plan.camera_fps),
+                       fps=plan.camera_fps, calibration=str(SIM_CALIBRATION)),
         vision=replace(cfg.vision, map=str(MAP_DIR), ground_height_m=GROUND_HEIGHT_M,
                        max_frame_age_s=budget_s),
         logging=replace(cfg.logging, status_s=1e9),
@@ -178,12 +181,11 @@ def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, ou
     A frame that could no longer be ready by its capture time (``t0`` + t on ``clock``) is
     skipped: a camera slower than the sim runs delivers fewer frames, never stale ones.
     """
-    from companion.service.service import default_calibration
     from companion.sim.camera import Photometric, render_view
     from companion.vision.camera import load_calibration
     from companion.vision.mapstore import MapStore
 
-    camera = load_calibration(default_calibration())
+    camera = load_calibration(SIM_CALIBRATION)
     source = MapStore.open(SIM_IMAGE_DIR)
     photometric = Photometric()
     rng = np.random.default_rng(seed + 1000)

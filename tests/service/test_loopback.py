@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -28,7 +29,7 @@ def test_short_flight_both_dialects(dialect, imu_message):
     assert r["resets"] == 0
     # the autopilot's decoding of every VPE is finite and increasing in time
     usec = [v.usec for v in run.autopilot.state.vpe]
-    assert all(b > a for a, b in zip(usec, usec[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(usec))
     assert all(np.isfinite(v.ned_m).all() for v in run.autopilot.state.vpe)
     # heartbeat reports ACTIVE once navigating
     assert any(state == 4 for _, comp, state in run.autopilot.state.companion_status
