@@ -9,7 +9,8 @@ errors (roll/pitch +/-0.25 deg, yaw +/-2 deg), height error +/-1 % and prior err
 (prior sigma 40 m). ``--negatives`` frames are matched with a prior 0.6-1.5 km from the truth
 (the true place is outside the search window): any fix accepted there is a false fix.
 Real: the Brighton Beach photos against their 10 cm map, truth from ``poses.csv``, prior 5 m
-off with sigma 5 m. OpenCV runs on one thread so ``ms_per_frame`` is a one-core figure.
+off with sigma 5 m, height searched +/-20 %. OpenCV runs on one thread, so ``ms_per_frame``
+(wall clock, noisy on a shared machine) and ``cpu_ms_per_frame`` are one-core figures.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from companion.sim.camera import Photometric, render_view
 from companion.types import Frame
 from companion.vision.camera import CameraModel, load_calibration
 from companion.vision.mapstore import MapStore
-from companion.vision.matcher import SceneMatcher
+from companion.vision.matcher import MatcherConfig, SceneMatcher
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT / ".." / "shared" / "data"
@@ -148,7 +149,9 @@ def bench_real(seed: int) -> dict:
     root = SHARED / "brighton"
     map_store = MapStore.open(root / "map_10cm.tif")
     camera = CameraModel(1000, 562, 585.0, 585.0, 499.5, 280.5)
-    matcher = SceneMatcher(map_store, camera)
+    # Heights in poses.csv are above take-off, not above the ground under each photo: search
+    # +/-20 % of image scale, as a caller would when its height above ground is that uncertain.
+    matcher = SceneMatcher(map_store, camera, MatcherConfig(height_search_frac=0.2))
     rng = np.random.default_rng(seed)
     rows = list(csv.DictReader((root / "poses.csv").open()))
     errs, oks, mss, frames = [], [], [], []

@@ -47,10 +47,11 @@ class MatcherConfig:
     fine_template_px: int = 280  # longest template side at the fine level
     search_sigma: float = 3.0  # search half-width in prior sigmas
     heading_search_deg: float = 6.0  # INS yaw uncertainty searched (+/-)
+    height_search_frac: float = 0.0  # relative height-above-ground uncertainty searched (+/-)
     heading_step_px: float = 1.5  # yaw step: template edge moves at most this many pixels
     blur_sigma_px: float = 1.0  # smoothing before gradients, matching-level pixels
     saturation: float = 1.0  # edge-weight knee, multiple of the median gradient
-    min_overlap: float = 0.3  # share of the template that must fall on valid map
+    min_overlap: float = 0.15  # share of the template that must fall on valid map
     min_frame_texture: float = 0.02  # mean edge energy of the orthorectified frame
     min_map_valid: float = 0.05  # share of the search window with map data
     min_peak: float = 0.14  # normalised orientation correlation of an accepted match
@@ -81,6 +82,8 @@ class MatcherConfig:
         for name in unit:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"matcher.{name} must be in [0, 1]")
+        if not 0.0 <= self.height_search_frac <= 0.5:
+            raise ValueError("matcher.height_search_frac must be in [0, 0.5]")
         if not 0.0 <= self.heading_search_deg <= 45.0:
             raise ValueError("matcher.heading_search_deg must be in [0, 45]")
         if not 0.0 < self.max_tilt_deg < 80.0:
@@ -198,14 +201,30 @@ class SceneMatcher:
         dec_f = min(dec_c, _pow2_at_least(extent_px / cfg.fine_template_px))
         dec_f = max(dec_f, 1)
 
-        # Coarse search over heading hypotheses.
         radius = _heading_radius_px(fp, jac, dec_c)
+        search_m = cfg.search_sigma * sigma_m
+        search = (frame_u8, frame_valid, cam, roll, pitch, yaw, jac)
+        # Optional height (image scale) sweep at the INS yaw: height above take-off or a
+        # barometer is often not height above *this* ground.
+        h_m = height_agl_m
+        if cfg.height_search_frac > 0:
+            s_step = cfg.heading_step_px / radius
+            n_s = math.ceil(cfg.height_search_frac / s_step - 1e-9)
+            scales = [1.0 + k * s_step for k in range(-n_s, n_s + 1) if 1.0 + k * s_step > 0.2]
+            peaks, *_ = self._search(*search, [(0.0, height_agl_m * s) for s in scales], dec_c,
+                                     col0, row0, search_m, check=True)
+            ks = int(np.argmax([p.score for p in peaks]))
+            if ks in (0, len(scales) - 1):
+                raise NoFix("height: best image scale at the edge of the height search")
+            h_m = height_agl_m * (scales[ks] + _parabola_offset([p.score for p in peaks], ks)
+                                  * s_step)
+        log.debug("height search: %.1f m -> %.1f m", height_agl_m, h_m)
+        # Coarse search over heading hypotheses.
         step = min(cfg.heading_step_px / radius, math.radians(max(cfg.heading_search_deg, 1e-3)))
         n_side = math.ceil(math.radians(cfg.heading_search_deg) / step - 1e-9)
         offsets = [k * step for k in range(-n_side, n_side + 1)]
-        search_m = cfg.search_sigma * sigma_m
-        coarse = self._search(frame_u8, frame_valid, cam, roll, pitch, yaw, height_agl_m,
-                              offsets, jac, dec_c, col0, row0, search_m, check=True)
+        coarse = self._search(*search, [(d, h_m) for d in offsets], dec_c, col0, row0, search_m,
+                              check=True)
         peaks, win_c, grid_c = coarse
         best_k = int(np.argmax([p.score for p in peaks]))
         best = peaks[best_k]
@@ -231,8 +250,8 @@ class SceneMatcher:
         fine_offsets = [d_yaw - fine_step, d_yaw, d_yaw + fine_step]
         refine_m = 2.5 * dec_c * gsd0
         peaks_f, win_f, grid_f = self._search(
-            frame_u8, frame_valid, cam, roll, pitch, yaw, height_agl_m, fine_offsets, jac,
-            dec_f, float(col_c), float(row_c), refine_m, check=False)
+            *search, [(d, h_m) for d in fine_offsets], dec_f, float(col_c), float(row_c),
+            refine_m, check=False)
         scores_f = [p.score for p in peaks_f]
         kf = int(np.argmax(scores_f))
         pf = peaks_f[kf]
@@ -245,7 +264,7 @@ class SceneMatcher:
         d_ne = ne_per_px0 @ np.array([col - col0, row - row0])
         cov = self._covariance(pf, scores_f, kf, fine_step, dec_f, ne_per_px0)
         # A tilt error d rotates every ray and moves the ground fix by h d / cos^2(tilt).
-        att_m = height_agl_m * math.radians(cfg.attitude_sigma_deg) / math.cos(tilt) ** 2
+        att_m = h_m * math.radians(cfg.attitude_sigma_deg) / math.cos(tilt) ** 2
         cov[:2, :2] += att_m**2 * np.eye(2)
         quality = float(np.clip(best.score * (1.0 - rival / best.score), 0.0, 1.0))
         return VisionFix(
@@ -295,12 +314,12 @@ class SceneMatcher:
             valid = np.where(valid == 255, 255, 0).astype(np.uint8)
         return img, valid, cam
 
-    def _search(self, img, valid, cam, roll, pitch, yaw, h, offsets, jac, dec, col0, row0,
+    def _search(self, img, valid, cam, roll, pitch, yaw, jac, hyps, dec, col0, row0,
                 search_m, check) -> tuple[list[_Peak], MapWindow, TemplateGrid]:
-        """Correlate the frame at each yaw offset over the window around (col0, row0)."""
+        """Correlate the frame for each (yaw offset, height) over the window around (col0, row0)."""
         cfg = self.config
         a = np.linalg.inv(jac) * dec  # (n, e) m per template px
-        grid = template_grid(cam, roll, pitch, [yaw + d for d in offsets], h, a)
+        grid = template_grid(cam, roll, pitch, [(yaw + d, h) for d, h in hyps], a)
         r_px = search_m * math.sqrt(abs(np.linalg.det(jac)))  # in level-0 px
         c_lo = math.floor(col0 - r_px - grid.nadir_j * dec) - dec
         r_lo = math.floor(row0 - r_px - grid.nadir_i * dec) - dec
@@ -313,7 +332,7 @@ class SceneMatcher:
         if check and sfield.mean_energy < 0.3 * cfg.min_frame_texture:
             raise NoFix("low texture: the map window has no usable edges")
         peaks = []
-        for d in offsets:
+        for d, h in hyps:
             tpl, tvalid = orthorectify(img, valid, cam, roll, pitch, yaw + d, h, grid)
             tfield = orientation_field(tpl, tvalid, cfg.blur_sigma_px, cfg.saturation)
             if check and tfield.mean_energy < cfg.min_frame_texture:

@@ -31,11 +31,10 @@ def template_grid(
     camera: CameraModel,
     roll_rad: float,
     pitch_rad: float,
-    yaws_rad: list[float],
-    height_agl_m: float,
+    poses: list[tuple[float, float]],
     a_ne_per_px: np.ndarray,
 ) -> TemplateGrid:
-    """Smallest grid holding the frame's footprint for every yaw hypothesis in ``yaws_rad``."""
+    """Smallest grid holding the footprint for every (yaw_rad, height_agl_m) in ``poses``."""
     edge = np.linspace(0.0, 1.0, 9)[:-1]
     w, h = camera.width - 0.5, camera.height - 0.5
     border = np.vstack([
@@ -46,7 +45,7 @@ def template_grid(
     ])
     px_per_ne = np.linalg.inv(a_ne_per_px)
     pts = []
-    for yaw in yaws_rad:
+    for yaw, height_agl_m in poses:
         ne = camera.pixel_to_ground_ne(border, roll_rad, pitch_rad, yaw, height_agl_m)
         if not np.all(np.isfinite(ne)):
             raise ValueError("the frame sees the horizon: no flat-ground footprint")
