@@ -154,6 +154,9 @@ class MavlinkLink:
         self._flush_scheduled = False
         self._stop = threading.Event()
         self._restart_requested = threading.Event()
+        # raw-bytes tap (the flight recorder): called as raw_tap(bytes, t_s, rx) with every
+        # message received (I/O thread, before decoding) and sent (caller's thread)
+        self.raw_tap: Callable[[bytes, float, bool], None] | None = None
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._queue: asyncio.Queue[LinkItem] | None = None
@@ -248,6 +251,9 @@ class MavlinkLink:
             except OSError as exc:
                 self.counters["send_error"] += 1
                 log.debug("send failed: %s", exc)
+                return
+            if self.raw_tap is not None:
+                self.raw_tap(msg.get_msgbuf(), self.clock(), False)
 
     # ----- I/O thread -------------------------------------------------------------------
     def _emit(self, item: LinkItem) -> None:
@@ -323,6 +329,8 @@ class MavlinkLink:
         msg = conn.recv_msg()
         now = self.clock()
         if msg is not None:
+            if self.raw_tap is not None:
+                self.raw_tap(msg.get_msgbuf(), now, True)
             self._handle(msg, now)
         self._housekeeping(now)
         if msg is None and self._conn is not None:
@@ -353,9 +361,7 @@ class MavlinkLink:
         if now >= self._next_sync_s:
             self._next_sync_s = now + self.options.timesync_period_s
             ts1 = round(now * 1e9)
-            self._pending_sync_ns[ts1] = None
-            while len(self._pending_sync_ns) > 8:
-                self._pending_sync_ns.pop(next(iter(self._pending_sync_ns)))
+            self._remember_sync(ts1)
             self.send(mavlink.MAVLink_timesync_message(0, ts1))
         if self._restart_requested.is_set():
             self._restart_requested.clear()
@@ -376,6 +382,12 @@ class MavlinkLink:
         if self.origin is None and now >= self._next_origin_req_s:
             self._next_origin_req_s = now + 2.0
             self.request_origin()
+
+    def _remember_sync(self, ts1_ns: int) -> None:
+        """Our TIMESYNC request ``ts1``: only replies to the last 8 requests are believed."""
+        self._pending_sync_ns[ts1_ns] = None
+        while len(self._pending_sync_ns) > 8:
+            self._pending_sync_ns.pop(next(iter(self._pending_sync_ns)))
 
     def _handle(self, msg: object, now: float) -> None:
         name = msg.get_type()

@@ -1,0 +1,250 @@
+"""Replaying recordings: exactly from the pipeline events, or from the raw MAVLink bytes.
+
+Exact path (``replay_recording``): the recorded pipeline events go, in their recorded order,
+through a fresh ``Pipeline`` built from the configuration in the META record, and the state is
+taken at every recorded NAV_STATE record, i.e. after the same input as when it was recorded.
+``Pipeline.state()`` has no effect on the filter (``NavFilter.state()`` only re-sets the
+integrity clock to the filter's own time) except the divergence reset, which the live pipeline
+recorded as a ``reset`` event; so the replayed states are bit-identical to the recorded ones.
+``check_replay`` proves it for a given recording.
+
+Raw path (``decode_raw``/``replay_raw``): every received message goes through
+``MavlinkLink``'s own ``_handle`` with its recorded receive time as the clock, the link's
+timeouts run at those times, and our sent TIMESYNC requests (MAV_TX records) are remembered
+as the live link remembered them, so the time-sync fit sees the same exchanges at the same
+times: the decoded IMU/GNSS/attitude items are bit-identical to the recorded pipeline events
+(``tests/recorder/test_service_recording.py`` checks this). What the raw bytes do not carry is
+the order in which the event loop interleaved them with vision fixes and the pipeline's own
+resets; ``replay_raw`` inserts those by record time, so its estimates match the exact path
+only where that order agrees (see docs/recorder.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.mavlink._pymavlink import mavlink
+from companion.mavlink.decode import AutopilotAttitude
+from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.nav.params import NavParams
+from companion.recorder.format import FormatError, RawMavlink, RecordType, same_state
+from companion.recorder.reader import Damage, RecordingReader
+from companion.service.config import InitConfig, section_from_dict
+from companion.service.pipeline import Event, Pipeline, PipelineOptions
+from companion.types import GnssFix, ImuSample, NavState
+
+PIPELINE_TYPES = (RecordType.EV_IMU, RecordType.EV_GNSS, RecordType.EV_ATTITUDE,
+                  RecordType.EV_VISION, RecordType.EV_RESET)
+
+
+# ----- configuration in META --------------------------------------------------------------------
+def pipeline_meta(pipeline: Pipeline) -> dict[str, Any]:
+    """What ``Recorder.start(meta=...)`` should carry so a replay builds the same pipeline."""
+    o = pipeline.options
+    return {"pipeline": {"nav": pipeline.params.to_dict(), "init": asdict(pipeline.init_cfg),
+                         "options": {"use_vision": o.use_vision, "use_gnss": o.use_gnss,
+                                     "diverged_sigma_m": o.diverged_sigma_m}}}
+
+
+def pipeline_from_meta(meta: dict[str, Any]) -> Pipeline:
+    """A fresh, non-recording pipeline configured as the recorded one was."""
+    try:
+        p = meta["pipeline"]
+        params = NavParams.from_dict(p["nav"])
+        init_cfg = section_from_dict("init", InitConfig, p["init"])
+        options = PipelineOptions(**p["options"], record=False)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise FormatError(f"META record has no usable pipeline configuration ({exc})") from exc
+    return Pipeline(params, init_cfg, options)
+
+
+# ----- exact replay -----------------------------------------------------------------------------
+def apply_event(pipeline: Pipeline, ev: Event) -> None:
+    """Hand one recorded event to the pipeline method that recorded it."""
+    if ev.kind == "imu":
+        pipeline.imu(ev.payload)
+    elif ev.kind == "gnss":
+        pipeline.gnss(ev.payload)
+    elif ev.kind == "attitude":
+        pipeline.attitude(*ev.payload)
+    elif ev.kind == "vision":
+        pipeline.vision(ev.payload)
+    elif ev.kind == "reset":
+        pipeline.reset(ev.payload)
+
+
+def _replay(reader: RecordingReader, pipeline: Pipeline | None
+            ) -> Iterator[tuple[NavState, NavState | None]]:
+    """(recorded state, replayed state or None) at every NAV_STATE record."""
+    if pipeline is None:
+        pipeline = pipeline_from_meta(reader.meta())
+    for rec in reader.records((*PIPELINE_TYPES, RecordType.NAV_STATE)):
+        if rec.type == RecordType.NAV_STATE:
+            yield rec.payload, pipeline.state()
+        else:
+            apply_event(pipeline, rec.payload)
+
+
+def replay_recording(path: str | Path, pipeline: Pipeline | None = None) -> list[NavState]:
+    """Re-run the pipeline on a recording; its states where the recording has one.
+
+    ``pipeline`` defaults to one built from the recording's META (the recorded configuration);
+    pass another (e.g. vision off, other tuning) to see what it would have done. A recorded
+    state at which the replayed pipeline is not navigating is left out.
+    """
+    reader = RecordingReader(path)
+    return [s for _, s in _replay(reader, pipeline) if s is not None]
+
+
+@dataclass
+class ReplayCheck:
+    """Whether a recording replays to its recorded estimates, bit for bit."""
+
+    states: int = 0
+    identical: int = 0
+    first_mismatch_t_s: float = math.nan
+    max_horizontal_diff_m: float = 0.0
+    damage: Damage = field(default_factory=Damage)
+
+    @property
+    def exact(self) -> bool:
+        return self.states > 0 and self.identical == self.states
+
+
+def check_replay(path: str | Path) -> ReplayCheck:
+    """Replay with the recorded configuration and compare every recorded state."""
+    from companion.nav.earth import radii_m
+
+    reader = RecordingReader(path)
+    out = ReplayCheck(damage=reader.damage)
+    for recorded, replayed in _replay(reader, None):
+        out.states += 1
+        if replayed is not None and same_state(recorded, replayed):
+            out.identical += 1
+            continue
+        if math.isnan(out.first_mismatch_t_s):
+            out.first_mismatch_t_s = recorded.t_s
+        if replayed is None:
+            out.max_horizontal_diff_m = math.inf
+            continue
+        r_n, r_e = radii_m(math.radians(recorded.lat_deg))
+        dn = math.radians(replayed.lat_deg - recorded.lat_deg) * r_n
+        de = math.radians(replayed.lon_deg - recorded.lon_deg) * r_e \
+            * math.cos(math.radians(recorded.lat_deg))
+        out.max_horizontal_diff_m = max(out.max_horizontal_diff_m, math.hypot(dn, de))
+    return out
+
+
+def recorded_states(path: str | Path) -> list[NavState]:
+    """The NavStates as the service output them (at the recorder's state rate)."""
+    return [r.payload for r in RecordingReader(path).records((RecordType.NAV_STATE,))]
+
+
+def pipeline_events(path: str | Path) -> Iterator[Event]:
+    """The recorded pipeline inputs in order (``companion.service.pipeline.replay`` takes them)."""
+    for rec in RecordingReader(path).records(PIPELINE_TYPES):
+        yield rec.payload
+
+
+# ----- raw MAVLink path -------------------------------------------------------------------------
+class _ReplayLink(MavlinkLink):
+    """A ``MavlinkLink`` with no connection, clocked by recorded times; items are collected.
+
+    It sends nothing; our recorded TIMESYNC requests are remembered when their MAV_TX record
+    comes (instead of when its own housekeeping would make one).
+    """
+
+    def __init__(self, options: LinkOptions) -> None:
+        self.now_s = 0.0
+        super().__init__(options, clock=lambda: self.now_s)
+        self.items: list[tuple[float, LinkItem]] = []
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+
+    def _emit(self, item: LinkItem) -> None:
+        self.items.append((self.now_s, item))
+
+    def send(self, msg: object) -> None:
+        self.counters["replay_not_sent"] += 1
+
+    def _remember_sync(self, ts1_ns: int) -> None:
+        """Own requests are not real in a replay: only recorded ones count (``feed``)."""
+
+    def feed(self, raw: RawMavlink) -> None:
+        self.now_s = raw.t_s
+        for msg in self._parser.parse_buffer(raw.data) or ():
+            if not raw.rx:
+                if msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+                    MavlinkLink._remember_sync(self, msg.ts1)
+                continue
+            self._housekeeping(raw.t_s)  # link-loss timeouts at the live times (see module)
+            self._handle(msg, raw.t_s)
+
+
+def decode_raw(path: str | Path, options: LinkOptions | None = None
+               ) -> list[tuple[float, LinkItem]]:
+    """(receive time, item) for every item the link decodes from the recorded raw bytes.
+
+    ``options`` defaults to ``LinkOptions()`` (pass the service's ``link_options(cfg)``: the
+    geoid undulation, IMU limits and time-sync settings change what is decoded).
+    """
+    link = _ReplayLink(options or LinkOptions())
+    for rec in RecordingReader(path).records((RecordType.MAV_RX, RecordType.MAV_TX)):
+        link.feed(rec.payload)
+    return link.items
+
+
+def link_item_event(item: LinkItem) -> Event | None:
+    """The pipeline event the service makes of a link item (``Service._consume_link``)."""
+    if isinstance(item, ImuSample):
+        return Event("imu", item)
+    if isinstance(item, GnssFix):
+        return Event("gnss", item)
+    if isinstance(item, AutopilotAttitude):
+        return Event("attitude", (item.t_s, item.euler_rad))
+    if isinstance(item, LinkEvent) and item.kind == "reboot":
+        return Event("reset", "autopilot_reboot")
+    return None
+
+
+def raw_events(path: str | Path, options: LinkOptions | None = None) -> list[Event]:
+    """Pipeline events from the raw bytes, with the recorded vision fixes and divergence
+    resets (which are not in the bytes) inserted by record time."""
+    keyed: list[tuple[float, int, Event]] = []
+    for t_s, item in decode_raw(path, options):
+        ev = link_item_event(item)
+        if ev is not None:
+            keyed.append((t_s, 0, ev))
+    for rec in RecordingReader(path).records((RecordType.EV_VISION, RecordType.EV_RESET)):
+        if rec.payload.kind == "vision" or rec.payload.payload != "autopilot_reboot":
+            keyed.append((rec.t_rec_s, 1, rec.payload))
+    keyed.sort(key=lambda k: (k[0], k[1]))
+    return [ev for _, _, ev in keyed]
+
+
+def replay_raw(path: str | Path, pipeline: Pipeline | None = None,
+               options: LinkOptions | None = None,
+               state_times_s: Iterable[float] | None = None) -> list[NavState]:
+    """Re-run the pipeline from the raw bytes; states at the recorded state times (IMU time)."""
+    reader = RecordingReader(path)
+    if pipeline is None:
+        pipeline = pipeline_from_meta(reader.meta())
+    if state_times_s is None:
+        state_times_s = [s.t_s for s in recorded_states(path)]
+    wanted = iter(sorted(state_times_s))
+    next_t = next(wanted, math.inf)
+    out: list[NavState] = []
+    for ev in raw_events(path, options):
+        apply_event(pipeline, ev)
+        if ev.kind != "imu":
+            continue
+        while ev.payload.t_s >= next_t:
+            nav = pipeline.state() if ev.payload.t_s == next_t else None
+            if nav is not None:
+                out.append(nav)
+            next_t = next(wanted, math.inf)
+    return out
