@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import random
@@ -33,6 +34,22 @@ from companion.types import NavState, VisionFix
 log = logging.getLogger(__name__)
 
 _STATE_RATE_TOLERANCE_S = 1e-3  # a caller at exactly 5 Hz with clock jitter is not halved
+
+
+def _on_loop_thread(method: Callable[..., bool]) -> Callable[..., bool]:
+    """Run an enqueue method on the loop's thread: a call from another thread (a worker) is
+    handed over with ``call_soon_threadsafe`` and reported as queued, so the buffers, counters
+    and rate limits are only ever touched by one thread. The arguments must not change after."""
+
+    @functools.wraps(method)
+    def wrapper(self: TelemetryPublisher, *args: Any, **kwargs: Any) -> bool:
+        loop = self._loop
+        if loop is not None and threading.get_ident() != self._loop_thread:
+            loop.call_soon_threadsafe(functools.partial(method, self, *args, **kwargs))
+            return True
+        return method(self, *args, **kwargs)
+
+    return wrapper
 
 
 @dataclass(slots=True)
@@ -109,6 +126,7 @@ class TelemetryPublisher:
 
     # ---- enqueue side: called from the navigation loop, never blocks ------------------------
 
+    @_on_loop_thread
     def publish_state(self, state: NavState) -> bool:
         """Queue the fused state if the rate limit allows; True if queued."""
         now = self._clock()
@@ -125,6 +143,7 @@ class TelemetryPublisher:
         self._push(self._stream, self.config.queue_size, message)
         return True
 
+    @_on_loop_thread
     def publish_fix(self, fix: VisionFix, accepted: bool | None = None) -> bool:
         """Queue one scene-matching result, ``accepted`` = fused by the filter; True if queued."""
         message = self._build(
@@ -136,6 +155,7 @@ class TelemetryPublisher:
         self._push(self._stream, self.config.queue_size, message)
         return True
 
+    @_on_loop_thread
     def publish_health(self, components: Mapping[str, str], t_s: float = math.nan) -> bool:
         """Queue health when it changed or ``health_period_s`` passed; True if queued."""
         now = self._clock()
@@ -157,6 +177,7 @@ class TelemetryPublisher:
         self._notify()
         return True
 
+    @_on_loop_thread
     def publish_event(
         self,
         kind: str,
@@ -211,12 +232,7 @@ class TelemetryPublisher:
         self._notify()
 
     def _notify(self) -> None:
-        if self._loop is None:  # not running yet: run() drains what is queued when it starts
-            return
-        if threading.get_ident() == self._loop_thread:
-            self._wake.set()
-        else:
-            self._loop.call_soon_threadsafe(self._wake.set)
+        self._wake.set()  # on the loop's thread (see _on_loop_thread), or before run() started
 
     def _next(self) -> _Message | None:
         """Events first (they matter most), then the latest health, then state and fixes."""

@@ -282,3 +282,21 @@ def test_last_will_offline_when_the_process_is_killed(broker):
                 proc.wait()
 
     asyncio.run(main())
+
+
+@pytest.mark.timeout(30)
+def test_a_worker_thread_may_publish(broker):
+    """A call from another thread is handed to the loop; it arrives like any other."""
+
+    async def main():
+        async with Collector(broker.url) as col:
+            pub = TelemetryPublisher(config(broker.url))
+            pub.start()
+            while not pub.stats.connected:
+                await asyncio.sleep(0.02)
+            await asyncio.to_thread(pub.publish_fix, vision_fix(5.0))
+            await col.wait_for(lambda: col.of("fix"))
+            await pub.stop()
+        assert col.of("fix")[0]["t_s"] == 5.0 and pub.stats.enqueued["fix"] == 1
+
+    asyncio.run(main())
