@@ -167,9 +167,13 @@ class MqttConfig:
         """A verifying TLS client context for ``tls``, or None for plain TCP."""
         if not self.tls:
             return None
-        context = ssl.create_default_context(cafile=self.ca_file or None)
-        if self.cert_file:
-            context.load_cert_chain(self.cert_file, self.key_file)
+        try:
+            context = ssl.create_default_context(cafile=self.ca_file or None)
+            if self.cert_file:
+                context.load_cert_chain(self.cert_file, self.key_file)
+        except OSError as exc:  # FileNotFoundError does not name the file by itself
+            files = ", ".join(f for f in (self.ca_file, self.cert_file, self.key_file) if f)
+            raise OSError(f"TLS files ({files}): {exc.strerror or exc}") from exc
         if self.tls_insecure:
             context.check_hostname = False
         return context

@@ -353,12 +353,15 @@ class TelemetryPublisher:
                  self.config.client_id)
 
     def _on_disconnected(self, exc: Exception) -> None:
-        was_connected = self._stats.connected
+        """Log a lost connection or a new reason once (a bad CA file must not be silent), and
+        the retries of the same failure at debug level only."""
+        error = f"{type(exc).__name__}: {exc}"
+        news = self._stats.connected or error != self._stats.last_error
         self._stats.connected = False
-        self._stats.last_error = str(exc) or type(exc).__name__
-        log.log(logging.WARNING if was_connected else logging.DEBUG,
-                "telemetry broker %s:%d unavailable: %s", self.config.host, self.config.port,
-                self._stats.last_error)
+        self._stats.last_error = error
+        log.log(logging.WARNING if news else logging.DEBUG,
+                "telemetry broker %s:%d unavailable (retrying): %s", self.config.host,
+                self.config.port, error)
 
 
 async def _until_disconnected(client: aiomqtt.Client) -> None:

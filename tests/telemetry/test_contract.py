@@ -50,6 +50,9 @@ def test_config_from_dict_and_url_override(tmp_path):
     plain = cfg.with_url("mqtt://127.0.0.1:1999")
     assert (plain.host, plain.port, plain.tls) == ("127.0.0.1", 1999, False)
     assert MqttConfig().vehicle  # the host name when not configured
+    missing = MqttConfig.from_dict({"url": "mqtts://h", "vehicle": "v", "ca_file": "/nope.pem"})
+    with pytest.raises(OSError, match=r"/nope\.pem"):
+        missing.ssl_context()
 
 
 @pytest.mark.parametrize(("table", "message"), [
