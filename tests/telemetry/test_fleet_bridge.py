@@ -121,15 +121,21 @@ async def _exercise(ground, vehicle, tls_port: int, ca_file: Path) -> None:
         await until(lambda: model.vehicles["uav7"].events, "the bridged event")
         assert model.vehicles["uav7"].status == "online"
 
-        # the ACL: uav7's credentials may not write another vehicle's subtree
-        intruder = MqttConfig.from_dict({"url": f"mqtts://uav7:s3cret@127.0.0.1:{tls_port}",
-                                         "vehicle": "uav7", "ca_file": str(ca_file)})
-        async with aiomqtt.Client(intruder.host, intruder.port, username="uav7",
-                                  password="s3cret", tls_context=intruder.ssl_context()) as c:
+        # straight to the ground over TLS with a password: the ACL refuses uav7's credentials
+        # another vehicle's subtree (acknowledged, then dropped) and accepts its own
+        direct = MqttConfig.from_dict({"url": f"mqtts://uav7:s3cret@127.0.0.1:{tls_port}",
+                                       "vehicle": "uav7", "ca_file": str(ca_file),
+                                       "client_id": "uav7-direct"})
+        async with aiomqtt.Client(direct.host, direct.port, username="uav7",
+                                  password="s3cret", tls_context=direct.ssl_context()) as c:
             await c.publish("companion/uav8/status", b"online", qos=1)
-            await c.publish("companion/uav7/status", b"offline", qos=1)  # allowed: own subtree
-        await until(lambda: model.vehicles["uav7"].status == "offline", "the allowed write")
-        assert "uav8" not in model.vehicles  # published before the allowed one: it was dropped
+        tls_pub = TelemetryPublisher(direct)
+        tls_pub.start()
+        tls_pub.publish_event("link_restored", "direct over TLS")
+        await until(lambda: any(e["message"] == "direct over TLS"
+                                for e in model.vehicles["uav7"].events), "the TLS publisher")
+        await tls_pub.stop()
+        assert "uav8" not in model.vehicles
 
         vehicle.kill()  # the vehicle's broker dies with the link: the ground hears the Will
         await until(lambda: model.vehicles["uav7"].bridge == "down", "the bridge's Last Will")
