@@ -8,8 +8,10 @@ no-op returning False, so the same code runs from a terminal. Protocol: sd_notif
 
 from __future__ import annotations
 
+import asyncio
 import os
 import socket
+from collections.abc import Callable
 
 
 def notify(*assignments: str) -> bool:
@@ -60,3 +62,16 @@ def watchdog_interval_s() -> float | None:
     except ValueError:
         return None
     return usec / 2e6 if usec > 0 else None
+
+
+async def watchdog_loop(healthy: Callable[[], bool]) -> None:
+    """Ping every ``watchdog_interval_s()`` while ``healthy()``; returns at once if the unit
+    has no watchdog. Run it as a task of the service; a missed ping is systemd's cue to
+    restart, so ``healthy`` should mean "the loop runs and IMU samples flow", not "GNSS good"."""
+    interval_s = watchdog_interval_s()
+    if interval_s is None:
+        return
+    while True:
+        if healthy():
+            watchdog()
+        await asyncio.sleep(interval_s)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import shutil
 import socket
@@ -98,6 +99,36 @@ def test_outside_systemd_every_call_is_a_harmless_no_op(monkeypatch, tmp_path):
     assert not sdnotify.ready()
     monkeypatch.setenv("NOTIFY_SOCKET", str(tmp_path / "nobody-listens"))
     assert not sdnotify.watchdog()
+
+
+def test_watchdog_loop_pings_only_while_healthy(notify_socket, monkeypatch):
+    monkeypatch.setenv("WATCHDOG_USEC", "20000")  # ping every 10 ms
+    monkeypatch.delenv("WATCHDOG_PID", raising=False)
+    verdicts = [True, True, False, False, False, True]
+    calls: list[bool] = []
+
+    def healthy() -> bool:
+        calls.append(verdicts[len(calls)] if len(calls) < len(verdicts) else False)
+        return calls[-1]
+
+    async def main() -> None:
+        task = asyncio.create_task(sdnotify.watchdog_loop(healthy))
+        while len(calls) < len(verdicts) + 1:
+            await asyncio.sleep(0.005)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+
+    asyncio.run(main())
+    notify_socket.setblocking(False)
+    pings = []
+    while True:
+        try:
+            pings.append(notify_socket.recv(64))
+        except BlockingIOError:
+            break
+    assert pings == [b"WATCHDOG=1"] * sum(calls)  # one per healthy verdict, none otherwise
+    monkeypatch.delenv("WATCHDOG_USEC")
+    asyncio.run(asyncio.wait_for(sdnotify.watchdog_loop(healthy), 5))  # no watchdog: returns
 
 
 def test_watchdog_interval(monkeypatch):
