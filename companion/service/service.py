@@ -114,13 +114,15 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
                            MatcherConfig.from_dict(cfg.vision.matcher))
     ground_m = cfg.vision.ground_height_m if math.isfinite(cfg.vision.ground_height_m) else 0.0
     min_agl_m = cfg.vision.min_height_agl_m
+    floor_m2 = cfg.vision.min_prior_sigma_m**2
 
     def match(frame: Any, prior: NavState) -> VisionFix:
         agl_m = prior.height_m - ground_m
         if agl_m < min_agl_m:
             return VisionFix(t_s=frame.t_s, ok=False, reason="too_low")
+        search_cov = np.array(prior.cov[:2, :2]) + np.eye(2) * floor_m2
         fix = matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
-                            np.asarray(prior.cov[:2, :2]))
+                            search_cov)
         return with_tilt_uncertainty(fix, prior, agl_m)
 
     return match

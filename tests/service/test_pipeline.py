@@ -131,3 +131,30 @@ def test_reset_counts_and_restarts(flight_data):
     assert "reset: autopilot_reboot" in p.status
     feed(p, data)
     assert p.status == "navigating"
+
+
+@pytest.mark.xfail(strict=False, reason="nav fuses GNSS velocity only when all 3 components are "
+                   "finite; GPS_RAW_INT has no vertical velocity (reported to the lead)")
+def test_gps_raw_int_velocity_without_vertical_is_fused(flight_data):
+    """What the link delivers (vertical velocity NaN) must still aid the horizontal velocity."""
+    params, data = flight_data
+    results = {}
+    for nan_vd in (False, True):
+        p = Pipeline(params, InitConfig())
+        errs = []
+        truth = Truth(data.traj)
+        for k, (imu, items) in enumerate(epochs(data)):
+            if k % 10 == 0:
+                p.attitude(imu.t_s, data.traj.euler_rad[k])
+            p.imu(imu)
+            for item in items:
+                if nan_vd:
+                    vel = item.vel_ned_mps.copy()
+                    vel[2] = math.nan
+                    item = replace(item, vel_ned_mps=vel)
+                p.gnss(item)
+            if k % 50 == 0 and p.filter is not None:
+                s = p.state()
+                errs.append(truth.velocity_error_mps(s.t_s, s.vel_ned_mps))
+        results[nan_vd] = float(np.sqrt(np.nanmean(np.square(errs))))
+    assert results[True] < 2.0 * results[False] + 0.05, results
