@@ -215,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
               f"rejected {v['rejected']}")
     rates = out["riccati_gnss_hz_for_paper"]
     print("GNSS rate at which the Riccati sigma equals the paper's figure: " + ", ".join(
-        f"{k} {'out of range' if v is None else f'{v:.3g} Hz'}" for k, v in rates.items()))
+        f"{k} {'not crossed in 0.05-1000 Hz' if v is None else f'{v:.3g} Hz'}"
+        for k, v in rates.items()))
     ic = out["integrity_clean"]
     print(f"integrity on clean data: {ic['runs_flagged']} of {a.runs} runs flagged spoofing, "
           f"{ic['epochs_not_good']} of {ic['epochs']} GNSS epochs not 'good'")
