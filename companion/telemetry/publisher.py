@@ -254,7 +254,8 @@ class TelemetryPublisher:
         return self._task
 
     async def stop(self, timeout_s: float = 2.0) -> None:
-        """Flush what is queued, publish ``offline`` and disconnect; give up after ``timeout_s``."""
+        """Flush what is queued, publish ``offline`` and disconnect; give up after ``timeout_s``.
+        A stopped publisher stays stopped (make a new one to publish again)."""
         self._stop.set()
         self._notify()
         task, self._task = self._task, None
@@ -287,6 +288,9 @@ class TelemetryPublisher:
             except aiomqtt.MqttError as exc:
                 self._on_disconnected(exc)
             except OSError as exc:  # e.g. TLS files unreadable: keep trying, the loop must live
+                self._on_disconnected(exc)
+            except Exception as exc:  # a bug here must cost telemetry, never the service
+                log.exception("telemetry task failed; reconnecting")
                 self._on_disconnected(exc)
             if self._stop.is_set():
                 return
