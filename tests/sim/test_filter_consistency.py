@@ -150,3 +150,13 @@ def test_baro_aiding_tightens_height() -> None:
     assert with_baro.sigma[-1, 2] < 0.3 * without.sigma[-1, 2]
     late = with_baro.t_s > 20.0
     assert np.sqrt(np.mean(with_baro.err[late, 2] ** 2)) < 3.0 * with_baro.sigma[-1, 2]
+
+
+def test_ground_start_and_takeoff() -> None:
+    """From rest on the runway through the take-off roll and climb-out: stays consistent."""
+    r = run(Scenario(flight=tr.takeoff_flight(), imu_rate_hz=IMU_HZ,
+                     gnss=sensors.GnssConfig(rate_hz=5.0)), seed=1)
+    late = r.t_s > 30.0
+    assert 5.0 < r.nees_pva[late].mean() < 13.0  # dof 9; measured 7.8
+    assert np.abs(r.err[late, :3]).max() < 3.0
+    assert not any(k.startswith("imu_") for k in r.counters)
