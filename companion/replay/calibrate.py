@@ -66,3 +66,22 @@ def mount_rotation(f_sensor: np.ndarray, f_vehicle: np.ndarray) -> tuple[np.ndar
     rot, _ = Rotation.align_vectors(f_sensor, f_vehicle)
     resid = f_sensor - rot.apply(f_vehicle)
     return rot.as_matrix(), float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))
+
+
+def regular_sample_times(t_s: np.ndarray, gap_factor: float = 1.5) -> np.ndarray:
+    """Sample times of a fixed-rate sensor stamped by a jittery clock: per run of samples without
+    a gap (an interval over ``gap_factor`` x the median), the least-squares line through
+    (index, stamp). Time-stamp jitter otherwise enters every increment as rate x jitter noise."""
+    t = np.asarray(t_s, dtype=float)
+    if len(t) < 3:
+        return t.copy()
+    dt = np.diff(t)
+    breaks = np.flatnonzero(dt > gap_factor * np.median(dt)) + 1
+    out = np.empty_like(t)
+    for seg in np.split(np.arange(len(t)), breaks):
+        if len(seg) < 3:
+            out[seg] = t[seg]
+            continue
+        slope, offset = np.polyfit(seg - seg[0], t[seg], 1)
+        out[seg] = offset + slope * (seg - seg[0])
+    return out

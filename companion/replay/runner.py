@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,6 +19,7 @@ from companion.logs.model import LogData
 from companion.nav.params import NavParams
 from companion.replay.estimates import Estimates
 from companion.service.config import InitConfig
+from companion.service.initializer import REST_ACCEL_STD_MPS2, REST_GYRO_RADPS, REST_MAX_SPEED_MPS
 from companion.service.pipeline import Event, Pipeline, PipelineOptions
 from companion.types import GnssFix, NavState
 
@@ -70,6 +71,39 @@ class ReplayResult:
     @property
     def speed_x_realtime(self) -> float:
         return self.log_span_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def static_log(data: LogData) -> bool:
+    """At rest for the whole log, by the service initializer's own rest test thresholds."""
+    if len(data.imu) < 10:
+        return False
+    accel = np.array([s.accel_mps2 for s in data.imu])
+    gyro = np.array([s.gyro_radps for s in data.imu])
+    speeds = [math.hypot(*f.vel_ned_mps[:2]) for f in data.gnss
+              if np.all(np.isfinite(f.vel_ned_mps[:2]))]
+    return (float(np.linalg.norm(gyro.mean(axis=0))) < REST_GYRO_RADPS
+            and float(accel.std(axis=0).max()) < REST_ACCEL_STD_MPS2
+            and all(v < REST_MAX_SPEED_MPS for v in speeds))
+
+
+def choose_init(data: LogData, cfg: InitConfig) -> InitConfig:
+    """``auto`` on a log at rest throughout means static coarse alignment: starting from the
+    first fix would skip it (the live service only aligns once it has ``static_s`` of IMU)."""
+    if cfg.mode == "auto" and static_log(data):
+        return replace(cfg, mode="static")
+    return cfg
+
+
+def start_problem(data: LogData, cfg: InitConfig) -> str:
+    """Why this log cannot start the filter at all, before trying (empty if it may)."""
+    if not data.imu:
+        return "no IMU samples"
+    if not data.gnss:
+        return "no GNSS fix to start from"
+    if cfg.mode == "static" and data.duration_s < 0.9 * cfg.static_s:
+        return (f"too short to align: static alignment needs {cfg.static_s:g} s at rest "
+                f"(init.static_s), the log has {data.duration_s:.2f} s of IMU")
+    return ""
 
 
 def events_from_log(data: LogData) -> list[Event]:

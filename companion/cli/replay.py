@@ -1,0 +1,114 @@
+"""``companion replay``: run a recorded log through the navigation pipeline offline.
+
+Exit status: 0 estimates written; 1 nothing usable could be read; 2 bad arguments or
+configuration; 3 the log was read but the filter could not start (e.g. too short to align).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+log = logging.getLogger("companion.replay")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("replay", help="replay a DataFlash/ULog/tlog/CSV log offline",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("input", type=Path, help="log file (.BIN, .ulg, .tlog, or the IMU CSV)")
+    p.add_argument("--format", default="auto",
+                   choices=("auto", "dataflash", "ulog", "tlog", "csv"),
+                   help="input format (auto: from the file's first bytes)")
+    p.add_argument("--gnss", type=Path, help="GNSS CSV (with --format csv)")
+    p.add_argument("--reference", type=Path,
+                   help="reference trajectory as an estimates CSV (overrides the log's own)")
+    p.add_argument("--out", type=Path, help="estimates CSV to write")
+    p.add_argument("--report", type=Path, metavar="DIR",
+                   help="write plots and a summary (markdown + JSON) here")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the replay by the log's clock instead of as fast as possible")
+    p.add_argument("--config", type=Path, help="service TOML ([nav], [init], [link] are used)")
+    p.add_argument("--init", choices=("auto", "gnss", "static"),
+                   help="filter start (default: the config's init.mode; auto picks static "
+                        "alignment for a log at rest throughout)")
+    p.add_argument("--rate-hz", type=float, default=10.0, help="estimate output rate")
+    p.add_argument("--imu-instance", type=int, default=0, help="DataFlash IMU instance")
+    p.set_defaults(func=handler)
+
+
+def handler(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from companion.logs import LogError, read_log
+    from companion.replay.compare import compare, summarize
+    from companion.replay.estimates import Estimates
+    from companion.replay.progress import ProgressBar
+    from companion.replay.report import write_report
+    from companion.replay.runner import choose_init, run_replay, start_problem
+    from companion.service.config import ConfigError, load_config
+
+    if args.rate_hz <= 0:
+        print("companion replay: --rate-hz must be > 0", file=sys.stderr)
+        return 2
+    if args.gnss is not None and args.format not in ("auto", "csv"):
+        print("companion replay: --gnss goes with the CSV format", file=sys.stderr)
+        return 2
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        print(f"companion replay: {exc}", file=sys.stderr)
+        return 2
+    bar = ProgressBar(f"reading {args.input.name}")
+    try:
+        data = read_log(args.input, args.format, args.gnss, cfg.link.geoid_undulation_m,
+                        args.imu_instance, progress=bar)
+    except (LogError, OSError) as exc:
+        bar.close()
+        print(f"companion replay: {exc}", file=sys.stderr)
+        return 1
+    bar.close()
+    for issue in data.issues:
+        print(f"companion replay: {data.path}: {issue}", file=sys.stderr)
+    if args.reference is not None:
+        try:
+            data.reference = Estimates.read_csv(args.reference).to_reference(args.reference.name)
+        except (OSError, ValueError) as exc:
+            print(f"companion replay: reference: {exc}", file=sys.stderr)
+            return 2
+    print(f"companion replay: {data.summary()}", file=sys.stderr)
+    if not data.imu:
+        print("companion replay: nothing usable: no IMU samples", file=sys.stderr)
+        return 1
+    init_cfg = cfg.init if args.init is None else replace(cfg.init, mode=args.init)
+    init_cfg = choose_init(data, init_cfg)
+    problem = start_problem(data, init_cfg)
+    if problem:
+        print(f"companion replay: cannot start the filter: {problem}", file=sys.stderr)
+        if args.report is not None:
+            write_report(args.report, data, run_replay(data, cfg.nav, init_cfg, 1e9), None,
+                         init_cfg.mode)
+        return 3
+    bar = ProgressBar("replaying")
+    result = run_replay(data, cfg.nav, init_cfg, every_s=1.0 / args.rate_hz,
+                        realtime=args.realtime, progress=bar)
+    bar.close()
+    comparison = compare(result.estimates, data.reference) if data.reference else None
+    if args.report is not None:
+        write_report(args.report, data, result, comparison, init_cfg.mode)
+    if len(result.estimates) == 0:
+        print(f"companion replay: the filter never started: {result.status}", file=sys.stderr)
+        return 3
+    if args.out is not None:
+        result.estimates.write_csv(args.out)
+    print(f"companion replay: {len(result.estimates)} estimates from t={result.start_t_s:.3f} s "
+          f"(start: {result.started_how}), {result.speed_x_realtime:.0f}x real time",
+          file=sys.stderr)
+    if comparison is not None and len(comparison):
+        s = summarize(comparison)
+        print(f"companion replay: vs {comparison.source}: horizontal RMS {s['h_rms_m']:.3f} m, "
+              f"vertical RMS {s['v_rms_m']:.3f} m, velocity RMS {s['vel_rms_mps']:.3f} m/s, "
+              f"roll/pitch/yaw RMS {s['roll_rms_deg']:.2f}/{s['pitch_rms_deg']:.2f}/"
+              f"{s['yaw_rms_deg']:.2f} deg over {s['epochs']} epochs", file=sys.stderr)
+    return 0

@@ -1,0 +1,412 @@
+"""Real-data benchmark: consumer MEMS IMU + degraded GNSS on a car, against RTK truth and pyins.
+
+Data: ../shared/data/rtklib_drive (see docs/replay.md for how the installation was worked out).
+1. IMU clock -> GPST from the RTKLIB time tag (lower envelope of the arrival times).
+2. Time offset: cross-correlation of the IMU yaw rate with the RTK course rate.
+3. Mounting: Wahba fit of the IMU specific force to the one implied by the RTK velocity.
+4. Degraded GNSS from RTK-fixed epochs: 1 Hz, first-order Gauss-Markov errors, two outages.
+5. Our pipeline (companion.replay) and pyins' feedback filter run on exactly the same inputs with
+   equivalent IMU/GNSS models; both scored against RTK-fixed truth.
+
+Prints a table; ``--json PATH`` writes ``ours``, ``pyins``, ``gnss`` and ``speed_x_realtime``.
+Timings are wall-clock on a shared 2-core machine: noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.logs.model import LogData, Reference, finalize_imu
+from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
+from companion.nav.earth import gravity_mps2, radii_m
+from companion.nav.params import NavParams
+from companion.replay.calibrate import (
+    allan_deviation,
+    mount_rotation,
+    regular_sample_times,
+    time_offset_s,
+    vehicle_specific_force,
+)
+from companion.replay.compare import compare, summarize
+from companion.replay.estimates import COLUMNS, Estimates
+from companion.replay.runner import run_replay
+from companion.service.config import InitConfig
+from companion.types import GnssFix
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / ".." / "shared" / "data" / "rtklib_drive"
+UPSTREAM = {"time_offset_s": -0.125, "mount_rpy_deg": (0.0, -6.79, 5.35),
+            "lever_arm_imu_to_antenna_m": (0.0, -0.05, 0.0)}
+# Degraded GNSS (per axis, 1 sigma) and outages (s after the first RTK epoch)
+GNSS_RATE_HZ = 1.0
+GNSS_SIGMA_NED_M = (2.5, 2.5, 4.0)
+GNSS_TAU_S = 5.0
+GNSS_VEL_SIGMA_MPS = 0.1
+OUTAGES_S = ((120.0, 150.0), (300.0, 360.0))
+# IMU error model (docs/replay.md): white noise from the data, bias walk from the data sheet
+IMU_SPEC = {"gyro_noise_dps_rthz": 0.0038, "accel_noise_ug_rthz": 70.0,
+            "gyro_bias_walk_dps_rthz": 3.8e-5, "accel_bias_walk_ug_rthz": 7.0}
+INIT_GYRO_BIAS_SIGMA_DPS = 0.2
+INIT_ACCEL_BIAS_SIGMA_MPS2 = 0.1
+INIT_LEVEL_SIGMA_DEG = 3.0  # the start assumes level: roads here slope a few percent
+INIT_HEADING_SIGMA_DEG = 5.0
+COV_INTERVAL_S = 0.1  # covariance propagation interval, the same for both filters
+# The drive is not spoofed: the GNSS integrity monitor (a spoofing detector) false-alarms on its
+# time-correlated errors and then never re-admits GNSS (docs/replay.md). The headline run
+# switches its verdicts off; the run with the defaults is reported beside it.
+INTEGRITY_RELAXED = {"integrity_false_alarm": 1e-15, "integrity_reject_limit": 10**9}
+G0 = 9.80665
+
+
+@dataclass
+class Drive:
+    t0: float
+    pos: PosSolution
+    t_s: np.ndarray  # IMU times, s after t0 (GPST)
+    accel_v: np.ndarray  # vehicle FRD
+    gyro_v: np.ndarray
+    calib: dict
+
+
+def _rest_mask(t: np.ndarray, pos: PosSolution, t0: float) -> np.ndarray:
+    speed = np.hypot(pos.vel_ned_mps[:, 0], pos.vel_ned_mps[:, 1])
+    first_move = pos.t_s[np.argmax(speed > 0.3)] - t0
+    return (t > 0.0) & (t < first_move - 1.0)
+
+
+def load_drive(folder: Path) -> Drive:
+    """Read and calibrate: clock, time offset, mounting and noise, all from the data."""
+    pos = read_pos(folder / "gnss_1934_sf.pos")
+    imu = read_tagged_imu(folder / "imu_1934.csv")
+    a, b, delay = fit_clock(imu.t_imu_s, imu.arrival_gpst_s)
+    t0 = float(pos.t_s[0])
+    t = a + b * regular_sample_times(imu.t_imu_s) - t0
+    rest = _rest_mask(t, pos, t0)
+    down_s = -imu.accel_mps2[rest].mean(axis=0)
+    down_s /= np.linalg.norm(down_s)
+    # time offset: yaw rate about the at-rest down axis vs the RTK course rate
+    speed = np.hypot(pos.vel_ned_mps[:, 0], pos.vel_ned_mps[:, 1])
+    course = np.unwrap(np.arctan2(pos.vel_ned_mps[:, 1], pos.vel_ned_mps[:, 0]))
+    course_rate = np.gradient(course, pos.t_s)
+    moving = (speed > 3.0) & (pos.q == 1)
+    box = np.ones(25) / 25.0  # 0.25 s mean, the RTK epoch interval
+    yaw_rate = np.convolve(imu.gyro_radps @ down_s, box, mode="same")
+    lag, corr = time_offset_s(t, yaw_rate, pos.t_s[moving] - t0, course_rate[moving],
+                              max_lag_s=0.5, step_s=0.001)
+    t = t + lag
+    # mounting: sensor specific force (0.25 s means) vs the vehicle's from the RTK velocity
+    g = gravity_mps2(math.radians(float(pos.lat_deg[0])), float(pos.height_m[0]))
+    f_v, _ = vehicle_specific_force(pos.vel_ned_mps, pos.t_s, g)
+    csum = np.vstack([np.zeros(3), np.cumsum(imu.accel_mps2, axis=0)])
+    lo = np.searchsorted(t, pos.t_s - t0 - 0.125)
+    hi = np.searchsorted(t, pos.t_s - t0 + 0.125)
+    use = (hi > lo + 10) & (pos.q == 1) & (speed > 2.0)
+    f_s = (csum[hi[use]] - csum[lo[use]]) / (hi[use] - lo[use])[:, None]
+    c_sv, resid = mount_rotation(f_s, f_v[use])
+    c_vs = c_sv.T
+    accel_v = imu.accel_mps2 @ c_vs.T
+    gyro_v = imu.gyro_radps @ c_vs.T
+    from scipy.spatial.transform import Rotation
+
+    # the same rotation written as upstream does: axes 180/0/180, then a small misalignment
+    axes = Rotation.from_euler("xyz", [180.0, 0.0, 180.0], degrees=True).as_matrix()
+    mis_ypr = Rotation.from_matrix(c_vs @ axes.T).as_euler("ZYX", degrees=True)
+    # noise at rest: Allan deviation at the sample interval (white-noise density = adev *
+    # sqrt(tau)); at 1 s it is 3-5x lower because the idling engine's vibration is not white,
+    # but the filter must cover what each increment carries (see docs/replay.md)
+    dt = float(np.median(np.diff(t)))
+    def density(x: np.ndarray, tau: float) -> float:
+        return float(np.sqrt(np.mean(allan_deviation(x[rest], dt, tau) ** 2)) * math.sqrt(tau))
+
+    calib = {
+        "clock_offset_s": a, "clock_rate_ppm": (b - 1.0) * 1e6,
+        "arrival_delay_median_s": delay,
+        "time_offset_s": lag, "time_offset_corr": corr,
+        "down_axis_sensor": down_s.tolist(),
+        "mount_rpy_deg": [float(mis_ypr[2]), float(mis_ypr[1]), float(mis_ypr[0])],
+        "mount_fit_rms_mps2": resid,
+        "rest_s": float(rest.sum() * 0.01),
+        "gyro_bias_at_rest_dps": np.degrees(gyro_v[rest].mean(axis=0)).tolist(),
+        "gyro_noise_dps_rthz": math.degrees(density(gyro_v, dt)),
+        "accel_noise_mps2_rthz": density(accel_v, dt),
+        "gyro_noise_1s_dps_rthz": math.degrees(density(gyro_v, 1.0)),
+        "accel_noise_1s_mps2_rthz": density(accel_v, 1.0),
+        "imu_rows_skipped": imu.skipped_rows,
+    }
+    return Drive(t0, pos, t, accel_v, gyro_v, calib)
+
+
+def nav_params(calib: dict, relaxed_integrity: bool = True) -> NavParams:
+    """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see pyins_models)."""
+    gyro_walk = math.radians(IMU_SPEC["gyro_bias_walk_dps_rthz"])
+    accel_walk = IMU_SPEC["accel_bias_walk_ug_rthz"] * 1e-6 * G0
+    gyro_tau, accel_tau = NavParams.gyro_bias_tau_s, NavParams.accel_bias_tau_s
+    return NavParams(
+        accel_noise_psd=calib["accel_noise_mps2_rthz"] ** 2,
+        gyro_noise_psd=math.radians(calib["gyro_noise_dps_rthz"]) ** 2,
+        accel_bias_var_m2ps4=accel_walk**2 * accel_tau / 2.0,
+        accel_bias_tau_s=accel_tau,
+        gyro_bias_var_rad2ps2=gyro_walk**2 * gyro_tau / 2.0,
+        gyro_bias_tau_s=gyro_tau,
+        gnss_pos_var_ned_m2=tuple(float(s) ** 2 for s in effective_sigma_ned_m()),
+        gnss_vel_var_m2ps2=GNSS_VEL_SIGMA_MPS**2,
+        lever_arm_gnss_body_m=UPSTREAM["lever_arm_imu_to_antenna_m"],
+        init_pos_sigma_ned_m=GNSS_SIGMA_NED_M,
+        init_vel_sigma_mps=GNSS_VEL_SIGMA_MPS,
+        init_level_sigma_rad=math.radians(INIT_LEVEL_SIGMA_DEG),
+        init_heading_sigma_rad=math.radians(INIT_HEADING_SIGMA_DEG),
+        init_accel_bias_sigma_mps2=INIT_ACCEL_BIAS_SIGMA_MPS2,
+        init_gyro_bias_sigma_radps=math.radians(INIT_GYRO_BIAS_SIGMA_DPS),
+        cov_interval_s=COV_INTERVAL_S,
+        discretization="vanloan",  # what pyins uses
+        **(INTEGRITY_RELAXED if relaxed_integrity else {}),
+    )
+
+
+def effective_sigma_ned_m() -> np.ndarray:
+    """1-sigma a filter that assumes white noise should use for Gauss-Markov errors sampled at
+    the fix interval: the white variance with the same low-frequency power, sigma^2 (1 + phi) /
+    (1 - phi), phi = exp(-T / tau) (Brown & Hwang 2012, eq. 2.9.x spectrum of a sampled GM)."""
+    phi = math.exp(-1.0 / (GNSS_RATE_HZ * GNSS_TAU_S))
+    return np.array(GNSS_SIGMA_NED_M) * math.sqrt((1.0 + phi) / (1.0 - phi))
+
+
+def truth_mask(pos: PosSolution) -> np.ndarray:
+    return pos.q == 1
+
+
+def degraded_gnss(drive: Drive, seed: int) -> tuple[list[GnssFix], np.ndarray]:
+    """1 Hz fixes from RTK-fixed epochs with Gauss-Markov position errors and white velocity
+    noise; none inside the outages. Returns (fixes, their position errors NED m)."""
+    rng = np.random.default_rng(seed)
+    pos = drive.pos
+    t = pos.t_s - drive.t0
+    on_grid = np.abs(t * GNSS_RATE_HZ - np.round(t * GNSS_RATE_HZ)) < 1e-3
+    idx = np.flatnonzero(on_grid & truth_mask(pos))
+    sigma = np.array(GNSS_SIGMA_NED_M)
+    phi = math.exp(-1.0 / (GNSS_RATE_HZ * GNSS_TAU_S))
+    err = np.empty((len(idx), 3))
+    err[0] = rng.normal(0.0, sigma)
+    for k in range(1, len(idx)):
+        gap = round((t[idx[k]] - t[idx[k - 1]]) * GNSS_RATE_HZ)
+        ph = phi**gap
+        err[k] = ph * err[k - 1] + rng.normal(0.0, sigma * math.sqrt(1.0 - ph * ph))
+    vel_err = rng.normal(0.0, GNSS_VEL_SIGMA_MPS, (len(idx), 3))
+    sigma_eff = effective_sigma_ned_m()
+    fixes, errs = [], []
+    for k, i in enumerate(idx):
+        if any(a <= t[i] < b for a, b in OUTAGES_S):
+            continue
+        lat = math.radians(pos.lat_deg[i])
+        r_n, r_e = radii_m(lat)
+        fixes.append(GnssFix(
+            t_s=float(t[i]),
+            lat_deg=float(pos.lat_deg[i] + math.degrees(err[k, 0] / (r_n + pos.height_m[i]))),
+            lon_deg=float(pos.lon_deg[i] + math.degrees(
+                err[k, 1] / ((r_e + pos.height_m[i]) * math.cos(lat)))),
+            height_m=float(pos.height_m[i] - err[k, 2]),
+            vel_ned_mps=pos.vel_ned_mps[i] + vel_err[k],
+            sigma_h_m=sigma_eff[0], sigma_v_m=sigma_eff[2],
+            sigma_vel_mps=GNSS_VEL_SIGMA_MPS, fix_type=3, satellites=8))
+        errs.append(err[k])
+    return fixes, np.array(errs)
+
+
+def imu_log(drive: Drive, fixes: list[GnssFix]) -> LogData:
+    data = LogData(format="rtklib", path=str(DATA))
+    data.imu = finalize_imu(drive.t_s, drive.accel_v, drive.gyro_v, data.issues, "imu")
+    data.gnss = fixes
+    return data
+
+
+def truth_reference(drive: Drive) -> Reference:
+    """RTK-fixed epochs; yaw truth = course and pitch truth = climb angle when moving > 3 m/s
+    (a car does not slip or pitch much relative to its path); roll has no truth."""
+    pos = drive.pos
+    ok = truth_mask(pos)
+    vel = pos.vel_ned_mps[ok]
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    euler = np.full((int(ok.sum()), 3), np.nan)
+    fast = speed > 3.0
+    euler[fast, 1] = np.degrees(np.arctan2(-vel[fast, 2], speed[fast]))
+    euler[fast, 2] = np.degrees(np.arctan2(vel[fast, 1], vel[fast, 0])) % 360.0
+    return Reference("rtk_fixed", pos.t_s[ok] - drive.t0, pos.lat_deg[ok], pos.lon_deg[ok],
+                     pos.height_m[ok], vel, euler)
+
+
+def run_pyins(data: LogData, params: NavParams, start: np.ndarray) -> Estimates:
+    """pyins' loosely coupled feedback EKF with the equivalent models, from our start state."""
+    import pandas as pd
+    from pyins import filters, inertial_sensor, measurements, strapdown
+
+    t = np.array([s.t_s for s in data.imu])
+    acc = np.array([s.accel_mps2 for s in data.imu])
+    gyr = np.array([s.gyro_radps for s in data.imu])
+    t_start = float(start[0])
+    k0 = max(int(np.searchsorted(t, t_start)) - 1, 0)
+    imu = pd.DataFrame(np.hstack([gyr[k0:], acc[k0:]]), index=t[k0:],
+                       columns=["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"])
+    increments = strapdown.compute_increments_from_imu(imu, "rate")
+    pva = pd.Series(dict(zip(["lat", "lon", "alt", "VN", "VE", "VD", "roll", "pitch", "heading"],
+                             start[1:10], strict=True)), name=t[k0])
+    gyro_model = inertial_sensor.EstimationModel(
+        bias_sd=params.init_gyro_bias_sigma_radps, noise=math.sqrt(params.gyro_noise_psd),
+        bias_walk=math.sqrt(2 * params.gyro_bias_var_rad2ps2 / params.gyro_bias_tau_s))
+    accel_model = inertial_sensor.EstimationModel(
+        bias_sd=params.init_accel_bias_sigma_mps2, noise=math.sqrt(params.accel_noise_psd),
+        bias_walk=math.sqrt(2 * params.accel_bias_var_m2ps4 / params.accel_bias_tau_s))
+    fixes = [f for f in data.gnss if f.t_s > t[k0]]
+    ft = np.array([f.t_s for f in fixes])
+    pos_df = pd.DataFrame({"lat": [f.lat_deg for f in fixes], "lon": [f.lon_deg for f in fixes],
+                           "alt": [f.height_m for f in fixes]}, index=ft)
+    vel_df = pd.DataFrame(np.array([f.vel_ned_mps for f in fixes]), index=ft,
+                          columns=["VN", "VE", "VD"])
+    lever = np.asarray(params.lever_arm_gnss_body_m)
+    pos_meas = measurements.Position(pos_df, 1.0, imu_to_antenna_b=lever)
+    pos_meas.R = np.diag(params.gnss_pos_var_ned_m2)  # per-axis variances, as ours
+    vel_meas = measurements.NedVelocity(vel_df, math.sqrt(params.gnss_vel_var_m2ps2),
+                                        imu_to_antenna_b=lever)
+    result = filters.run_feedback_filter(
+        pva, params.init_pos_sigma_ned_m[0], params.init_vel_sigma_mps,
+        math.degrees(params.init_level_sigma_rad), math.degrees(params.init_heading_sigma_rad),
+        increments, gyro_model, accel_model, [pos_meas, vel_meas], time_step=COV_INTERVAL_S)
+    traj = result.trajectory
+    table = np.full((len(traj), len(COLUMNS)), np.nan)
+    table[:, 0] = traj.index.to_numpy()
+    table[:, 1:10] = traj[["lat", "lon", "alt", "VN", "VE", "VD", "roll", "pitch",
+                           "heading"]].to_numpy()
+    table[:, 9] %= 360.0
+    return Estimates(table)
+
+
+def score(est: Estimates, truth: Reference, t_from: float) -> dict:
+    """Errors against truth from ``t_from`` on: overall, inside the outages, attitude."""
+    c = compare(est, truth, max_gap_s=0.2)
+    after = c.t_s >= t_from
+    in_outage = np.zeros(len(c), dtype=bool)
+    for a, b in OUTAGES_S:
+        in_outage |= (c.t_s >= a) & (c.t_s < b)
+    overall = summarize(c, after)
+    inside = summarize(c, after & in_outage)
+    h = np.hypot(c.d_ned_m[:, 0], c.d_ned_m[:, 1])
+    out = {
+        "h_rms_m": overall["h_rms_m"], "v_rms_m": overall["v_rms_m"],
+        "outage_h_rms_m": inside["h_rms_m"], "outage_h_max_m": inside["h_max_m"],
+        "outage_v_rms_m": inside["v_rms_m"],
+        "h_rms_outside_outages_m": summarize(c, after & ~in_outage)["h_rms_m"],
+        "vel_rms_mps": overall["vel_rms_mps"],
+        "pitch_rms_deg": overall["pitch_rms_deg"], "yaw_rms_deg": overall["yaw_rms_deg"],
+        "epochs": overall["epochs"],
+    }
+    for k, (a, b) in enumerate(OUTAGES_S):
+        end = (c.t_s >= b - 1.0) & (c.t_s < b)
+        out[f"outage{k + 1}_{int(b - a)}s_end_h_m"] = float(np.mean(h[end])) if end.any() \
+            else math.nan
+    return out
+
+
+def score_gnss(fixes: list[GnssFix], truth: Reference, t_from: float) -> dict:
+    """The degraded GNSS itself at its own epochs (nothing inside the outages)."""
+    table = np.full((len(fixes), len(COLUMNS)), np.nan)
+    for i, f in enumerate(fixes):
+        table[i, :7] = [f.t_s, f.lat_deg, f.lon_deg, f.height_m, *f.vel_ned_mps]
+    c = compare(Estimates(table), truth, max_gap_s=1e-3)
+    s = summarize(c, c.t_s >= t_from)
+    return {"h_rms_m": s["h_rms_m"], "v_rms_m": s["v_rms_m"], "outage_h_rms_m": None,
+            "vel_rms_mps": s["vel_rms_mps"], "epochs": s["epochs"]}
+
+
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DATA, help="rtklib_drive folder")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the GNSS degradation")
+    ap.add_argument("--json", type=Path, help="write the results as JSON here")
+    ap.add_argument("--no-pyins", action="store_true", help="skip pyins (it is slow)")
+    args = ap.parse_args(argv)
+    if not (args.data / "imu_1934.csv").exists():
+        print(f"data absent: {args.data}", file=sys.stderr)
+        return 2
+    drive = load_drive(args.data)
+    params = nav_params(drive.calib)
+    fixes, _ = degraded_gnss(drive, args.seed)
+    data = imu_log(drive, fixes)
+    truth = truth_reference(drive)
+    result = run_replay(data, params, InitConfig(mode="gnss"), every_s=0.05)
+    if len(result.estimates) == 0:
+        print(f"our filter never started: {result.status}", file=sys.stderr)
+        return 1
+    span = data.imu[-1].t_s - result.start_t_s
+    speed = span / result.wall_s
+    t_from = result.start_t_s
+    ours = score(result.estimates, truth, t_from)
+    gnss = score_gnss(fixes, truth, t_from)
+    report = {"ours": ours, "gnss": gnss, "speed_x_realtime": speed,
+              "ours_wall_s": result.wall_s, "replayed_s": span, "start_t_s": t_from,
+              "started_how": result.started_how, "counters": result.counters,
+              "calibration": drive.calib, "upstream": UPSTREAM,
+              "settings": _settings(params), "seed": args.seed}
+    default = run_replay(data, nav_params(drive.calib, relaxed_integrity=False),
+                         InitConfig(mode="gnss"), every_s=0.05)
+    report["ours_default_integrity"] = score(default.estimates, truth, t_from)
+    report["ours_default_integrity"]["counters"] = default.counters
+    if not args.no_pyins:
+        start = result.estimates.table[0, :10]
+        wall0 = time.perf_counter()
+        est_py = run_pyins(data, params, start)
+        report["pyins_wall_s"] = time.perf_counter() - wall0
+        report["pyins"] = score(est_py, truth, t_from)
+        report["pyins_speed_x_realtime"] = span / report["pyins_wall_s"]
+    _print_table(report)
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    return 0
+
+
+def _settings(params: NavParams) -> dict:
+    return {"gnss_rate_hz": GNSS_RATE_HZ, "gnss_sigma_ned_m": GNSS_SIGMA_NED_M,
+            "gnss_tau_s": GNSS_TAU_S, "gnss_vel_sigma_mps": GNSS_VEL_SIGMA_MPS,
+            "outages_s": OUTAGES_S, "imu_spec": IMU_SPEC, "nav_params": params.to_dict()}
+
+
+def _json_default(x: object) -> object:
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(type(x))
+
+
+def _fmt(v: object) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def _print_table(r: dict) -> None:
+    names = [n for n in ("ours", "pyins", "gnss", "ours_default_integrity") if n in r]
+    rows = ["h_rms_m", "v_rms_m", "h_rms_outside_outages_m", "outage_h_rms_m", "outage_h_max_m",
+            "outage1_30s_end_h_m", "outage2_60s_end_h_m", "vel_rms_mps", "pitch_rms_deg",
+            "yaw_rms_deg", "epochs"]
+    print(f"{'metric':<26}" + "".join(f"{n[:12]:>13}" for n in names))
+    for row in rows:
+        print(f"{row:<26}" + "".join(f"{_fmt(r[n].get(row)):>13}" for n in names))
+    print(f"speed_x_realtime: ours {r['speed_x_realtime']:.1f}"
+          + (f", pyins {r['pyins_speed_x_realtime']:.1f}" if "pyins" in r else "")
+          + " (wall clock, shared 2-core machine: noisy)")
+    c = r["calibration"]
+    print(f"calibration: time offset {c['time_offset_s']:+.3f} s (r={c['time_offset_corr']:.3f}),"
+          f" mount rpy {', '.join(f'{v:.2f}' for v in c['mount_rpy_deg'])} deg, clock "
+          f"{c['clock_rate_ppm']:+.1f} ppm, noise gyro {c['gyro_noise_dps_rthz']:.4f} deg/s/rtHz"
+          f" accel {c['accel_noise_mps2_rthz']:.4f} m/s^2/rtHz")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
