@@ -17,7 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "monitor",
         help="ground monitor: live dashboard or web map of the vehicles' MQTT telemetry",
-        description=__doc__.splitlines()[0],
+        description="Watch one vehicle or a fleet over MQTT, in the terminal or a browser. "
+                    "With --once the exit status is 0 when a vehicle was seen, 1 when none was, "
+                    "2 when the broker could not be reached.",
     )
     p.add_argument("--broker", default="mqtt://127.0.0.1:1883",
                    help="mqtt://[user[:pass]@]host[:port] or mqtts://... (default %(default)s)")
