@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import math
 import os
 import shutil
 import threading
@@ -125,8 +126,8 @@ class Recorder:
         self._segment: SegmentFile | None = None
         self._meta: dict[str, Any] = {}
         self._state_period_s = 1.0 / cfg.state_rate_hz if cfg.state_rate_hz > 0 else 0.0
-        self._next_state_s = -float("inf")
-        self._next_frame_s = -float("inf")
+        self._next_state_s = -math.inf
+        self._next_frame_s = -math.inf
         self._frames_queued = 0  # only record_frame's thread writes this
         self._frames_done = 0  # only the writer thread writes this
         self._drops_noted = 0
@@ -210,10 +211,11 @@ class Recorder:
 
     def record_state(self, state: NavState) -> None:
         """An output state; kept at ``state_rate_hz`` (decimated on ``state.t_s``)."""
-        if self._state_period_s <= 0.0 or state.t_s < self._next_state_s:
-            return
-        self._next_state_s = max(self._next_state_s + self._state_period_s,
-                                 state.t_s - 0.5 * self._state_period_s)
+        period = self._state_period_s
+        if period <= 0.0 or state.t_s < self._next_state_s - 0.25 * period:
+            return  # a quarter period early is on time: outputs come at IMU-sample jitter
+        on_grid = state.t_s - self._next_state_s < period  # else first, or after a pause
+        self._next_state_s = (self._next_state_s if on_grid else state.t_s) + period
         self._put(RecordType.NAV_STATE, self.clock(), state)
 
     def record_frame(self, frame: Frame) -> None:

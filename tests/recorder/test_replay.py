@@ -1,0 +1,129 @@
+"""A recorded simulated flight replays to bit-identical estimates."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from companion.recorder import (
+    Recorder,
+    RecordingReader,
+    check_replay,
+    is_recording,
+    pipeline_meta,
+    recorded_states,
+    replay_recording,
+)
+from companion.recorder.format import RecordType, same_state
+from companion.recorder.replay import pipeline_events, pipeline_from_meta
+from companion.service.config import InitConfig
+from companion.service.pipeline import Pipeline, PipelineOptions, replay
+from companion.sim.run import epochs
+from companion.types import GnssFix, VisionFix
+
+
+def fly(data, params, cfg, diverged_sigma_m=1000.0, reboot_at_s=None):
+    """Drive a pipeline as the service does (20 Hz outputs), recording; live states back."""
+    recorder = Recorder(cfg)
+    pipeline = Pipeline(params, InitConfig(), PipelineOptions(
+        record=True, diverged_sigma_m=diverged_sigma_m), events=recorder.event_sink())
+    assert recorder.start(pipeline_meta(pipeline))
+    live = []
+    for k, (imu, items) in enumerate(epochs(data)):
+        if k % 10 == 0:
+            pipeline.attitude(imu.t_s, data.traj.euler_rad[k])
+        pipeline.imu(imu)
+        if k % 5 == 0:
+            state = pipeline.state()
+            if state is not None:
+                recorder.record_state(state)
+                live.append(state)
+        for item in items:
+            if isinstance(item, GnssFix):
+                pipeline.gnss(item)
+            elif isinstance(item, VisionFix):
+                pipeline.vision(item)
+        if reboot_at_s is not None and imu.t_s >= reboot_at_s:
+            pipeline.reset("autopilot_reboot")
+            reboot_at_s = None
+    recorder.stop()
+    assert recorder.counters["dropped"] == 0
+    return recorder.session_dir, pipeline, live
+
+
+@pytest.fixture(scope="module")
+def recording(flight_data, tmp_path_factory):
+    params, data = flight_data
+    from companion.recorder import RecorderConfig
+
+    cfg = RecorderConfig(directory=str(tmp_path_factory.mktemp("rec")), segment_mb=1.0,
+                         budget_mb=16.0, min_free_mb=0.0, state_rate_hz=10.0)
+    session, pipeline, live = fly(data, params, cfg, reboot_at_s=25.0)
+    return session, pipeline, live
+
+
+def test_replay_reproduces_recorded_estimates_bit_for_bit(recording):
+    session, pipeline, live = recording
+    assert is_recording(session)
+    assert pipeline.counters["vision_accepted"] > 10 and pipeline.reset_counter == 1
+    recorded = recorded_states(session)
+    assert len(recorded) > 300
+    live_by_t = {s.t_s: s for s in live}
+    assert all(same_state(r, live_by_t[r.t_s]) for r in recorded)  # stored without loss
+    replayed = replay_recording(session)
+    assert len(replayed) == len(recorded)
+    assert all(same_state(a, b) for a, b in zip(replayed, recorded, strict=True))
+    check = check_replay(session)
+    assert check.exact and check.states == len(recorded) and check.damage.clean
+
+
+def test_replay_with_other_settings_differs_and_check_says_so(recording):
+    session, _, _ = recording
+    meta = RecordingReader(session).meta()
+    assert meta["pipeline"]["options"]["use_vision"] is True
+    no_vision = pipeline_from_meta(meta)
+    no_vision.options = replace(no_vision.options, use_vision=False)
+    other = replay_recording(session, no_vision)
+    recorded = recorded_states(session)
+    assert len(other) > 0 and not all(
+        same_state(a, b) for a, b in zip(other, recorded, strict=False))
+
+
+def test_events_feed_the_pipelines_own_replay(recording, flight_data):
+    session, _, _ = recording
+    params, _ = flight_data
+    events = list(pipeline_events(session))
+    kinds = {e.kind for e in events}
+    assert kinds == {"imu", "gnss", "attitude", "vision", "reset"}
+    states = list(replay(events, Pipeline(params, InitConfig()), every_s=1.0))
+    assert len(states) > 30
+
+
+def test_divergence_resets_made_by_state_replay_exactly(flight_data, small_cfg):
+    params, data = flight_data
+    _, _, dry = fly(data, params, replace(small_cfg, directory=small_cfg.directory + "-dry"))
+    s1, s2 = (math.hypot(math.sqrt(s.cov[0, 0]), math.sqrt(s.cov[1, 1])) for s in dry[:2])
+    assert s2 > s1  # the covariance grows before the first update after the start ...
+    # ... so a threshold between the two makes Pipeline.state() reset the filter at times
+    session, pipeline, _ = fly(data, params, small_cfg, diverged_sigma_m=0.5 * (s1 + s2))
+    assert pipeline.counters["reset_diverged"] >= 1  # Pipeline.state() reset the filter
+    resets = [r.payload.payload for r in RecordingReader(session).records((RecordType.EV_RESET,))]
+    assert resets.count("diverged") == pipeline.counters["reset_diverged"]
+    check = check_replay(session)
+    assert check.exact, check
+
+
+def test_damaged_recording_replays_up_to_the_damage(recording, tmp_path):
+    session, _, _ = recording
+    copy = tmp_path / session.name
+    copy.mkdir()
+    segs = RecordingReader(session).segments
+    for _, seg in segs:
+        (copy / seg.name).write_bytes(seg.read_bytes())
+    last = copy / segs[-1][1].name
+    last.write_bytes(last.read_bytes()[:-100])
+    check = check_replay(copy)
+    assert check.damage.truncated_segments == 1
+    assert check.exact  # the states that remain still match
