@@ -17,7 +17,10 @@ COMMANDS = ("run", "sim", "locate", "replay", "monitor", "config")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="companion", description="companion: GNSS-resilient UAV navigation on a companion computer")
+    parser = argparse.ArgumentParser(
+        prog="companion",
+        description="companion: GNSS-resilient UAV navigation on a companion computer",
+    )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
