@@ -26,6 +26,7 @@ import logging
 import math
 import signal
 import threading
+import time
 from collections import Counter, deque
 from dataclasses import asdict
 from pathlib import Path
@@ -37,6 +38,7 @@ from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
 from companion.mavlink.output import AutopilotOutput
+from companion.service import sdnotify
 from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
 from companion.service.config import ServiceConfig
 from companion.service.health import Health, HealthMonitor
@@ -181,6 +183,7 @@ class Service:
         self._resets_seen = 0
         self._nav_since_s = math.nan
         self._origin_sent_s = -math.inf
+        self._last_imu_wall_s = -math.inf
         self._frame_source = frame_source if vision_on else None
         # built here, not in run(): a missing map or calibration fails before the loop starts
         self._matcher = (matcher or build_matcher(cfg)) if vision_on else None
@@ -202,15 +205,18 @@ class Service:
               output=self.cfg.output.message, rate_hz=self.cfg.output.rate_hz)
         await self.link.start()
         self._start_vision(loop)
+        sdnotify.ready(f"link {self.cfg.link.connect} open, waiting for the autopilot")
         tasks = [asyncio.create_task(coro, name=name) for name, coro in (
             ("link", self._consume_link()), ("health", self._health_loop()),
-            ("status", self._status_loop()))]
+            ("status", self._status_loop()), ("watchdog", sdnotify.watchdog_loop(self.alive)))]
         stopper = asyncio.create_task(self.stop_event.wait())
         try:
-            done, _ = await asyncio.wait([stopper, *tasks], return_when=asyncio.FIRST_COMPLETED)
-            for t in done:
-                if t is not stopper and t.exception() is not None:
-                    raise t.exception()
+            pending = {stopper, *tasks}
+            while stopper in pending:  # a task that simply ends (no watchdog) is no reason to stop
+                done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+                for t in done:
+                    if t is not stopper and t.exception() is not None:
+                        raise t.exception()
         finally:
             for t in [stopper, *tasks]:
                 t.cancel()
@@ -236,7 +242,13 @@ class Service:
                                    self.cfg.vision.max_frame_age_s)
         self.worker.start()
 
+    def alive(self) -> bool:
+        """For the systemd watchdog: not wedged, i.e. IMU samples are processed whenever the
+        autopilot is connected (an absent autopilot is not a reason to restart)."""
+        return not self.link.connected or time.monotonic() - self._last_imu_wall_s < 5.0
+
     async def _shutdown(self) -> None:
+        sdnotify.stopping()
         if self.worker is not None:
             await asyncio.to_thread(self.worker.stop)
         await self.link.close()
@@ -246,6 +258,7 @@ class Service:
     async def _consume_link(self) -> None:
         async for item in self.link:
             if isinstance(item, ImuSample):
+                self._last_imu_wall_s = time.monotonic()
                 self.pipeline.imu(item)
                 if item.t_s >= self._next_out_s:
                     self._output(item.t_s)
@@ -336,6 +349,7 @@ class Service:
             self.observer.health(t_s, changed)
             event(log, "health", logging.WARNING if h.mav_state != 4 else logging.INFO,
                   gnss=h.gnss, vision=h.vision, filter=h.filter, status=self.pipeline.status)
+            sdnotify.status(f"{changed.text()} ({self.pipeline.status})")
             if self.cfg.health.statustext and self.output is not None:
                 severity = (mavlink.MAV_SEVERITY_INFO if h.mav_state == 4
                             else mavlink.MAV_SEVERITY_WARNING)

@@ -144,7 +144,10 @@ def test_sigterm_clean_shutdown_of_companion_run(tmp_path):
     port = free_udp_port()
     cfg = tmp_path / "c.toml"
     cfg.write_text('[logging]\nformat = "json"\nstatus_s = 1.0\n')
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.setblocking(False)
+    env = dict(os.environ, PYTHONPATH=str(REPO), NOTIFY_SOCKET=str(tmp_path / "notify.sock"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion", "run", "--config", str(cfg),
          "--connect", f"udpin:127.0.0.1:{port}", "--camera", "none"],
@@ -175,3 +178,11 @@ def test_sigterm_clean_shutdown_of_companion_run(tmp_path):
     assert "service_start" in names and "service_stop" in names
     stop = next(e for e in events if e.get("event") == "service_stop")
     assert stop["vpe_sent"] >= 10
+    # systemd notifications (Type=notify unit): ready at start, stopping at shutdown
+    messages = []
+    with contextlib.suppress(BlockingIOError):
+        while True:
+            messages.append(notify.recv(4096).decode())
+    notify.close()
+    assert any("READY=1" in m for m in messages)
+    assert any("STOPPING=1" in m for m in messages)
