@@ -1,0 +1,133 @@
+"""The real service over UDP against the simulated autopilot, recorded and replayed.
+
+The recorder is wired into ``Service`` from outside, exactly as docs/recorder.md tells the
+service to wire it: pipeline events through ``Recorder.event_sink()``, the link's raw tap,
+output states from the output hook.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import replace
+
+import pytest
+
+from companion.recorder import (
+    Recorder,
+    RecorderConfig,
+    RecordingReader,
+    check_replay,
+    decode_raw,
+    pipeline_meta,
+    recorded_states,
+    replay_raw,
+)
+from companion.recorder.format import RecordType, same_floats, same_state
+from companion.recorder.replay import _ReplayLink
+from companion.service.config import ServiceConfig
+from companion.service.service import Service, ServiceObserver, link_options
+from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
+from companion.sim.loopback import free_udp_port
+from companion.types import GnssFix, ImuSample
+
+NAV_OUTPUTS = 60  # outputs (20 Hz) after the start: 3 s of navigation
+
+
+class _RecordingObserver(ServiceObserver):
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+        self.outputs = 0
+
+    def output(self, state, sent: bool) -> None:
+        self.recorder.record_state(state)
+        self.outputs += 1
+
+
+async def _fly(directory: str) -> tuple[Service, Recorder]:
+    port = free_udp_port()
+    base = ServiceConfig()
+    cfg = replace(base, link=replace(base.link, connect=f"udpin:127.0.0.1:{port}"),
+                  logging=replace(base.logging, status_s=1e9))
+    clock = ScaledClock(speedup=2.0)
+    recorder = Recorder(RecorderConfig(directory=directory, segment_mb=4.0, budget_mb=64.0,
+                                       min_free_mb=0.0, state_rate_hz=20.0), clock=clock.now)
+    observer = _RecordingObserver(recorder)
+    service = Service(cfg, clock=clock, observer=observer)
+    service.pipeline.options.record = True  # the wiring: see docs/recorder.md
+    service.pipeline.events = recorder.event_sink()
+    service.link.raw_tap = recorder.record_raw
+    assert recorder.start(pipeline_meta(service.pipeline))
+    task = asyncio.create_task(service.run())
+    await asyncio.sleep(0.2)
+    autopilot = SimAutopilot(StationarySource(seed=5, imu_rate_hz=200.0), "ardupilot",
+                             f"udpout:127.0.0.1:{port}", clock=clock).start()
+    deadline = time.monotonic() + 30.0  # liveness bound only
+    try:
+        while observer.outputs < NAV_OUTPUTS and not task.done():
+            assert time.monotonic() < deadline, service.summary()
+            await asyncio.sleep(0.05)
+    finally:
+        service.request_stop()
+        await task
+        autopilot.stop()
+        recorder.stop()
+    return service, recorder
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    directory = str(tmp_path_factory.mktemp("svc"))
+    service, recorder = asyncio.run(_fly(directory))
+    return service, recorder
+
+
+def test_service_recording_replays_exactly(flown):
+    service, recorder = flown
+    assert service.link.counters["queue_drops"] == 0 and recorder.counters["dropped"] == 0
+    check = check_replay(recorder.session_dir)
+    assert check.states >= NAV_OUTPUTS - 1 and check.exact, check
+    assert check.damage.clean
+
+
+def test_raw_mavlink_decodes_to_the_recorded_pipeline_inputs(flown):
+    service, recorder = flown
+    reader = RecordingReader(recorder.session_dir)
+    rx = list(reader.records((RecordType.MAV_RX,)))
+    tx = list(reader.records((RecordType.MAV_TX,)))
+    assert len(rx) > 500 and any(r.payload.data for r in tx)
+    recorded = [r.payload for r in reader.records((RecordType.EV_IMU, RecordType.EV_GNSS))]
+    decoded = [item for _, item in decode_raw(recorder.session_dir,
+                                              link_options(service.cfg))
+               if isinstance(item, ImuSample | GnssFix)]
+    # the pipeline saw a prefix of what the link decoded (the link kept decoding until closed)
+    assert len(recorded) > 600 and len(decoded) >= len(recorded)
+    for ev, item in zip(recorded, decoded, strict=False):
+        assert ev.kind == ("imu" if isinstance(item, ImuSample) else "gnss")
+        fields = ("t_s", "accel_mps2", "gyro_radps", "dt_s") if ev.kind == "imu" else (
+            "t_s", "lat_deg", "lon_deg", "height_m", "vel_ned_mps", "sigma_h_m")
+        for f in fields:
+            assert same_floats(getattr(ev.payload, f), getattr(item, f)), (ev, item, f)
+
+
+def test_raw_path_needs_our_recorded_timesync_requests(flown):
+    """Negative control: without the MAV_TX records the TIMESYNC replies are not believed,
+    the time mapping falls back to arrival times and the IMU stamps differ."""
+    service, recorder = flown
+    assert service.link.mapper.timesync.latest() is not None  # the live link used TIMESYNC
+    link = _ReplayLink(link_options(service.cfg))
+    for rec in RecordingReader(recorder.session_dir).records((RecordType.MAV_RX,)):
+        link.feed(rec.payload)
+    rx_only = [item.t_s for _, item in link.items if isinstance(item, ImuSample)]
+    recorded = [r.payload.payload.t_s for r in RecordingReader(recorder.session_dir).records(
+        (RecordType.EV_IMU,))]
+    assert rx_only[:len(recorded)] != recorded
+
+
+def test_replay_from_raw_bytes_matches_where_order_agrees(flown):
+    service, recorder = flown
+    recorded = recorded_states(recorder.session_dir)
+    raw = replay_raw(recorder.session_dir, options=link_options(service.cfg))
+    assert len(raw) == len(recorded)
+    # no vision fixes here, so the order is the link's own: identical
+    assert all(same_state(a, b) for a, b in zip(raw, recorded, strict=True))
