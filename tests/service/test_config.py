@@ -6,6 +6,7 @@ import subprocess
 import sys
 import tomllib
 from dataclasses import asdict
+from pathlib import Path
 
 import pytest
 
@@ -88,3 +89,10 @@ def test_cli_check_reports_key(tmp_path):
     )
     assert proc.returncode == 2
     assert "output.rate_hz" in proc.stderr
+
+
+@pytest.mark.parametrize("name", ["companion.toml", "px4.toml"])
+def test_shipped_examples_validate(name):
+    path = Path(__file__).resolve().parents[2] / "config" / name
+    cfg = load_config(path)
+    assert cfg.link.connect
