@@ -57,8 +57,8 @@ def write_tlog(path: Path, seconds: float = 6.0, imu_hz: float = 50.0, gps_hz: f
             acc = np.array([0.0, 0.0, -G0]) + rng.normal(0, 0.05, 3)
             gyr = rng.normal(0, 0.002, 3)
             put(t, mavlink.MAVLink_raw_imu_message(
-                boot_ms * 1000, *(int(round(v * 1000 / G0)) for v in acc),
-                *(int(round(v * 1000)) for v in gyr), 0, 0, 0))
+                boot_ms * 1000, *(round(v * 1000 / G0) for v in acc),
+                *(round(v * 1000) for v in gyr), 0, 0, 0))
         elif kind == "gps":
             put(t, mavlink.MAVLink_gps_raw_int_message(
                 boot_ms * 1000, 3, round(lat * 1e7), round(LON0 * 1e7), round(ALT0 * 1000),
@@ -73,5 +73,26 @@ def write_tlog(path: Path, seconds: float = 6.0, imu_hz: float = 50.0, gps_hz: f
 
 
 @pytest.fixture
+def make_tlog():
+    """The tlog writer above, for tests that need their own variant."""
+    return write_tlog
+
+
+@pytest.fixture
 def tlog_path(tmp_path: Path) -> Path:
     return write_tlog(tmp_path / "static.tlog")
+
+
+@pytest.fixture
+def bin_path() -> Path:
+    return need(BIN)
+
+
+@pytest.fixture
+def ulg_path() -> Path:
+    return need(ULG)
+
+
+@pytest.fixture
+def drive_dir() -> Path:
+    return need(DRIVE)

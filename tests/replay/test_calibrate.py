@@ -1,0 +1,87 @@
+"""Installation calibration helpers on synthetic data with known answers, and on the drive."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from companion.replay.calibrate import (
+    allan_deviation,
+    mount_rotation,
+    regular_sample_times,
+    time_offset_s,
+    vehicle_specific_force,
+)
+
+
+def test_allan_deviation_of_white_noise() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 0.5, (200_000, 2))
+    for tau in (0.01, 0.1, 1.0):
+        density = allan_deviation(x, 0.01, tau) * math.sqrt(tau)
+        assert density == pytest.approx(0.5 * math.sqrt(0.01), rel=0.08)
+    with pytest.raises(ValueError, match="clusters"):
+        allan_deviation(x[:100], 0.01, 1.0)
+
+
+def test_time_offset_recovers_a_known_lag() -> None:
+    t = np.arange(0.0, 60.0, 0.01)
+    sig = np.sin(0.7 * t) + 0.5 * np.sin(2.3 * t + 1.0)
+    lag, corr = time_offset_s(t - 0.12, sig, t[::25], sig[::25], max_lag_s=0.5, step_s=0.001)
+    assert lag == pytest.approx(0.12, abs=0.002) and corr > 0.999
+
+
+def test_mount_rotation_recovers_a_known_rotation() -> None:
+    rng = np.random.default_rng(1)
+    c_sv = Rotation.from_euler("xyz", [180.0, 0.0, 180.0], degrees=True) * \
+        Rotation.from_euler("ZYX", [5.35, -6.79, 0.0], degrees=True).inv()
+    f_v = np.column_stack([rng.normal(0, 1.5, 500), rng.normal(0, 2.0, 500),
+                           -9.8 + rng.normal(0, 0.3, 500)])
+    f_s = c_sv.apply(f_v) + rng.normal(0, 0.05, (500, 3))
+    c, resid = mount_rotation(f_s, f_v)
+    err = Rotation.from_matrix(c) * c_sv.inv()
+    assert np.degrees(err.magnitude()) < 0.1 and resid < 0.1
+
+
+def test_vehicle_specific_force_of_a_turn() -> None:
+    t = np.arange(0.0, 20.0, 0.25)
+    w, v = 0.1, 10.0  # rad/s, m/s: centripetal 1 m/s^2 to the right for a right turn
+    vel = np.column_stack([v * np.cos(w * t), v * np.sin(w * t), np.zeros_like(t)])
+    f_v, course = vehicle_specific_force(vel, t, 9.8)
+    mid = slice(2, -2)
+    assert f_v[mid, 0] == pytest.approx(0.0, abs=0.02)
+    assert f_v[mid, 1] == pytest.approx(1.0, abs=0.02)
+    assert f_v[mid, 2] == pytest.approx(-9.8, abs=1e-6)
+    assert course[4] == pytest.approx(w * t[4])
+
+
+def test_regular_sample_times_remove_stamp_jitter_but_keep_gaps() -> None:
+    rng = np.random.default_rng(2)
+    true = np.concatenate([np.arange(0, 1000) * 0.01, 10.5 + np.arange(0, 500) * 0.01])
+    stamps = np.round((true + rng.uniform(-0.0015, 0.0015, len(true))) * 1000) / 1000
+    t = regular_sample_times(stamps)
+    assert np.max(np.abs(t - true)) < 3e-4
+    assert t[1000] - t[999] == pytest.approx(0.51, abs=1e-3)
+
+
+def test_drive_installation_matches_upstream(drive_dir: Path) -> None:
+    """The real drive: time offset and mounting worked out from the data land near upstream's
+    stated values (-0.125 s; 0/-6.79/5.35 deg)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+    try:
+        import bench_real
+    finally:
+        sys.path.pop(0)
+    drive = bench_real.load_drive(drive_dir)
+    c = drive.calib
+    assert c["time_offset_s"] == pytest.approx(-0.125, abs=0.02) and c["time_offset_corr"] > 0.99
+    roll, pitch, yaw = c["mount_rpy_deg"]
+    assert abs(roll) < 1.0 and pitch == pytest.approx(-6.79, abs=1.0)
+    assert yaw == pytest.approx(5.35, abs=1.0)
+    assert c["clock_rate_ppm"] == pytest.approx(12.7, abs=2.0)

@@ -1,0 +1,162 @@
+"""End-to-end replays through the CLI and the runner: fixtures, generated logs, bad inputs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.cli import main
+from companion.logs import read_log
+from companion.logs.model import Reference
+from companion.replay.compare import compare, summarize, wrap_deg
+from companion.replay.estimates import COLUMNS, Estimates, euler_sigma_rad
+from companion.replay.runner import choose_init, run_replay
+from companion.service.config import InitConfig
+
+LAT0, LON0, H0 = 47.0, 8.0, 500.0
+G0 = 9.80665
+
+
+def _moving_csv(tmp_path: Path, seconds: float = 20.0, speed_mps: float = 5.0) -> tuple[Path, Path]:
+    """Level flight north at constant speed: the IMU senses only gravity (earth rate and
+    transport rate, < 1e-4 rad/s, are left out: a few cm over the run)."""
+    rng = np.random.default_rng(7)
+    imu = ["t_s,ax,ay,az,gx,gy,gz"]
+    for k in range(int(seconds * 100)):
+        a = np.array([0.0, 0.0, -G0]) + rng.normal(0, 0.02, 3)
+        g = rng.normal(0, 1e-4, 3)
+        imu.append(f"{k * 0.01:.2f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f},{g[0]:.6f},{g[1]:.6f},"
+                   f"{g[2]:.6f}")
+    gnss = ["t_s,lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps,sigma_h_m,sigma_v_m"]
+    for k in range(int(seconds * 5)):
+        t = k * 0.2
+        lat = LAT0 + math.degrees(speed_mps * t / 6_367_000.0)
+        gnss.append(f"{t:.1f},{lat:.9f},{LON0},{H0},{speed_mps},0,0,0.5,1.0")
+    (tmp_path / "imu.csv").write_text("\n".join(imu) + "\n")
+    (tmp_path / "gnss.csv").write_text("\n".join(gnss) + "\n")
+    return tmp_path / "imu.csv", tmp_path / "gnss.csv"
+
+
+def test_csv_replay_cli_writes_estimates_and_report(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture) -> None:
+    imu, gnss = _moving_csv(tmp_path)
+    out, rep = tmp_path / "est.csv", tmp_path / "rep"
+    rc = main(["replay", str(imu), "--gnss", str(gnss), "--out", str(out), "--report", str(rep)])
+    assert rc == 0, capsys.readouterr().err
+    est = Estimates.read_csv(out)
+    header = out.read_text().splitlines()[0].split(",")
+    assert tuple(header) == COLUMNS
+    assert len(est) > 150
+    # the filter follows the straight northbound track
+    assert np.all(np.abs(est.col("lon_deg") - LON0) < 2e-6)
+    assert np.all(np.abs(est.col("vn_mps")[-20:] - 5.0) < 0.2)
+    assert np.all(np.abs(est.col("yaw_deg")[-20:] % 360 - 0.0) < 3.0)
+    assert np.all(np.isfinite(est.table)) and np.all(est.table[:, 10:] > 0)
+    summary = json.loads((rep / "summary.json").read_text())
+    assert summary["started_how"] == "gnss+course" and summary["gnss_accepted"] > 50
+    for name in ("track.png", "innovations.png", "summary.md"):
+        assert (rep / name).stat().st_size > 0
+
+
+def test_replay_is_deterministic(tmp_path: Path) -> None:
+    imu, gnss = _moving_csv(tmp_path, seconds=8.0)
+    data = read_log(imu, gnss_csv=gnss)
+    a = run_replay(data, every_s=0.1).estimates.table
+    b = run_replay(read_log(imu, gnss_csv=gnss), every_s=0.1).estimates.table
+    assert np.array_equal(a, b)
+
+
+def test_px4_static_log_aligns_statically(ulg_path: Path, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture) -> None:
+    rep = tmp_path / "rep"
+    rc = main(["replay", str(ulg_path), "--out", str(tmp_path / "e.csv"), "--report", str(rep)])
+    assert rc == 0, capsys.readouterr().err
+    summary = json.loads((rep / "summary.json").read_text())
+    assert summary["init_mode"] == "static" and summary["started_how"] == "static"
+    ref = summary["reference"]
+    assert ref["source"] == "vehicle_local_position"
+    # levelling from the accelerometers agrees with PX4's own attitude
+    assert ref["roll_rms_deg"] < 1.0 and ref["pitch_rms_deg"] < 1.0
+
+
+def test_one_second_log_is_too_short_to_align(bin_path: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture) -> None:
+    rc = main(["replay", str(bin_path), "--out", str(tmp_path / "e.csv")])
+    err = capsys.readouterr().err
+    assert rc == 3 and "too short to align" in err
+    assert not (tmp_path / "e.csv").exists()
+
+
+def test_ardupilot_log_started_from_attitude_matches_nkf1(bin_path: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    rc = main(["replay", str(bin_path), "--init", "gnss", "--report", str(tmp_path / "r")])
+    assert rc == 0, capsys.readouterr().err
+    ref = json.loads((tmp_path / "r" / "summary.json").read_text())["reference"]
+    assert ref["source"] == "NKF1"
+    assert ref["h_rms_m"] < 1.0 and ref["yaw_rms_deg"] < 1.0
+
+
+def test_truncated_log_replays_what_parsed(bin_path: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture) -> None:
+    cut = tmp_path / "cut.BIN"
+    cut.write_bytes(bin_path.read_bytes()[:50001])
+    rc = main(["replay", str(cut), "--init", "gnss"])
+    err = capsys.readouterr().err
+    assert rc in (0, 3) and "truncated" in err and "byte" in err
+
+
+def test_nothing_usable_exits_one(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(bytes(range(256)) * 4)
+    assert main(["replay", str(junk)]) == 1
+    assert "companion replay" in capsys.readouterr().err
+    empty = tmp_path / "empty.BIN"
+    empty.write_bytes(b"")
+    assert main(["replay", str(empty), "--format", "dataflash"]) == 1
+
+
+def test_tlog_replay_through_the_pipeline(tlog_path: Path, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "e.csv"
+    rc = main(["replay", str(tlog_path), "--out", str(out), "--report", str(tmp_path / "r")])
+    assert rc == 0, capsys.readouterr().err
+    est = Estimates.read_csv(out)
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["started_how"] == "static"
+    assert np.all(np.abs(est.col("lat_deg") - 47.397742) < 2e-5)
+    assert summary["reference"]["h_rms_m"] < 2.0
+
+
+def test_static_choice_needs_a_log_at_rest(make_tlog, tmp_path: Path) -> None:
+    still = read_log(make_tlog(tmp_path / "still.tlog"))
+    moving = read_log(make_tlog(tmp_path / "moving.tlog", speed_mps=8.0))
+    assert choose_init(still, InitConfig()).mode == "static"
+    assert choose_init(moving, InitConfig()).mode == "auto"
+
+
+def test_compare_known_offsets() -> None:
+    t = np.arange(0.0, 10.0, 0.1)
+    table = np.zeros((len(t), len(COLUMNS)))
+    table[:, 0] = t
+    table[:, 1], table[:, 2], table[:, 3] = LAT0 + 1e-5, LON0, H0 + 2.0
+    table[:, 9] = 359.0
+    table[:, 10:] = 1.0
+    ref = Reference("truth", t[::3], np.full(34, LAT0), np.full(34, LON0), np.full(34, H0),
+                    np.zeros((34, 3)), np.tile([0.0, 0.0, 1.0], (34, 1)))
+    c = compare(Estimates(table), ref)
+    assert c.d_ned_m[:, 0] == pytest.approx(1.1118, abs=2e-3)  # 1e-5 deg of latitude at 47 deg
+    assert c.d_ned_m[:, 2] == pytest.approx(-2.0)
+    assert c.d_euler_deg[:, 2] == pytest.approx(-2.0)  # 359 - 1 wraps to -2
+    s = summarize(c)
+    assert s["within_3sigma_north"] == 1.0 and s["within_3sigma_down"] == 1.0
+    assert wrap_deg(np.array([190.0]))[0] == pytest.approx(-170.0)
+
+
+def test_euler_sigma_of_a_pure_heading_error() -> None:
+    cov = np.diag([0.0, 0.0, 0.01**2])
+    s = euler_sigma_rad(np.array([0.0, 0.0, 1.0]), cov)
+    assert s == pytest.approx([0.0, 0.0, 0.01], abs=1e-12)
