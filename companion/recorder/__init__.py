@@ -6,7 +6,8 @@
 * ``recorder``: ``Recorder`` (non-blocking ``record_*``, writer thread);
 * ``reader``: ``RecordingReader`` (records in order, damage counted), ``is_recording``;
 * ``replay``: ``replay_recording`` (bit-identical estimates), ``check_replay``, and the raw
-  MAVLink path (``decode_raw``, ``replay_raw``).
+  MAVLink path (``decode_raw``, ``replay_raw``);
+* ``taps``: ``RecordingFrameSource`` (frames recorded in the capture thread).
 """
 
 from companion.recorder.config import RecorderConfig
@@ -21,9 +22,11 @@ from companion.recorder.replay import (
     replay_raw,
     replay_recording,
 )
+from companion.recorder.taps import RecordingFrameSource
 
 __all__ = [
-    "Damage", "EventSink", "Record", "Recorder", "RecorderConfig", "RecordingReader",
+    "Damage", "EventSink", "Record", "Recorder", "RecorderConfig", "RecordingFrameSource",
+    "RecordingReader",
     "ReplayCheck", "check_replay", "decode_raw", "is_recording", "pipeline_meta",
     "recorded_states", "replay_raw", "replay_recording",
 ]

@@ -117,6 +117,7 @@ class Recorder:
         self.counters: Counter[str] = Counter()
         self.status = "idle"  # idle | recording | stopped: REASON | closed
         self.session_dir: Path | None = None
+        self.writer_cpu_s = 0.0  # CPU time of the writer thread so far (for status, benchmarks)
         self._opener = opener
         self._queue: deque[tuple[int, float, Any]] = deque()
         self._max_items = cfg.queue_size
@@ -254,6 +255,7 @@ class Recorder:
             while self._segment is not None:
                 stopping = self._stop.wait(POLL_S)
                 self._drain()
+                self.writer_cpu_s = time.thread_time()
                 if self._segment is None:
                     break
                 if stopping or time.monotonic() >= next_sync:
@@ -271,6 +273,7 @@ class Recorder:
             self._halt("writer_error", repr(exc))
         finally:
             self._close_segment()
+            self.writer_cpu_s = time.thread_time()
 
     def _drain(self) -> None:
         buf = bytearray()
