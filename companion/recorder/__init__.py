@@ -17,6 +17,9 @@ from companion.recorder.replay import (
     ReplayCheck,
     check_replay,
     decode_raw,
+    link_options_from_meta,
+    pipeline_events,
+    pipeline_from_meta,
     pipeline_meta,
     recorded_states,
     replay_raw,
@@ -27,6 +30,7 @@ from companion.recorder.taps import RecordingFrameSource
 __all__ = [
     "Damage", "EventSink", "Record", "Recorder", "RecorderConfig", "RecordingFrameSource",
     "RecordingReader",
-    "ReplayCheck", "check_replay", "decode_raw", "is_recording", "pipeline_meta",
-    "recorded_states", "replay_raw", "replay_recording",
+    "ReplayCheck", "check_replay", "decode_raw", "is_recording", "link_options_from_meta",
+    "pipeline_events", "pipeline_from_meta", "pipeline_meta", "recorded_states", "replay_raw",
+    "replay_recording",
 ]

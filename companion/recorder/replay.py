@@ -185,15 +185,24 @@ class _ReplayLink(MavlinkLink):
             self._handle(msg, raw.t_s)
 
 
+def link_options_from_meta(meta: dict[str, Any]) -> LinkOptions:
+    """The link settings recorded in META (``"link"``: the ``[link]`` section), else defaults."""
+    try:
+        return LinkOptions(**meta.get("link", {}))
+    except (TypeError, ValueError) as exc:
+        raise FormatError(f"META record has unusable link settings ({exc})") from exc
+
+
 def decode_raw(path: str | Path, options: LinkOptions | None = None
                ) -> list[tuple[float, LinkItem]]:
     """(receive time, item) for every item the link decodes from the recorded raw bytes.
 
-    ``options`` defaults to ``LinkOptions()`` (pass the service's ``link_options(cfg)``: the
-    geoid undulation, IMU limits and time-sync settings change what is decoded).
+    ``options`` defaults to the recorded ``[link]`` settings (the geoid undulation, IMU limits
+    and time-sync settings change what is decoded).
     """
-    link = _ReplayLink(options or LinkOptions())
-    for rec in RecordingReader(path).records((RecordType.MAV_RX, RecordType.MAV_TX)):
+    reader = RecordingReader(path)
+    link = _ReplayLink(options or link_options_from_meta(reader.meta()))
+    for rec in reader.records((RecordType.MAV_RX, RecordType.MAV_TX)):
         link.feed(rec.payload)
     return link.items
 

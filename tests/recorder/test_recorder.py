@@ -235,3 +235,33 @@ def test_state_and_frame_decimation(small_cfg, make_state):
     assert 1 <= len(jpegs) <= 10  # at most one a second; more may be skipped while encoding
     assert np.all(np.diff([j.t_s for j in jpegs]) >= 1.0 - 1e-9)
     assert jpegs[0].decode().shape == (24, 32)
+
+
+def test_recording_frame_source_records_in_passing(small_cfg):
+    from companion.recorder import RecordingFrameSource
+    from companion.types import Frame
+
+    class _Frames:
+        closed = False
+
+        def __init__(self) -> None:
+            self._frames = [Frame(t, np.full((8, 8), 10 * k, np.uint8), "cam0")
+                            for k, t in enumerate((0.0, 0.2, 1.1))]
+
+        def read(self):
+            return self._frames.pop(0) if self._frames else None
+
+        def close(self) -> None:
+            self.closed = True
+
+    rec = Recorder(small_cfg)
+    assert rec.start()
+    inner = _Frames()
+    source = RecordingFrameSource(inner, rec)
+    got = [f.t_s for f in iter(source.read, None)]
+    source.close()
+    rec.stop()
+    assert got == [0.0, 0.2, 1.1] and inner.closed
+    reader = RecordingReader(rec.session_dir)
+    assert [r.payload.t_s for r in reader.records((RecordType.FRAME_TIME,))] == got
+    assert [r.payload.t_s for r in reader.records((RecordType.FRAME_JPEG,))] == [0.0, 1.1]

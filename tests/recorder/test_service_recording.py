@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import pytest
 
@@ -57,7 +57,7 @@ async def _fly(directory: str) -> tuple[Service, Recorder]:
     service.pipeline.options.record = True  # the wiring: see docs/recorder.md
     service.pipeline.events = recorder.event_sink()
     service.link.raw_tap = recorder.record_raw
-    assert recorder.start(pipeline_meta(service.pipeline))
+    assert recorder.start({**pipeline_meta(service.pipeline), "link": asdict(cfg.link)})
     task = asyncio.create_task(service.run())
     await asyncio.sleep(0.2)
     autopilot = SimAutopilot(StationarySource(seed=5, imu_rate_hz=200.0), "ardupilot",
@@ -91,14 +91,13 @@ def test_service_recording_replays_exactly(flown):
 
 
 def test_raw_mavlink_decodes_to_the_recorded_pipeline_inputs(flown):
-    service, recorder = flown
+    _, recorder = flown
     reader = RecordingReader(recorder.session_dir)
     rx = list(reader.records((RecordType.MAV_RX,)))
     tx = list(reader.records((RecordType.MAV_TX,)))
     assert len(rx) > 500 and any(r.payload.data for r in tx)
     recorded = [r.payload for r in reader.records((RecordType.EV_IMU, RecordType.EV_GNSS))]
-    decoded = [item for _, item in decode_raw(recorder.session_dir,
-                                              link_options(service.cfg))
+    decoded = [item for _, item in decode_raw(recorder.session_dir)  # [link] from META
                if isinstance(item, ImuSample | GnssFix)]
     # the pipeline saw a prefix of what the link decoded (the link kept decoding until closed)
     assert len(recorded) > 600 and len(decoded) >= len(recorded)
@@ -127,7 +126,7 @@ def test_raw_path_needs_our_recorded_timesync_requests(flown):
 def test_replay_from_raw_bytes_matches_where_order_agrees(flown):
     service, recorder = flown
     recorded = recorded_states(recorder.session_dir)
-    raw = replay_raw(recorder.session_dir, options=link_options(service.cfg))
+    raw = replay_raw(recorder.session_dir, options=link_options(service.cfg))  # the same
     assert len(raw) == len(recorded)
     # no vision fixes here, so the order is the link's own: identical
     assert all(same_state(a, b) for a, b in zip(raw, recorded, strict=True))
