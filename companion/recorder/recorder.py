@@ -17,6 +17,7 @@ import logging
 import math
 import os
 import shutil
+import struct
 import threading
 import time
 from collections import Counter, deque
@@ -125,6 +126,7 @@ class Recorder:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._segment: SegmentFile | None = None
+        self._segment_start = 0
         self._meta: dict[str, Any] = {}
         self._state_period_s = 1.0 / cfg.state_rate_hz if cfg.state_rate_hz > 0 else 0.0
         self._next_state_s = -math.inf
@@ -169,6 +171,8 @@ class Recorder:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
+            if self._thread.is_alive():  # a hung disk: the daemon thread is left behind
+                log.warning("recorder writer still busy after %.1f s; not waiting", timeout_s)
         if self.status == "recording":
             self.status = "closed"
 
@@ -284,11 +288,12 @@ class Recorder:
                 self._frames_done += 1
             try:
                 rec = frame_record(rtype, t_rec, _ENCODERS[rtype](obj))
-            except (ValueError, TypeError, KeyError, UnicodeError) as exc:
+            except (ValueError, TypeError, KeyError, UnicodeError, struct.error) as exc:
                 self.counters["encode_errors"] += 1
                 log.warning("record type %s not encodable: %s", rtype, exc)
                 continue
-            if self._segment.size + len(buf) + len(rec) > self.cfg.segment_bytes:
+            grown = self._segment.size + len(buf) > self._segment_start
+            if grown and self._segment.size + len(buf) + len(rec) > self.cfg.segment_bytes:
                 self._write(buf)
                 buf.clear()
                 self._rotate()
@@ -297,10 +302,11 @@ class Recorder:
             if len(buf) >= WRITE_CHUNK:
                 self._write(buf)
                 buf.clear()
-        dropped = self.counters["dropped"]
-        if dropped != self._drops_noted:
-            self._drops_noted = dropped
-            note = {"kind": "dropped", "total": dropped,
+        lost = self.counters["dropped"] + self.counters["encode_errors"]
+        if lost != self._drops_noted:  # the reader reports it: such a replay is not exact
+            self._drops_noted = lost
+            note = {"kind": "dropped", "total": lost,
+                    "encode_errors": self.counters["encode_errors"],
                     **{k: v for k, v in self.counters.items() if k.startswith("dropped_")}}
             buf += frame_record(RecordType.NOTE, self.clock(), encode_json(note))
         self._write(buf)
@@ -323,6 +329,7 @@ class Recorder:
         self._segment = SegmentFile(self.session_dir, index, self._opener)
         meta = {**self._meta, "segment": index, "session": self.session_dir.name}
         self._segment.write(frame_record(RecordType.META, self.clock(), encode_json(meta)))
+        self._segment_start = self._segment.size  # a record larger than a segment gets one
         self.counters["segments"] += 1
         for p in enforce_budget(Path(self.cfg.directory), self.cfg.budget_bytes
                                 - self.cfg.segment_bytes, self._segment.path):
