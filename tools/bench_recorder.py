@@ -10,9 +10,11 @@ them less than wall time would; still noisy):
   per IMU sample, bytes per second of flight, MB per hour;
 * ``throughput``: a burst of 4 KiB and 256 KiB records, wall MB/s to the disk including fsyncs;
 * ``replay``: a short simulated flight recorded through the pipeline, replayed and checked bit
-  for bit: CPU time and times real time.
+  for bit: CPU time and times real time;
+* ``loopback`` (``--loopback S``): a recorded SITL loopback with camera and matcher, exact
+  replay and raw-bytes replay compared with the recorded states.
 
-    python tools/bench_recorder.py [--dir DIR] [--seconds 60] [--json PATH]
+    python tools/bench_recorder.py [--dir DIR] [--seconds 60] [--loopback 60] [--json PATH]
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np
 from companion.mavlink._pymavlink import mavlink
 from companion.recorder import Recorder, RecorderConfig, RecordingReader
 from companion.recorder.format import OVERHEAD, FrameJpeg, RawMavlink, RecordType
+from companion.service.service import ServiceObserver
 from companion.types import Frame, GnssFix, ImuSample, NavState
 
 IMU_HZ = 200
@@ -221,12 +224,108 @@ def bench_replay(directory: Path) -> dict[str, float]:
             "records": n, "read_records_per_s": n / read_s}
 
 
+class _StateTap(ServiceObserver):
+    """The output hook of the wiring (ServiceObserver.output -> record_state)."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def output(self, state: NavState, sent: bool) -> None:
+        self.recorder.record_state(state)
+
+
+def bench_loopback(directory: Path, duration_s: float, speedup: float) -> dict[str, float]:
+    """A recorded SITL loopback with the camera (real matcher, vision worker thread), wired as
+    docs/recorder.md says; then the exact and the raw replay against the recorded states."""
+    import asyncio
+    from dataclasses import asdict
+
+    from companion.nav.earth import radii_m
+    from companion.nav.params import NavParams
+    from companion.recorder import (
+        RecordingFrameSource,
+        check_replay,
+        pipeline_meta,
+        recorded_states,
+        replay_raw,
+    )
+    from companion.recorder.format import same_state
+    from companion.service.camera import ScheduledFrameSource
+    from companion.service.service import Service
+    from companion.sim import loopback as lb
+    from companion.sim.autopilot import ScaledClock, SimAutopilot
+    from companion.sim.scoring import Truth
+
+    plan = lb.LoopbackPlan(duration_s=duration_s, speedup=speedup, denied=False, spoof=False)
+    data = lb.sensor_data(plan, NavParams())
+    truth = Truth(data.traj, plan.duration_s)
+    clock = ScaledClock(plan.speedup)
+    camera = lb.SimCamera(truth, plan.camera_fps, plan.seed, clock)  # forks: before threads
+    rec = Recorder(_cfg(directory, frame_every_s=1.0, state_rate_hz=10.0), clock=clock.now)
+
+    async def fly() -> Service:
+        port = lb.free_udp_port()
+        cfg = lb.service_config(plan, port)
+        frames = RecordingFrameSource(ScheduledFrameSource(camera, clock), rec)
+        service = Service(cfg, clock=clock, frame_source=frames, observer=_StateTap(rec))
+        service.pipeline.options.record = True
+        service.pipeline.events = rec.event_sink()
+        service.link.raw_tap = rec.record_raw
+        rec.start({**pipeline_meta(service.pipeline), "link": asdict(cfg.link)})
+        task = asyncio.create_task(service.run())
+        await asyncio.sleep(0.2)
+        autopilot = SimAutopilot(lb.FreshGnssSource(data, truth.end_s), plan.dialect,
+                                 f"udpout:127.0.0.1:{port}", clock)
+        t0_s = clock.now() - autopilot.time_boot_s()
+        camera.start_at(t0_s)
+        autopilot.start()
+        try:
+            while clock.now() - t0_s < truth.end_s + 0.5 and not task.done():
+                await asyncio.sleep(0.25)
+        finally:
+            service.request_stop()
+            await task
+            autopilot.stop()
+            camera.close()
+            rec.stop(60.0)
+        return service
+
+    service = asyncio.run(fly())
+    check = check_replay(rec.session_dir)
+    recorded = recorded_states(rec.session_dir)
+    raw = replay_raw(rec.session_dir)
+    by_t = {s.t_s: s for s in raw}
+    diffs, same = [], 0
+    for s in recorded:
+        r = by_t.get(s.t_s)
+        if r is None:
+            continue
+        same += same_state(s, r)
+        r_n, r_e = radii_m(np.radians(s.lat_deg))
+        diffs.append(np.hypot(np.radians(r.lat_deg - s.lat_deg) * r_n,
+                              np.radians(r.lon_deg - s.lon_deg) * r_e * np.cos(
+                                  np.radians(s.lat_deg))))
+    p = service.pipeline
+    return {"flight_s": duration_s, "states": check.states, "exact": check.exact,
+            "vision_accepted": p.counters["vision_accepted"],
+            "raw_states": len(diffs), "raw_identical": same,
+            "raw_max_diff_m": float(max(diffs)) if diffs else float("nan"),
+            "raw_rms_diff_m": float(np.sqrt(np.mean(np.square(diffs)))) if diffs else float(
+                "nan"),
+            "mb": rec.counters["bytes"] / 1e6, "dropped": rec.counters["dropped"],
+            "writer_cpu_s": rec.writer_cpu_s, "link_queue_drops":
+            service.link.counters["queue_drops"]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dir", help="folder on the disk to measure (default: a temporary one)")
     ap.add_argument("--seconds", type=float, default=60.0, help="flight length simulated")
     ap.add_argument("--calls", type=int, default=200_000, help="calls per enqueue case")
     ap.add_argument("--mb", type=float, default=256.0, help="MB per throughput case")
+    ap.add_argument("--loopback", type=float, default=0.0, metavar="S",
+                    help="also a recorded S-second SITL loopback with camera (0 = skip)")
+    ap.add_argument("--speedup", type=float, default=4.0, help="loopback speedup")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
     root = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="bench_recorder_"))
@@ -236,6 +335,8 @@ def main() -> int:
         results["flight"] = bench_flight(root / "flight", args.seconds)
         results["throughput"] = [bench_throughput(root / f"tp{k}", k, args.mb) for k in (4, 256)]
         results["replay"] = bench_replay(root / "replay")
+        if args.loopback > 0:
+            results["loopback"] = bench_loopback(root / "loopback", args.loopback, args.speedup)
     finally:
         if not args.dir:
             shutil.rmtree(root, ignore_errors=True)
@@ -258,6 +359,15 @@ def main() -> int:
     print(f"\nexact replay of a {r['flight_s']:.0f} s {IMU_HZ} Hz flight: {r['states']} states, "
           f"exact={r['exact']}, {r['replay_cpu_s']:.2f} s CPU = {r['x_realtime']:.0f}x real time;"
           f" reading alone {r['read_records_per_s']:.0f} records/s")
+    if "loopback" in results:
+        lo = results["loopback"]
+        print(f"\nrecorded SITL loopback with camera, {lo['flight_s']:.0f} s: {lo['states']} "
+              f"states, {lo['vision_accepted']} vision fixes accepted, exact={lo['exact']}; "
+              f"{lo['mb']:.1f} MB, writer CPU {lo['writer_cpu_s']:.2f} s, dropped "
+              f"{lo['dropped']}, link queue drops {lo['link_queue_drops']}")
+        print(f"  raw-bytes replay: {lo['raw_identical']}/{lo['raw_states']} states identical, "
+              f"horizontal difference max {lo['raw_max_diff_m']:.3g} m, "
+              f"rms {lo['raw_rms_diff_m']:.3g} m")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0

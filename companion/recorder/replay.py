@@ -13,15 +13,16 @@ Raw path (``decode_raw``/``replay_raw``): every received message goes through
 timeouts run at those times, and our sent TIMESYNC requests (MAV_TX records) are remembered
 as the live link remembered them, so the time-sync fit sees the same exchanges at the same
 times: the decoded IMU/GNSS/attitude items are bit-identical to the recorded pipeline events
-(``tests/recorder/test_service_recording.py`` checks this). What the raw bytes do not carry is
-the order in which the event loop interleaved them with vision fixes and the pipeline's own
-resets; ``replay_raw`` inserts those by record time, so its estimates match the exact path
-only where that order agrees (see docs/recorder.md).
+(``tests/recorder/test_service_recording.py`` checks this). The raw bytes do not hold the
+vision fixes nor the pipeline's own resets; ``raw_events`` puts the recorded ones back at the
+place in the link's stream where the live pipeline got them, so a raw replay is exact too as
+long as the link decodes as it did live and nothing was dropped between link and loop.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -220,19 +221,58 @@ def link_item_event(item: LinkItem) -> Event | None:
     return None
 
 
+def _is_link_event(ev: Event) -> bool:
+    """Whether the live pipeline got this event from the link (so the raw bytes hold it)."""
+    return ev.kind != "vision" and not (ev.kind == "reset" and ev.payload != "autopilot_reboot")
+
+
+def _anchored_extras(reader: RecordingReader) -> deque[tuple[float, int, Event]]:
+    """Vision fixes and the pipeline's own resets, each anchored where the live pipeline got
+    it: (t_s of the IMU sample before it, number of other link events since that sample)."""
+    extras: deque[tuple[float, int, Event]] = deque()
+    imu_t_s, since = -math.inf, 0
+    for rec in reader.records(PIPELINE_TYPES):
+        ev = rec.payload
+        if ev.kind == "imu":
+            imu_t_s, since = ev.payload.t_s, 0
+        elif _is_link_event(ev):
+            since += 1
+        else:
+            extras.append((imu_t_s, since, ev))
+    return extras
+
+
 def raw_events(path: str | Path, options: LinkOptions | None = None) -> list[Event]:
     """Pipeline events from the raw bytes, with the recorded vision fixes and divergence
-    resets (which are not in the bytes) inserted by record time."""
-    keyed: list[tuple[float, int, Event]] = []
-    for t_s, item in decode_raw(path, options):
+    resets (which are not in the bytes) put back where the live pipeline got them.
+
+    The place is found from the recorded event stream by the IMU time before each of them, so
+    it is exact when the link decodes the bytes as it did live, and still the nearest place
+    when it does not (a changed decoder: the point of this path).
+    """
+    extras = _anchored_extras(RecordingReader(path))
+    out: list[Event] = []
+    imu_t_s, since = -math.inf, 0
+
+    def put_due(overdue_before_s: float = -math.inf) -> None:
+        while extras and (extras[0][0] < overdue_before_s
+                          or (extras[0][0], extras[0][1]) <= (imu_t_s, since)):
+            out.append(extras.popleft()[2])
+
+    put_due()
+    for _, item in decode_raw(path, options):
         ev = link_item_event(item)
-        if ev is not None:
-            keyed.append((t_s, 0, ev))
-    for rec in RecordingReader(path).records((RecordType.EV_VISION, RecordType.EV_RESET)):
-        if rec.payload.kind == "vision" or rec.payload.payload != "autopilot_reboot":
-            keyed.append((rec.t_rec_s, 1, rec.payload))
-    keyed.sort(key=lambda k: (k[0], k[1]))
-    return [ev for _, _, ev in keyed]
+        if ev is None:
+            continue
+        if ev.kind == "imu":
+            put_due(overdue_before_s=ev.payload.t_s)
+            imu_t_s, since = ev.payload.t_s, 0
+        else:
+            since += 1
+        out.append(ev)
+        put_due()
+    out.extend(ev for _, _, ev in extras)
+    return out
 
 
 def replay_raw(path: str | Path, pipeline: Pipeline | None = None,
