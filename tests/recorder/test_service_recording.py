@@ -2,7 +2,8 @@
 
 The recorder is wired into ``Service`` from outside, exactly as docs/recorder.md tells the
 service to wire it: pipeline events through ``Recorder.event_sink()``, the link's raw tap,
-output states from the output hook.
+output states from the output hook, frames through ``RecordingFrameSource``. A stand-in
+matcher in the vision thread makes fixes arrive at unpredictable places, as real ones do.
 """
 
 from __future__ import annotations
@@ -11,11 +12,13 @@ import asyncio
 import time
 from dataclasses import asdict, replace
 
+import numpy as np
 import pytest
 
 from companion.recorder import (
     Recorder,
     RecorderConfig,
+    RecordingFrameSource,
     RecordingReader,
     check_replay,
     decode_raw,
@@ -25,13 +28,22 @@ from companion.recorder import (
 )
 from companion.recorder.format import RecordType, same_floats, same_state
 from companion.recorder.replay import _ReplayLink
+from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
 from companion.service.service import Service, ServiceObserver, link_options
 from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
 from companion.sim.loopback import free_udp_port
-from companion.types import GnssFix, ImuSample
+from companion.types import GnssFix, ImuSample, NavState, VisionFix
 
 NAV_OUTPUTS = 60  # outputs (20 Hz) after the start: 3 s of navigation
+
+
+def _matcher(frame, prior: NavState) -> VisionFix:
+    """A stand-in scene matcher: a fix 0.5 m north of the prior (in the vision thread, so the
+    fixes reach the loop at unpredictable places between IMU samples, as real ones do)."""
+    return VisionFix(frame.t_s, True, prior.lat_deg + 4.5e-6, prior.lon_deg,
+                     heading_rad=float(prior.euler_rad[2]), cov_neh=np.diag([4.0, 4.0, 1e-3]),
+                     quality=1.0, inliers=50)
 
 
 class _RecordingObserver(ServiceObserver):
@@ -53,7 +65,9 @@ async def _fly(directory: str) -> tuple[Service, Recorder]:
     recorder = Recorder(RecorderConfig(directory=directory, segment_mb=4.0, budget_mb=64.0,
                                        min_free_mb=0.0, state_rate_hz=20.0), clock=clock.now)
     observer = _RecordingObserver(recorder)
-    service = Service(cfg, clock=clock, observer=observer)
+    frames = [(1.0 + 0.2 * k, np.zeros((8, 8), np.uint8)) for k in range(200)]  # 5 fps
+    source = RecordingFrameSource(ScheduledFrameSource(frames, clock), recorder)
+    service = Service(cfg, clock=clock, observer=observer, frame_source=source, matcher=_matcher)
     service.pipeline.options.record = True  # the wiring: see docs/recorder.md
     service.pipeline.events = recorder.event_sink()
     service.link.raw_tap = recorder.record_raw
@@ -85,6 +99,7 @@ def flown(tmp_path_factory):
 def test_service_recording_replays_exactly(flown):
     service, recorder = flown
     assert service.link.counters["queue_drops"] == 0 and recorder.counters["dropped"] == 0
+    assert service.pipeline.counters["vision_accepted"] >= 5  # vision fixes interleaved
     check = check_replay(recorder.session_dir)
     assert check.states >= NAV_OUTPUTS - 1 and check.exact, check
     assert check.damage.clean
@@ -123,10 +138,10 @@ def test_raw_path_needs_our_recorded_timesync_requests(flown):
     assert rx_only[:len(recorded)] != recorded
 
 
-def test_replay_from_raw_bytes_matches_where_order_agrees(flown):
+def test_replay_from_raw_bytes_is_exact_too(flown):
     service, recorder = flown
     recorded = recorded_states(recorder.session_dir)
     raw = replay_raw(recorder.session_dir, options=link_options(service.cfg))  # the same
     assert len(raw) == len(recorded)
-    # no vision fixes here, so the order is the link's own: identical
+    # vision fixes and resets put back where the live pipeline got them: identical
     assert all(same_state(a, b) for a, b in zip(raw, recorded, strict=True))
