@@ -28,7 +28,8 @@ ROWS = (
     ("spoof_false_alarms", "spoofing false alarms", "{}"),
     ("vel_rms_mps", "velocity RMS (m/s)", "{:.3f}"),
     ("att_rms_deg", "attitude RMS (deg)", "{:.2f}"),
-    ("resets", "filter resets", "{}"),
+    ("resets", "filter resets (reset_counter bumps)", "{}"),
+    ("vision_repositions", "  of which repositioned on the map", "{}"),
 )
 
 

@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
+from companion.nav import earth
 from companion.nav.filter import NavFilter
 from companion.nav.params import NavParams
 from companion.service.config import InitConfig
@@ -24,11 +26,15 @@ from companion.service.initializer import Initializer
 from companion.types import GnssFix, ImuSample, NavState, VisionFix
 
 GNSS_HOLD_MAX_S = 1.0  # a fix further than this ahead of the IMU is fused at once (clock trouble)
+GNSS_UNBLOCK_FIXES = 10  # consecutive fixes consistent with the solution before GNSS is trusted
+GNSS_AGREE_D2 = float(chi2.ppf(0.999, 2))
+REPOSITION_VEL_VAR_M2PS2 = 1.0  # velocity variance added on a reposition (the INS drifted)
 
 
 @dataclass(slots=True)
 class Event:
-    """One pipeline input, as recorded for replay: kind is imu, gnss, attitude, vision, reset."""
+    """One pipeline input, as recorded for replay: imu, gnss, attitude, vision, reset, and the
+    service's vision-based decisions reposition and block_gnss."""
 
     kind: str
     payload: Any
@@ -59,7 +65,10 @@ class Pipeline:
         self.initializer = Initializer(self.init_cfg)
         self._pending_gnss: deque[GnssFix] = deque()
         self._last_imu_t_s = -math.inf
+        self._last_fix_t_s = -math.inf
         self.started_how = ""
+        self.gnss_blocked = ""  # why GNSS is not fused (vision disagreed), empty when trusted
+        self._gnss_agree = 0
 
     @property
     def status(self) -> str:
@@ -96,7 +105,11 @@ class Pipeline:
     def gnss(self, fix: GnssFix) -> None:
         """A GNSS fix: starts the filter, or is fused once the IMU has reached its time."""
         self._record("gnss", fix)
+        self._last_fix_t_s = max(self._last_fix_t_s, fix.t_s)
         if not self.options.use_gnss:
+            return
+        if self.gnss_blocked and not self._gnss_agrees(fix):
+            self.counters["gnss_blocked"] += 1
             return
         if self.filter is None:
             self._start(fix)
@@ -120,6 +133,67 @@ class Pipeline:
             self.last_vision_ok_t_s = max(self.last_vision_ok_t_s, fix.t_s)
         return bool(result.accepted)
 
+    def block_gnss(self, reason: str) -> None:
+        """Stop fusing GNSS (the service's vision cross-check disagrees with it) until
+        ``GNSS_UNBLOCK_FIXES`` consecutive fixes agree with the solution again."""
+        self._record("block_gnss", reason)
+        if not self.options.use_vision:
+            return
+        self.gnss_blocked = reason
+        self._gnss_agree = 0
+        self._pending_gnss.clear()
+        self.counters[f"gnss_block_{reason}"] += 1
+
+    def _gnss_agrees(self, fix: GnssFix) -> bool:
+        """While blocked: count fixes within the chi-square bound of the solution."""
+        nav = self.filter.state() if self.filter is not None else None
+        if nav is None or not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
+            return False
+        lat = math.radians(nav.lat_deg)
+        r_n, r_e = earth.radii_m(lat)
+        d = np.array([math.radians(fix.lat_deg - nav.lat_deg) * (r_n + nav.height_m),
+                      math.radians(fix.lon_deg - nav.lon_deg) * (r_e + nav.height_m)
+                      * math.cos(lat)])
+        var = (fix.sigma_h_m**2 if math.isfinite(fix.sigma_h_m)
+               else self.params.gnss_pos_var_ned_m2[0])
+        s = nav.cov[:2, :2] + np.eye(2) * var
+        self._gnss_agree = self._gnss_agree + 1 if d @ np.linalg.solve(s, d) < GNSS_AGREE_D2 else 0
+        if self._gnss_agree < GNSS_UNBLOCK_FIXES:
+            return False
+        self.counters["gnss_unblocked"] += 1
+        self.gnss_blocked = ""
+        return True
+
+    def reposition(self, offset_ne_m: np.ndarray, cov_ne_m2: np.ndarray, reason: str) -> None:
+        """Move the solution by a horizontal offset measured by the map (the service's vision
+        cross-check): the filter restarts there keeping velocity, attitude and biases, with the
+        fix's covariance for the position and extra velocity variance; ``reset_counter`` + 1.
+
+        Uses ``NavFilter.initialize(p0=...)`` and the filter's ``ba``/``bg`` attributes (nav has
+        no reposition call). The offset was measured at the fix's time and is applied now.
+        """
+        self._record("reposition", (offset_ne_m, cov_ne_m2, reason))
+        if self.filter is None or not self.options.use_vision:
+            return
+        f = self.filter
+        nav = f.state()
+        lat = math.radians(nav.lat_deg)
+        r_n, r_e = earth.radii_m(lat)
+        new_lat = lat + float(offset_ne_m[0]) / (r_n + nav.height_m)
+        new_lon = math.radians(nav.lon_deg) + float(offset_ne_m[1]) / (
+            (r_e + nav.height_m) * math.cos(lat))
+        p0 = np.array(nav.cov, dtype=float)
+        p0[:2, :] = 0.0
+        p0[:, :2] = 0.0
+        p0[:2, :2] = cov_ne_m2
+        p0[3:6, 3:6] += np.eye(3) * REPOSITION_VEL_VAR_M2PS2
+        ba, bg = f.ba, f.bg
+        f.initialize(f.t, new_lat, new_lon, nav.height_m, nav.vel_ned_mps, nav.q_nb, p0=p0)
+        f.ba, f.bg = ba, bg
+        self._pending_gnss.clear()
+        self.reset_counter += 1
+        self.counters[f"reposition_{reason}"] += 1
+
     def reset(self, reason: str) -> None:
         """Drop the filter (autopilot reboot, divergence): it re-starts from the next good fix."""
         self._record("reset", reason)
@@ -128,6 +202,7 @@ class Pipeline:
         self.counters[f"reset_{reason}"] += 1
         self.filter = None
         self._pending_gnss.clear()
+        self.gnss_blocked = ""
         self.initializer = Initializer(self.init_cfg)
         self.initializer.status = f"waiting for GNSS (reset: {reason})"
 
@@ -162,8 +237,13 @@ class Pipeline:
 
     @property
     def gnss_status(self) -> str:
-        """The filter's GNSS integrity verdict (good/degraded/lost/spoof_suspected)."""
-        return "lost" if self.filter is None else str(self.filter.integrity.status)
+        """GNSS verdict: the filter's integrity monitor (good/degraded/lost/spoof_suspected),
+        or spoof_suspected while fixes arrive that the vision cross-check blocked."""
+        if self.filter is None:
+            return "lost"
+        if self.gnss_blocked and self._last_imu_t_s - self._last_fix_t_s < 2.0:
+            return "spoof_suspected"
+        return str(self.filter.integrity.status)
 
 
 def replay(
@@ -187,3 +267,7 @@ def replay(
             pipeline.vision(ev.payload)
         elif ev.kind == "reset":
             pipeline.reset(ev.payload)
+        elif ev.kind == "reposition":
+            pipeline.reposition(*ev.payload)
+        elif ev.kind == "block_gnss":
+            pipeline.block_gnss(ev.payload)

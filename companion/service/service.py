@@ -41,6 +41,7 @@ from companion.mavlink.output import AutopilotOutput
 from companion.service import sdnotify
 from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
 from companion.service.config import ServiceConfig
+from companion.service.crosscheck import VisionCrossCheck, fix_offset
 from companion.service.health import Health, HealthMonitor
 from companion.service.logsetup import event
 from companion.service.pipeline import Pipeline, PipelineOptions
@@ -176,6 +177,7 @@ class Service:
             use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record))
         self.health = HealthMonitor(cfg.health, cfg.vision.stale_s, vision_on)
         self.history = StateHistory(HISTORY_S)
+        self.crosscheck = VisionCrossCheck()
         self.counters: Counter[str] = Counter()
         self.stop_event = asyncio.Event()
         self._period_s = 1.0 / cfg.output.rate_hz
@@ -281,8 +283,21 @@ class Service:
             self.pipeline.reset("autopilot_reboot")
 
     def _on_vision(self, fix: VisionFix) -> None:
+        prior = self.history.at(fix.t_s)
         accepted = self.pipeline.vision(fix)
         self.observer.vision(fix, accepted)
+        item = fix_offset(fix, prior) if prior is not None else None
+        alarm = self.crosscheck.add(item) if item is not None else None
+        if alarm is None:
+            return
+        gnss_in_use = self.pipeline.gnss_status in ("good", "degraded")
+        event(log, "vision_disagrees", logging.WARNING, t_s=fix.t_s,
+              north_m=float(alarm.offset_ne_m[0]), east_m=float(alarm.offset_ne_m[1]),
+              d2=alarm.d2, gnss=self.pipeline.gnss_status, block_gnss=gnss_in_use)
+        self.pipeline.reposition(alarm.offset_ne_m, alarm.cov_ne_m2, "vision")
+        if gnss_in_use:
+            self.pipeline.block_gnss("vision_disagrees")
+        self._sync_resets()
 
     # ----- outputs ------------------------------------------------------------------------
     def _output(self, t_s: float) -> None:
@@ -383,6 +398,8 @@ class Service:
             "vision_nofix": sum(v for k, v in p.counters.items()
                                 if k.startswith("vision_nofix")),
             "queue_drops": self.link.counters["queue_drops"],
+            "vision_repositions": p.counters["reposition_vision"],
+            "gnss_blocked": p.counters["gnss_blocked"],
         }
         if self.worker is not None:
             out.update({f"frames_{k}": v for k, v in self.worker.counters.items()})

@@ -416,6 +416,7 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         "vel_rms_mps": _rms(vel_err),
         "att_rms_deg": _rms(att_err),
         "resets": summary["resets"],
+        "vision_repositions": summary["vision_repositions"],
         "gnss_rejected": sum(v for k, v in service.pipeline.counters.items()
                              if k.startswith("gnss_rejected")),
         "denied_window_s": list(plan.denied_s) if plan.denied_s else None,
