@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
@@ -51,11 +52,14 @@ class RecordType(IntEnum):
     EV_ATTITUDE = 12
     EV_VISION = 13
     EV_RESET = 14
+    EV_REPOSITION = 15  # the service's vision cross-check moved the solution
+    EV_BLOCK_GNSS = 16  # ... or stopped trusting GNSS
 
 
 EVENT_TYPES = {"imu": RecordType.EV_IMU, "gnss": RecordType.EV_GNSS,
                "attitude": RecordType.EV_ATTITUDE, "vision": RecordType.EV_VISION,
-               "reset": RecordType.EV_RESET}
+               "reset": RecordType.EV_RESET, "reposition": RecordType.EV_REPOSITION,
+               "block_gnss": RecordType.EV_BLOCK_GNSS}
 
 
 class FormatError(ValueError):
@@ -129,6 +133,7 @@ _IMU = struct.Struct("<8d")
 _GNSS = struct.Struct("<10d2i")
 _ATT = struct.Struct("<4d")
 _VISION = struct.Struct("<?17dI")
+_REPOSITION = struct.Struct("<6d")
 _FRAME_TIME = struct.Struct("<dII")
 _FRAME_JPEG = struct.Struct("<dB")
 _NAV_FLOATS = 4 + 3 + 4 + 3 + 3 + 3 + 225
@@ -179,6 +184,16 @@ def decode_vision(b: bytes) -> VisionFix:
                      v[16], v[18], v[17], bytes(b[_VISION.size:]).decode())
 
 
+def encode_reposition(payload: tuple[Any, Any, str]) -> bytes:
+    offset_ne_m, cov_ne_m2, reason = payload
+    return _REPOSITION.pack(*_f(offset_ne_m), *_f(cov_ne_m2)) + reason.encode()
+
+
+def decode_reposition(b: bytes) -> tuple[np.ndarray, np.ndarray, str]:
+    v = _REPOSITION.unpack_from(b)
+    return np.array(v[:2]), np.array(v[2:]).reshape(2, 2), bytes(b[_REPOSITION.size:]).decode()
+
+
 def encode_state(s: NavState) -> bytes:
     floats = np.concatenate(([s.t_s, s.lat_deg, s.lon_deg, s.height_m], _f(s.vel_ned_mps),
                              _f(s.q_nb), _f(s.euler_rad), _f(s.accel_bias_mps2),
@@ -220,20 +235,26 @@ def encode_json(obj: Any) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
-def encode_event(ev: Event) -> tuple[RecordType, bytes]:
-    """A pipeline event as (record type, payload)."""
-    rtype = EVENT_TYPES[ev.kind]
-    return rtype, _EVENT_ENCODERS[rtype](ev.payload)
+def encode_text(text: str) -> bytes:
+    return str(text).encode()
 
 
-_EVENT_ENCODERS = {
+# payload encoders by record type; FRAME_JPEG is the recorder's (it JPEG-encodes an image)
+PAYLOAD_ENCODERS: dict[int, Callable[[Any], bytes]] = {
+    RecordType.META: encode_json,
+    RecordType.NOTE: encode_json,
+    RecordType.MAV_RX: bytes,
+    RecordType.MAV_TX: bytes,
+    RecordType.FRAME_TIME: encode_frame_time,
+    RecordType.NAV_STATE: encode_state,
     RecordType.EV_IMU: encode_imu,
     RecordType.EV_GNSS: encode_gnss,
     RecordType.EV_ATTITUDE: encode_attitude,
     RecordType.EV_VISION: encode_vision,
-    RecordType.EV_RESET: lambda reason: str(reason).encode(),
+    RecordType.EV_RESET: encode_text,
+    RecordType.EV_REPOSITION: encode_reposition,
+    RecordType.EV_BLOCK_GNSS: encode_text,
 }
-EVENT_KINDS = {v: k for k, v in EVENT_TYPES.items()}
 
 
 def decode_payload(rtype: int, t_rec_s: float, b: bytes) -> Any:
@@ -248,6 +269,10 @@ def decode_payload(rtype: int, t_rec_s: float, b: bytes) -> Any:
         return Event("vision", decode_vision(b))
     if rtype == RecordType.EV_RESET:
         return Event("reset", bytes(b).decode())
+    if rtype == RecordType.EV_REPOSITION:
+        return Event("reposition", decode_reposition(b))
+    if rtype == RecordType.EV_BLOCK_GNSS:
+        return Event("block_gnss", bytes(b).decode())
     if rtype == RecordType.NAV_STATE:
         return decode_state(b)
     if rtype in (RecordType.MAV_RX, RecordType.MAV_TX):

@@ -31,16 +31,11 @@ import numpy as np
 from companion.recorder.config import RecorderConfig
 from companion.recorder.format import (
     EVENT_TYPES,
+    PAYLOAD_ENCODERS,
     FrameTime,
     RecordType,
-    encode_attitude,
     encode_frame_jpeg,
-    encode_frame_time,
-    encode_gnss,
-    encode_imu,
     encode_json,
-    encode_state,
-    encode_vision,
     frame_record,
 )
 from companion.recorder.storage import (
@@ -73,20 +68,7 @@ def _encode_frame(item: tuple[float, str, np.ndarray, int]) -> bytes:
     return encode_frame_jpeg(t_s, camera_id, jpeg.tobytes())
 
 
-_ENCODERS: dict[int, Callable[[Any], bytes]] = {
-    RecordType.META: encode_json,
-    RecordType.NOTE: encode_json,
-    RecordType.MAV_RX: bytes,
-    RecordType.MAV_TX: bytes,
-    RecordType.FRAME_TIME: encode_frame_time,
-    RecordType.FRAME_JPEG: _encode_frame,
-    RecordType.NAV_STATE: encode_state,
-    RecordType.EV_IMU: encode_imu,
-    RecordType.EV_GNSS: encode_gnss,
-    RecordType.EV_ATTITUDE: encode_attitude,
-    RecordType.EV_VISION: encode_vision,
-    RecordType.EV_RESET: lambda reason: str(reason).encode(),
-}
+_ENCODERS = {**PAYLOAD_ENCODERS, RecordType.FRAME_JPEG: _encode_frame}
 
 
 class EventSink:
@@ -196,8 +178,19 @@ class Recorder:
         return True
 
     def record_event(self, ev: Event) -> None:
-        """A pipeline input event (what replay re-runs); kinds as ``Pipeline`` records them."""
-        self._put(EVENT_TYPES[ev.kind], self.clock(), ev.payload)
+        """A pipeline input event (what replay re-runs); kinds as ``Pipeline`` records them.
+
+        A kind this format does not know yet is dropped and counted (the file notes it, so
+        the replay is reported inexact), never raised into the pipeline.
+        """
+        rtype = EVENT_TYPES.get(ev.kind)
+        if rtype is None:
+            if self._active:
+                with self._drop_lock:
+                    self.counters["dropped"] += 1
+                    self.counters[f"dropped_unknown_event_{ev.kind}"] += 1
+            return
+        self._put(rtype, self.clock(), ev.payload)
 
     def record_imu(self, sample: ImuSample) -> None:
         self._put(RecordType.EV_IMU, self.clock(), sample)

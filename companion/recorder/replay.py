@@ -32,14 +32,19 @@ from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude
 from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions, MavlinkLink
 from companion.nav.params import NavParams
-from companion.recorder.format import FormatError, RawMavlink, RecordType, same_state
+from companion.recorder.format import (
+    EVENT_TYPES,
+    FormatError,
+    RawMavlink,
+    RecordType,
+    same_state,
+)
 from companion.recorder.reader import Damage, RecordingReader
 from companion.service.config import InitConfig, section_from_dict
 from companion.service.pipeline import Event, Pipeline, PipelineOptions
 from companion.types import GnssFix, ImuSample, NavState
 
-PIPELINE_TYPES = (RecordType.EV_IMU, RecordType.EV_GNSS, RecordType.EV_ATTITUDE,
-                  RecordType.EV_VISION, RecordType.EV_RESET)
+PIPELINE_TYPES = tuple(EVENT_TYPES.values())
 
 
 # ----- configuration in META --------------------------------------------------------------------
@@ -65,17 +70,18 @@ def pipeline_from_meta(meta: dict[str, Any]) -> Pipeline:
 
 # ----- exact replay -----------------------------------------------------------------------------
 def apply_event(pipeline: Pipeline, ev: Event) -> None:
-    """Hand one recorded event to the pipeline method that recorded it."""
-    if ev.kind == "imu":
-        pipeline.imu(ev.payload)
-    elif ev.kind == "gnss":
-        pipeline.gnss(ev.payload)
-    elif ev.kind == "attitude":
-        pipeline.attitude(*ev.payload)
-    elif ev.kind == "vision":
-        pipeline.vision(ev.payload)
-    elif ev.kind == "reset":
-        pipeline.reset(ev.payload)
+    """Hand one recorded event to the pipeline method that recorded it.
+
+    ``Pipeline`` records each input under its method's name with the arguments as payload (a
+    tuple when there are several), so new kinds replay without a change here.
+    """
+    method = getattr(pipeline, ev.kind, None)
+    if method is None or ev.kind.startswith("_"):
+        raise FormatError(f"pipeline event {ev.kind!r}: Pipeline has no such input")
+    if isinstance(ev.payload, tuple):
+        method(*ev.payload)
+    else:
+        method(ev.payload)
 
 
 def _replay(reader: RecordingReader, pipeline: Pipeline | None
@@ -222,8 +228,10 @@ def link_item_event(item: LinkItem) -> Event | None:
 
 
 def _is_link_event(ev: Event) -> bool:
-    """Whether the live pipeline got this event from the link (so the raw bytes hold it)."""
-    return ev.kind != "vision" and not (ev.kind == "reset" and ev.payload != "autopilot_reboot")
+    """Whether the live pipeline got this event from the link (so the raw bytes hold it);
+    the others are vision fixes and the service's and pipeline's own decisions."""
+    return ev.kind in ("imu", "gnss", "attitude") or (
+        ev.kind == "reset" and ev.payload == "autopilot_reboot")
 
 
 def _anchored_extras(reader: RecordingReader) -> deque[tuple[float, int, Event]]:

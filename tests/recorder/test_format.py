@@ -44,6 +44,10 @@ def _write_all(cfg, make_state) -> tuple[Recorder, dict]:
     rec.record_vision(vision)
     rec.record_vision(nofix)
     rec.record_reset("diverged")
+    sink.append(Event("reposition", (np.array([1.5, -2.25]), np.array([[4.0, 0.5], [0.5, 9.0]]),
+                                     "vision")))
+    sink.append(Event("block_gnss", "vision_disagrees"))
+    sink.append(Event("future_kind", 42))  # a kind this format does not know: dropped, counted
     rec.record_state(state)
     rec.record_frame(Frame(2.5, image, "down"))
     rec.record_raw(b"\xfd\x09\x00\x00\x00\x01\x01", 2.6, True)
@@ -55,14 +59,17 @@ def _write_all(cfg, make_state) -> tuple[Recorder, dict]:
 
 def test_every_record_type_round_trips(small_cfg, make_state):
     rec, sent = _write_all(small_cfg, make_state)
-    assert rec.status == "closed" and rec.counters["dropped"] == 0
+    assert rec.status == "closed" and rec.counters["dropped"] == 1
+    assert rec.counters["dropped_unknown_event_future_kind"] == 1
     reader = RecordingReader(rec.session_dir)
-    records = list(reader)
-    assert reader.damage.clean, reader.damage.summary()
+    records = [r for r in reader if not (r.type == RecordType.NOTE
+                                         and r.payload["kind"] == "dropped")]
+    assert reader.damage.dropped_records == 1  # so a replay knows it is not exact
     types = [r.type for r in records]
     assert types == [RecordType.META, RecordType.EV_IMU, RecordType.EV_GNSS,
                      RecordType.EV_ATTITUDE, RecordType.EV_VISION, RecordType.EV_VISION,
-                     RecordType.EV_RESET, RecordType.NAV_STATE, RecordType.FRAME_TIME,
+                     RecordType.EV_RESET, RecordType.EV_REPOSITION, RecordType.EV_BLOCK_GNSS,
+                     RecordType.NAV_STATE, RecordType.FRAME_TIME,
                      RecordType.FRAME_JPEG, RecordType.MAV_RX, RecordType.MAV_TX,
                      RecordType.NOTE]
     by = dict(zip(types, records, strict=False))
@@ -86,6 +93,10 @@ def test_every_record_type_round_trips(small_cfg, make_state):
             assert same_floats(getattr(got, k), getattr(want, k)), k
         assert got.reason == want.reason
     assert records[6].payload == Event("reset", "diverged")
+    offset, cov, reason = records[7].payload.payload
+    assert records[7].payload.kind == "reposition" and reason == "vision"
+    assert same_floats(offset, [1.5, -2.25]) and same_floats(cov, [[4.0, 0.5], [0.5, 9.0]])
+    assert records[8].payload == Event("block_gnss", "vision_disagrees")
     state = by[RecordType.NAV_STATE].payload
     assert same_state(state, sent["state"]) and state.health == sent["state"].health
     ft = by[RecordType.FRAME_TIME].payload
@@ -95,9 +106,9 @@ def test_every_record_type_round_trips(small_cfg, make_state):
     image = jpeg.decode()
     assert image.shape == (48, 64, 3)
     assert np.mean(np.abs(image.astype(float) - sent["image"])) < 3.0  # lossy, not garbage
-    assert records[10].payload == RawMavlink(2.6, True, b"\xfd\x09\x00\x00\x00\x01\x01")
-    assert records[11].payload == RawMavlink(2.7, False, b"\xfd\x01")
-    assert records[12].payload == {"kind": "takeoff", "alt_m": 12.5}
+    assert records[12].payload == RawMavlink(2.6, True, b"\xfd\x09\x00\x00\x00\x01\x01")
+    assert records[13].payload == RawMavlink(2.7, False, b"\xfd\x01")
+    assert records[14].payload == {"kind": "takeoff", "alt_m": 12.5}
     assert is_recording(rec.session_dir) and is_recording(reader.segments[0][1])
 
 

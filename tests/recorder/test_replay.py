@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from companion.recorder import (
@@ -24,7 +25,7 @@ from companion.sim.run import epochs
 from companion.types import GnssFix, VisionFix
 
 
-def fly(data, params, cfg, diverged_sigma_m=1000.0, reboot_at_s=None):
+def fly(data, params, cfg, diverged_sigma_m=1000.0, reboot_at_s=None, reposition_at_s=None):
     """Drive a pipeline as the service does (20 Hz outputs), recording; live states back."""
     recorder = Recorder(cfg)
     pipeline = Pipeline(params, InitConfig(), PipelineOptions(
@@ -45,6 +46,10 @@ def fly(data, params, cfg, diverged_sigma_m=1000.0, reboot_at_s=None):
                 pipeline.gnss(item)
             elif isinstance(item, VisionFix):
                 pipeline.vision(item)
+        if reposition_at_s is not None and imu.t_s >= reposition_at_s:  # service decisions
+            pipeline.reposition(np.array([12.0, -7.5]), np.diag([9.0, 9.0]), "vision")
+            pipeline.block_gnss("vision_disagrees")
+            reposition_at_s = None
         if reboot_at_s is not None and imu.t_s >= reboot_at_s:
             pipeline.reset("autopilot_reboot")
             reboot_at_s = None
@@ -60,14 +65,15 @@ def recording(flight_data, tmp_path_factory):
 
     cfg = RecorderConfig(directory=str(tmp_path_factory.mktemp("rec")), segment_mb=1.0,
                          budget_mb=16.0, min_free_mb=0.0, state_rate_hz=10.0)
-    session, pipeline, live = fly(data, params, cfg, reboot_at_s=25.0)
+    session, pipeline, live = fly(data, params, cfg, reboot_at_s=25.0, reposition_at_s=15.0)
     return session, pipeline, live
 
 
 def test_replay_reproduces_recorded_estimates_bit_for_bit(recording):
     session, pipeline, live = recording
     assert is_recording(session)
-    assert pipeline.counters["vision_accepted"] > 10 and pipeline.reset_counter == 1
+    assert pipeline.counters["vision_accepted"] > 10 and pipeline.reset_counter == 2
+    assert pipeline.counters["reposition_vision"] == 1
     recorded = recorded_states(session)
     assert len(recorded) > 300
     live_by_t = {s.t_s: s for s in live}
@@ -96,7 +102,7 @@ def test_events_feed_the_pipelines_own_replay(recording, flight_data):
     params, _ = flight_data
     events = list(pipeline_events(session))
     kinds = {e.kind for e in events}
-    assert kinds == {"imu", "gnss", "attitude", "vision", "reset"}
+    assert kinds == {"imu", "gnss", "attitude", "vision", "reset", "reposition", "block_gnss"}
     states = list(replay(events, Pipeline(params, InitConfig()), every_s=1.0))
     assert len(states) > 30
 
