@@ -147,10 +147,23 @@ class RecordingReader:
                 yield Record(rtype, t_rec, value, index)
 
     def meta(self) -> dict[str, Any]:
-        """The first META record (recording settings, software, pipeline configuration)."""
-        for rec in self.records((RecordType.META,)):
-            return rec.payload
-        raise FormatError(f"{self.path}: no META record")
+        """The first readable segment's META record (settings, software, pipeline
+        configuration): every segment starts with one, so only its first bytes are read."""
+        for _, path in self.segments:
+            try:
+                with open(path, "rb") as fh:
+                    head = fh.read(HEADER.size + RECORD_HEAD.size)
+                    parse_segment_header(head)
+                    _, rtype, length, t_rec = RECORD_HEAD.unpack_from(head, HEADER.size)
+                    if rtype != RecordType.META or length > MAX_PAYLOAD:
+                        continue
+                    data = head + fh.read(length + CRC.size)
+            except (OSError, FormatError, struct.error):
+                continue
+            if len(data) == len(head) + length + CRC.size and record_crc_ok(
+                    data, HEADER.size, length):
+                return decode_payload(rtype, t_rec, data[len(head):len(head) + length])
+        raise FormatError(f"{self.path}: no readable META record")
 
     def _note_drops(self, payload: bytes) -> None:
         import json
