@@ -1,0 +1,129 @@
+"""Frame sources stamp at capture; the vision worker drops stale frames and survives a matcher
+that fails; the cross-check raises only on consistent disagreement."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+from companion.service.camera import (
+    CaptureThread,
+    DirectorySource,
+    MonotonicClock,
+    ScheduledFrameSource,
+    open_source,
+)
+from companion.service.crosscheck import Disagreement, VisionCrossCheck, fix_offset
+from companion.service.vision_worker import VisionWorker
+from companion.types import Frame, NavState, VisionFix
+
+
+def state(t_s: float = 0.0, sigma_m: float = 2.0) -> NavState:
+    cov = np.eye(15) * 1e-4
+    cov[0, 0] = cov[1, 1] = sigma_m**2
+    return NavState(t_s, 47.0, -99.0, 1250.0, np.zeros(3), np.array([1.0, 0, 0, 0]),
+                    np.zeros(3), np.zeros(3), np.zeros(3), cov)
+
+
+def test_directory_source_replays_capture_times(tmp_path):
+    for stamp in (10.0, 10.1, 10.25):
+        cv2.imwrite(str(tmp_path / f"{stamp:.3f}.png"), np.full((8, 8, 3), 100, np.uint8))
+    (tmp_path / "notes.png").write_bytes(b"not an image named by time")
+    clock = MonotonicClock()
+    src = open_source(f"dir:{tmp_path}", clock)
+    assert isinstance(src, DirectorySource)
+    frames = [src.read() for _ in range(3)]
+    assert src.read() is None
+    gaps = np.diff([f.t_s for f in frames])
+    assert np.allclose(gaps, [0.1, 0.15], atol=1e-9)
+    assert all(f.image.shape == (8, 8, 3) for f in frames)
+
+
+def test_open_source_none_and_bad_device():
+    clock = MonotonicClock()
+    assert open_source("none", clock) is None
+    try:
+        open_source("/no/such/video.mp4", clock)
+    except ValueError as exc:
+        assert "camera.source" in str(exc)
+    else:
+        raise AssertionError("a missing video must be a clear error")
+
+
+class _Clock:
+    speedup = 1.0
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def now(self) -> float:
+        return self.t
+
+
+def test_worker_drops_stale_and_survives_matcher_errors():
+    clock = _Clock()
+    calls = []
+
+    def matcher(frame: Frame, prior: NavState) -> VisionFix:
+        calls.append(frame.t_s)
+        if frame.t_s == 99.9:
+            raise RuntimeError("matcher bug")
+        return VisionFix(t_s=frame.t_s, ok=True, lat_deg=47.0, lon_deg=-99.0,
+                         cov_neh=np.eye(3))
+
+    delivered: list[VisionFix] = []
+    capture = CaptureThread(ScheduledFrameSource([], clock), 10.0, clock)
+    worker = VisionWorker(capture, matcher, lambda t: state(t), delivered.append, clock, 0.5)
+    img = np.zeros((4, 4, 3), np.uint8)
+    assert worker.process(Frame(99.0, img)) is None  # 1 s old: dropped before matching
+    assert worker.counters["dropped_stale"] == 1 and not calls
+    fix = worker.process(Frame(99.9, img))
+    assert fix is not None and not fix.ok and fix.reason.startswith("error:")
+    assert worker.process(Frame(99.95, img)).ok
+    assert [f.ok for f in delivered] == [False, True]
+
+
+def test_scheduled_frames_released_at_capture_time():
+    clock = MonotonicClock()
+    t0 = clock.now()
+    stamps = [t0 + 0.2, t0 + 0.5]
+    src = ScheduledFrameSource([(t, np.zeros((2, 2, 3), np.uint8)) for t in stamps], clock)
+    capture = CaptureThread(src, 100.0, clock)
+    capture.start()
+    got = []
+    deadline = time.monotonic() + 3.0
+    while not capture.ended and time.monotonic() < deadline:
+        f = capture.take(0.05)
+        if f is not None:
+            got.append((f, clock.now()))
+    capture.stop()
+    assert capture.frames == 2
+    assert len(got) + capture.overwritten == 2  # a frame nobody took in time is replaced
+    for f, seen in got:
+        assert f.t_s in stamps and seen >= f.t_s  # stamped at capture, never released early
+
+
+def test_crosscheck_needs_consistent_disagreement():
+    check = VisionCrossCheck(window=3, max_spread_m=10.0)
+    far = [Disagreement(t, np.array([40.0 + t, 5.0]), np.eye(2) * 16.0, 80.0) for t in range(2)]
+    near = Disagreement(2.0, np.array([1.0, 1.0]), np.eye(2), 0.5)
+    assert check.add(far[0]) is None and check.add(far[1]) is None
+    assert check.add(near) is None  # one agreeing fix clears the run
+    scattered = [np.array([40.0, 0.0]), np.array([-40.0, 0.0]), np.array([0.0, 40.0])]
+    for i, off in enumerate(scattered):
+        assert check.add(Disagreement(float(i), off, np.eye(2) * 16.0, 80.0)) is None
+    alarms = [check.add(Disagreement(float(i), np.array([40.0 + i, 5.0]), np.eye(2) * 16.0,
+                                     80.0)) for i in range(3)]
+    assert alarms[-1] is not None and check.alarms == 1
+
+
+def test_fix_offset_in_metres():
+    prior = state(sigma_m=3.0)
+    fix = VisionFix(t_s=0.0, ok=True, lat_deg=47.0 + 30.0 / 111_200.0, lon_deg=-99.0,
+                    cov_neh=np.eye(3) * 4.0)
+    d = fix_offset(fix, prior)
+    assert abs(d.offset_ne_m[0] - 30.0) < 0.2 and abs(d.offset_ne_m[1]) < 1e-6
+    assert abs(d.d2 - 30.0**2 / 13.0) < 1.0
+    assert fix_offset(VisionFix(t_s=0.0, ok=False, reason="weak"), prior) is None
