@@ -69,7 +69,8 @@ def _summary(errors: list[float], oks: list[bool], ms: list[float]) -> dict:
 def bench_synthetic(frames_per_year: int, negatives: int, seed: int) -> dict:
     map_store = MapStore.open(ROOT / "maps" / "naip2020")
     camera = load_calibration(ROOT / "maps" / "sim_camera_640x480.yaml")
-    matcher = SceneMatcher(map_store, camera)
+    # The matcher is told the INS attitude accuracy the bench simulates (uniform +/-0.25 deg).
+    matcher = SceneMatcher(map_store, camera, MatcherConfig(attitude_sigma_deg=0.25 / math.sqrt(3)))
     photo = Photometric()
     rng = np.random.default_rng(seed)
     per_year, all_err, all_ok, all_ms, nees, hdg_err, cpu = {}, [], [], [], [], [], []
@@ -151,7 +152,9 @@ def bench_real(seed: int) -> dict:
     camera = CameraModel(1000, 562, 585.0, 585.0, 499.5, 280.5)
     # Heights in poses.csv are above take-off, not above the ground under each photo: search
     # +/-20 % of image scale, as a caller would when its height above ground is that uncertain.
-    matcher = SceneMatcher(map_store, camera, MatcherConfig(height_search_frac=0.2))
+    # The map was built from the same flight's GPS-tagged photos: about 1 m georeferencing.
+    matcher = SceneMatcher(map_store, camera,
+                           MatcherConfig(height_search_frac=0.2, map_sigma_m=1.0))
     rng = np.random.default_rng(seed)
     rows = list(csv.DictReader((root / "poses.csv").open()))
     errs, oks, mss, frames = [], [], [], []
@@ -208,8 +211,8 @@ def _print_table(res: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="synthetic frames per source year")
-    ap.add_argument("--negatives", type=int, default=60, help="frames with a wrong prior")
-    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--negatives", type=int, default=90, help="frames with a wrong prior")
+    ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--json", type=Path, help="write the results as JSON")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)

@@ -49,7 +49,7 @@ class MatcherConfig:
     heading_search_deg: float = 6.0  # INS yaw uncertainty searched (+/-)
     height_search_frac: float = 0.0  # relative height-above-ground uncertainty searched (+/-)
     heading_step_px: float = 1.5  # yaw step: template edge moves at most this many pixels
-    blur_sigma_px: float = 1.0  # smoothing before gradients, matching-level pixels
+    blur_sigma_px: float = 0.7  # smoothing before gradients, matching-level pixels
     saturation: float = 1.0  # edge-weight knee, multiple of the median gradient
     min_overlap: float = 0.15  # share of the template that must fall on valid map
     min_frame_texture: float = 0.02  # mean edge energy of the orthorectified frame
@@ -59,8 +59,9 @@ class MatcherConfig:
     exclusion_px: float = 4.0  # radius around the best peak not counted as a rival
     stable_px: float = 2.0  # the peak may move this far between adjacent heading hypotheses
     max_tilt_deg: float = 35.0
-    cov_scale: float = 1.0  # calibrates the curvature covariance (see docs/vision.md)
+    cov_scale: float = 0.2  # calibrates the curvature covariance (see docs/vision.md)
     attitude_sigma_deg: float = 0.2  # INS roll/pitch error: moves the fix by h*sigma
+    map_sigma_m: float = 0.0  # the map's own georeferencing error (from its accuracy statement)
     min_sigma_px: float = 0.3  # floor on the position sigma, fine-level pixels
     min_sigma_heading_deg: float = 0.1
 
@@ -71,8 +72,8 @@ class MatcherConfig:
                 raise ValueError(f"matcher.{f.name} must be a finite number, got {v!r}")
         if self.coarse_template_px < 32 or self.fine_template_px < self.coarse_template_px:
             raise ValueError("need 32 <= coarse_template_px <= fine_template_px")
-        if self.attitude_sigma_deg < 0:
-            raise ValueError("matcher.attitude_sigma_deg must be >= 0")
+        if self.attitude_sigma_deg < 0 or self.map_sigma_m < 0:
+            raise ValueError("matcher.attitude_sigma_deg and map_sigma_m must be >= 0")
         positive = ("search_sigma", "heading_step_px", "cov_scale", "min_sigma_px",
                     "min_sigma_heading_deg", "saturation", "exclusion_px", "stable_px")
         for name in positive:
@@ -265,7 +266,7 @@ class SceneMatcher:
         cov = self._covariance(pf, scores_f, kf, fine_step, dec_f, ne_per_px0)
         # A tilt error d rotates every ray and moves the ground fix by h d / cos^2(tilt).
         att_m = h_m * math.radians(cfg.attitude_sigma_deg) / math.cos(tilt) ** 2
-        cov[:2, :2] += att_m**2 * np.eye(2)
+        cov[:2, :2] += (att_m**2 + cfg.map_sigma_m**2) * np.eye(2)
         quality = float(np.clip(best.score * (1.0 - rival / best.score), 0.0, 1.0))
         return VisionFix(
             t_s=float(frame.t_s), ok=True, lat_deg=lat, lon_deg=lon,
