@@ -29,7 +29,7 @@ from companion.recorder.format import (
     parse_segment_header,
     record_crc_ok,
 )
-from companion.recorder.storage import SEGMENT_RE, segment_files
+from companion.recorder.storage import SEGMENT_RE, segment_files, session_dirs
 
 MAX_ISSUES = 20
 _SYNC_BYTES = struct.pack("<H", SYNC)
@@ -109,8 +109,10 @@ class RecordingReader:
         elif path.is_dir():
             self.segments = segment_files(path)
             if not self.segments:
-                raise FormatError(f"{path}: no {SEGMENT_SUFFIX} segments (a recording folder "
-                                  f"holds NNNNNN{SEGMENT_SUFFIX} files)")
+                sessions = session_dirs(path)
+                hint = (f"it holds {len(sessions)} recording(s), the latest {sessions[-1]}"
+                        if sessions else f"a recording folder holds NNNNNN{SEGMENT_SUFFIX} files")
+                raise FormatError(f"{path}: no {SEGMENT_SUFFIX} segments ({hint})")
         else:
             raise FileNotFoundError(f"{path}: no such recording")
         self.path = path

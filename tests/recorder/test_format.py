@@ -160,6 +160,8 @@ def test_unreadable_segments_and_paths(small_cfg, make_state, tmp_path):
         RecordingReader(tmp_path / "nowhere")
     with pytest.raises(FormatError):
         RecordingReader(tmp_path)  # a folder without segments
+    with pytest.raises(FormatError, match="latest"):
+        RecordingReader(session.parent)  # the recordings folder itself: says which to pass
     assert not is_recording(tmp_path) and not is_recording(bogus)
     other = tmp_path / "v9.crec"
     other.write_bytes(MAGIC + b"\x09\x00" + bytes(6))
