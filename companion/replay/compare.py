@@ -1,7 +1,7 @@
 """Differences between a replay's estimates and a reference, and their summary statistics.
 
-The estimates (higher rate) are interpolated linearly to each reference epoch inside their
-common span; an epoch further than ``max_gap_s`` from any estimate is left out. Position
+Each reference epoch is compared with the first estimate at or after it (see ``compare``); an
+epoch with no estimate within ``max_gap_s`` after it is left out. Position
 differences are local north/east/down metres (radii of curvature at the reference point,
 Groves 2013 eqs. 2.105-2.106 - exact to < 1 mm for differences of metres); angle differences
 are wrapped to +-180 deg. Everything is estimate minus reference.
@@ -32,37 +32,32 @@ class Comparison:
         return len(self.t_s)
 
 
-def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.column_stack([np.interp(t_new, t, y[:, j]) for j in range(y.shape[1])])
-
-
-def _interp_angles_deg(t_new: np.ndarray, t: np.ndarray, a_deg: np.ndarray) -> np.ndarray:
-    """Interpolate angles through their unwrapped form so 359 -> 1 deg does not sweep back."""
-    un = np.degrees(np.unwrap(np.radians(a_deg), axis=0))
-    return _interp(t_new, t, un)
-
-
 def wrap_deg(a: np.ndarray) -> np.ndarray:
     return (a + 180.0) % 360.0 - 180.0
 
 
 def compare(est: Estimates, ref: Reference, max_gap_s: float = 0.5) -> Comparison:
-    """Estimate minus reference at the reference epochs covered by the estimates."""
+    """Estimate minus reference at the reference epochs covered by the estimates.
+
+    Each epoch takes the first estimate at or after it, moved back by its own velocity: that
+    estimate has used every measurement up to the epoch (a fix stamped at the epoch included),
+    and nothing is interpolated across the jump an update makes. Back-extrapolating 50 ms at
+    2 m/s^2 errs by 2.5 mm.
+    """
     t_e = est.col("t_s")
     empty = Comparison(ref.source, np.empty(0), *(np.empty((0, 3)),) * 3, np.empty((0, 9)))
-    if len(t_e) < 2 or len(ref) == 0:
+    if len(t_e) == 0 or len(ref) == 0:
         return empty
-    inside = (ref.t_s >= t_e[0]) & (ref.t_s <= t_e[-1])
-    idx = np.clip(np.searchsorted(t_e, ref.t_s), 1, len(t_e) - 1)
-    gap = np.minimum(np.abs(ref.t_s - t_e[idx - 1]), np.abs(t_e[idx] - ref.t_s))
-    sel = inside & (gap <= max_gap_s)
+    idx = np.searchsorted(t_e, ref.t_s - 1e-9)
+    has = idx < len(t_e)
+    lag = np.full(len(ref), np.inf)
+    lag[has] = t_e[idx[has]] - ref.t_s[has]
+    sel = has & (lag <= max_gap_s)
     if not np.any(sel):
         return empty
-    t = ref.t_s[sel]
-    table = est.table
-    vals = _interp(t, t_e, table[:, 1:7])
-    euler = _interp_angles_deg(t, t_e, table[:, 7:10])
-    sigma = _interp(t, t_e, table[:, 10:19])
+    t, k, dt = ref.t_s[sel], idx[sel], lag[sel]
+    table = est.table[k]
+    vel = table[:, 4:7]
     lat_r, lon_r, h_r = ref.lat_deg[sel], ref.lon_deg[sel], ref.height_m[sel]
     d_ned = np.full((len(t), 3), np.nan)
     for i in range(len(t)):
@@ -70,13 +65,14 @@ def compare(est: Estimates, ref: Reference, max_gap_s: float = 0.5) -> Compariso
             continue
         r_n, r_e = radii_m(math.radians(lat_r[i]))
         h = h_r[i] if math.isfinite(h_r[i]) else 0.0
-        d_ned[i, 0] = math.radians(vals[i, 0] - lat_r[i]) * (r_n + h)
-        d_ned[i, 1] = math.radians(vals[i, 1] - lon_r[i]) * (r_e + h) * math.cos(
-            math.radians(lat_r[i]))
-        d_ned[i, 2] = -(vals[i, 2] - h_r[i])
-    d_vel = vals[:, 3:6] - ref.vel_ned_mps[sel]
-    d_euler = wrap_deg(euler - ref.euler_deg[sel])
-    return Comparison(ref.source, t, d_ned, d_vel, d_euler, sigma)
+        back = vel[i] * dt[i] if np.all(np.isfinite(vel[i])) else np.zeros(3)
+        d_ned[i, 0] = math.radians(table[i, 1] - lat_r[i]) * (r_n + h) - back[0]
+        d_ned[i, 1] = math.radians(table[i, 2] - lon_r[i]) * (r_e + h) * math.cos(
+            math.radians(lat_r[i])) - back[1]
+        d_ned[i, 2] = -(table[i, 3] - h_r[i]) - back[2]
+    d_vel = vel - ref.vel_ned_mps[sel]
+    d_euler = wrap_deg(table[:, 7:10] - ref.euler_deg[sel])
+    return Comparison(ref.source, t, d_ned, d_vel, d_euler, table[:, 10:19].copy())
 
 
 def _rms(x: np.ndarray) -> float:

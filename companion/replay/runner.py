@@ -66,6 +66,7 @@ class ReplayResult:
     start_t_s: float  # NaN when the filter never started
     wall_s: float
     log_span_s: float
+    cpu_s: float = math.nan  # process CPU time: steadier than wall time on a shared machine
     filter_counters: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -130,6 +131,7 @@ def run_replay(data: LogData, params: NavParams | None = None,
     next_t_s = -math.inf
     t0_log = data.imu[0].t_s if data.imu else 0.0
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     n = len(events)
     step = max(n // 200, 1)
     for i, ev in enumerate(events):
@@ -152,6 +154,7 @@ def run_replay(data: LogData, params: NavParams | None = None,
         if progress is not None and i % step == 0:
             progress(i / n)
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
     if progress is not None:
         progress(1.0)
     start_t = states[0].t_s if states else math.nan
@@ -164,5 +167,6 @@ def run_replay(data: LogData, params: NavParams | None = None,
         start_t_s=start_t,
         wall_s=wall,
         log_span_s=data.duration_s,
+        cpu_s=cpu,
         filter_counters=pipe.filter.counters if pipe.filter is not None else {},
     )
