@@ -19,6 +19,7 @@ from typing import Protocol
 
 import numpy as np
 
+from companion.service.logsetup import event
 from companion.types import Frame
 
 log = logging.getLogger(__name__)
@@ -99,7 +100,7 @@ class DirectorySource:
                 try:
                     paths.append((float(p.stem), p))
                 except ValueError:
-                    log.warning("event=camera_skip file=%s reason=name_not_a_time", p.name)
+                    event(log, "camera_skip", logging.WARNING, file=p.name, reason="name_not_a_time")
         if not paths:
             raise ValueError(f"camera.source: no images named by capture time in {folder}")
         self.paths = sorted(paths)
@@ -119,7 +120,7 @@ class DirectorySource:
             image = cv2.imread(str(path), cv2.IMREAD_COLOR)
             if image is not None:
                 return Frame(t_s, image, self.camera_id)
-            log.warning("event=camera_skip file=%s reason=unreadable", path.name)
+            event(log, "camera_skip", logging.WARNING, file=path.name, reason="unreadable")
         return None
 
     def close(self) -> None:
@@ -199,7 +200,7 @@ class CaptureThread:
                     self._frame = frame
                     self._cond.notify_all()
         except Exception:  # a broken driver must not take the service down
-            log.exception("event=camera_failed")
+            log.exception("camera source failed")
         finally:
             with self._cond:
                 self.ended = True

@@ -15,6 +15,7 @@ from collections import Counter
 from collections.abc import Callable
 
 from companion.service.camera import CaptureThread, Clock
+from companion.service.logsetup import event
 from companion.types import Frame, NavState, VisionFix
 
 log = logging.getLogger(__name__)
@@ -59,7 +60,7 @@ class VisionWorker:
             frame = self.capture.take(timeout_s=0.2)
             if frame is None:
                 if self.capture.ended:
-                    log.warning("event=camera_ended frames=%d", self.capture.frames)
+                    event(log, "camera_ended", logging.WARNING, frames=self.capture.frames)
                     return
                 continue
             self.process(frame)
@@ -77,7 +78,7 @@ class VisionWorker:
         try:
             fix = self.matcher(frame, prior)
         except Exception as exc:  # a matcher bug on one frame is a counted no-fix, not a crash
-            log.exception("event=vision_error t_s=%.3f", frame.t_s)
+            log.exception("vision matcher failed on the frame captured at t=%.3f", frame.t_s)
             fix = VisionFix(t_s=frame.t_s, ok=False, reason=f"error:{type(exc).__name__}")
         self.last_ms = fix.ms
         self.counters["matched" if fix.ok else "no_fix"] += 1
