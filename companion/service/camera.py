@@ -100,7 +100,8 @@ class DirectorySource:
                 try:
                     paths.append((float(p.stem), p))
                 except ValueError:
-                    event(log, "camera_skip", logging.WARNING, file=p.name, reason="name_not_a_time")
+                    event(log, "camera_skip", logging.WARNING, file=p.name,
+                          reason="name_not_a_time")
         if not paths:
             raise ValueError(f"camera.source: no images named by capture time in {folder}")
         self.paths = sorted(paths)
