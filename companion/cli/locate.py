@@ -26,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="INS body attitude, degrees (yaw from true north)")
     p.add_argument("--prior", required=True, metavar="LAT,LON,SIGMA_M",
                    help="prior position (WGS-84 degrees) and its 1-sigma horizontal error, m")
+    p.add_argument("--attitude-sigma", type=float, default=0.2, metavar="DEG",
+                   help="1-sigma roll/pitch error of the attitude, added to the fix covariance")
     p.add_argument("--time", type=float, default=0.0, help="frame capture time t_s")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -48,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from companion.types import Frame
     from companion.vision.camera import load_calibration
     from companion.vision.mapstore import MapStore
-    from companion.vision.matcher import SceneMatcher
+    from companion.vision.matcher import MatcherConfig, SceneMatcher
 
     try:
         roll, pitch, yaw = (math.radians(v) for v in _floats(args.attitude, 3, "--attitude"))
@@ -60,10 +62,11 @@ def run(args: argparse.Namespace) -> int:
         image = cv2.imread(args.image, cv2.IMREAD_COLOR)
         if image is None:
             raise ValueError(f"cannot read image {args.image}")
+        config = MatcherConfig(attitude_sigma_deg=args.attitude_sigma)
     except (OSError, ValueError) as exc:
         print(f"companion locate: {exc}", file=sys.stderr)
         return 2
-    fix = SceneMatcher(store, camera).match(
+    fix = SceneMatcher(store, camera, config).match(
         Frame(args.time, image), (roll, pitch, yaw), args.height_agl, lat, lon,
         np.eye(2) * sigma_m**2,
     )

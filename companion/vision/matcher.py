@@ -46,6 +46,7 @@ class MatcherConfig:
     coarse_template_px: int = 140  # longest template side at the coarse level
     fine_template_px: int = 280  # longest template side at the fine level
     search_sigma: float = 3.0  # search half-width in prior sigmas
+    max_search_px: int = 200  # largest search half-width, coarse pixels (bounds the time)
     heading_search_deg: float = 6.0  # INS yaw uncertainty searched (+/-)
     height_search_frac: float = 0.0  # relative height-above-ground uncertainty searched (+/-)
     heading_step_px: float = 1.5  # yaw step: template edge moves at most this many pixels
@@ -60,7 +61,9 @@ class MatcherConfig:
     stable_px: float = 2.0  # the peak may move this far between adjacent heading hypotheses
     max_tilt_deg: float = 35.0
     cov_scale: float = 0.2  # calibrates the curvature covariance (see docs/vision.md)
-    attitude_sigma_deg: float = 0.2  # INS roll/pitch error: moves the fix by h*sigma
+    # INS roll/pitch error: moves the fix by h*sigma. 0 by default because the service adds the
+    # filter's own attitude covariance (service.with_tilt_uncertainty); set it when standalone.
+    attitude_sigma_deg: float = 0.0
     map_sigma_m: float = 0.0  # the map's own georeferencing error (from its accuracy statement)
     min_sigma_px: float = 0.3  # floor on the position sigma, fine-level pixels
     min_sigma_heading_deg: float = 0.1
@@ -70,6 +73,8 @@ class MatcherConfig:
             v = getattr(self, f.name)
             if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
                 raise ValueError(f"matcher.{f.name} must be a finite number, got {v!r}")
+        if self.max_search_px < 1:
+            raise ValueError("matcher.max_search_px must be >= 1")
         if self.coarse_template_px < 32 or self.fine_template_px < self.coarse_template_px:
             raise ValueError("need 32 <= coarse_template_px <= fine_template_px")
         if self.attitude_sigma_deg < 0 or self.map_sigma_m < 0:
@@ -190,6 +195,8 @@ class SceneMatcher:
 
         col0, row0 = self.map.latlon_to_pixel(lat0, lon0)
         jac = self.map.jacobian_px_per_ne(lat0, lon0)  # level-0 px per (n, e) m
+        if not (math.isfinite(col0) and math.isfinite(row0) and np.all(np.isfinite(jac))):
+            raise NoFix("no map coverage: the prior cannot be projected into the map's CRS")
         gsd0 = 1.0 / math.sqrt(abs(np.linalg.det(jac)))
         sigma_m = math.sqrt(max(eig[1], 0.0))
 
@@ -204,6 +211,9 @@ class SceneMatcher:
 
         radius = _heading_radius_px(fp, jac, dec_c)
         search_m = cfg.search_sigma * sigma_m
+        if search_m / (gsd0 * dec_c) > cfg.max_search_px:
+            raise NoFix(f"prior: {search_m:.0f} m search radius exceeds {cfg.max_search_px} "
+                        "coarse pixels (prior too uncertain for one frame)")
         search = (frame_u8, frame_valid, cam, roll, pitch, yaw, jac)
         # Optional height (image scale) sweep at the INS yaw: height above take-off or a
         # barometer is often not height above *this* ground.

@@ -130,3 +130,16 @@ def test_config_validation():
         MatcherConfig.from_dict({"min_peak": "high"})
     with pytest.raises(ValueError):
         MatcherConfig(coarse_template_px=400, fine_template_px=200)
+
+
+def test_prior_too_uncertain(matcher, frame_2017, truth):
+    fix = matcher.match(frame_2017, ATT, H_M, *truth, np.eye(2) * 5000.0**2)
+    assert not fix.ok and fix.reason.startswith("prior")
+
+
+def test_height_sweep_recovers_a_wrong_height(naip2020, sim_camera, frame_2017, truth):
+    """Told 15 % too high, with the height sweep on the frame is still located."""
+    m = SceneMatcher(naip2020, sim_camera, MatcherConfig(height_search_frac=0.25))
+    fix = m.match(frame_2017, ATT, H_M * 1.15, *truth, np.eye(2) * 30.0**2)
+    assert fix.ok, fix.reason
+    assert np.hypot(*_err_ne(naip2020, fix, *truth)) < 10.0
