@@ -133,3 +133,18 @@ def test_damaged_recording_replays_up_to_the_damage(recording, tmp_path):
     check = check_replay(copy)
     assert check.damage.truncated_segments == 1
     assert check.exact  # the states that remain still match
+
+
+def test_recording_as_log_data_for_the_replay_cli(recording):
+    from companion.recorder import read_recording_log
+    from companion.replay.compare import compare, summarize
+    from companion.replay.estimates import Estimates
+
+    session, _, _ = recording
+    data = read_recording_log(session)
+    assert data.format == "recording" and data.usable() and not data.issues
+    assert len(data.imu) > 3000 and len(data.gnss) > 100 and len(data.attitude) > 300
+    assert data.meta["events"]["vision"] > 10
+    states = replay_recording(session)
+    s = summarize(compare(Estimates.from_states(states), data.reference))
+    assert s["epochs"] == len(states) and s["h_rms_m"] == 0.0 and s["vel_rms_mps"] == 0.0
