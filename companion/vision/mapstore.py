@@ -30,10 +30,6 @@ from companion.nav.earth import radii_m
 INDEX_NAME = "index.json"
 
 
-class NoCoverageError(LookupError):
-    """The requested place is outside the map."""
-
-
 @dataclass(frozen=True)
 class TileInfo:
     """One tile's file and its place on the map's level-0 pixel grid."""
