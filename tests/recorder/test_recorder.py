@@ -265,3 +265,42 @@ def test_recording_frame_source_records_in_passing(small_cfg):
     reader = RecordingReader(rec.session_dir)
     assert [r.payload.t_s for r in reader.records((RecordType.FRAME_TIME,))] == got
     assert [r.payload.t_s for r in reader.records((RecordType.FRAME_JPEG,))] == [0.0, 1.1]
+
+
+_KILLED_WRITER = """
+import sys, time
+from companion.recorder import Recorder, RecorderConfig
+rec = Recorder(RecorderConfig(directory=sys.argv[1], segment_mb=0.2, budget_mb=64,
+                              min_free_mb=0, flush_s=0.05))
+assert rec.start()
+print(rec.session_dir, flush=True)
+k = 0
+while True:
+    rec.record_raw(bytes(k % 251 for _ in range(300)), k * 1e-3, True)
+    k += 1
+    if k % 200 == 0:
+        time.sleep(0.001)
+"""
+
+
+def test_killed_process_leaves_a_readable_recording(tmp_path):
+    """SIGKILL in the middle of recording: every segment reads, at most the last ends short."""
+    import signal
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(tmp_path)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        session = Path(proc.stdout.readline().strip())
+        _wait(lambda: len(segment_files(session)) >= 3, "three segments")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10.0)
+        proc.stdout.close()
+    reader = RecordingReader(session)
+    records = list(reader.records((RecordType.MAV_RX,)))
+    assert len(records) > 500
+    assert reader.damage.corrupt_records == 0 and reader.damage.truncated_segments <= 1
+    assert [r.t_rec_s for r in records] == sorted(r.t_rec_s for r in records)
+    assert all(r.payload.data == bytes(round(r.t_rec_s * 1e3) % 251 for _ in range(300))
+               for r in records[:50])
