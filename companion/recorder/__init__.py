@@ -11,28 +11,29 @@
 * ``logdata``: ``read_recording_log`` (a recording as ``LogData`` for ``companion replay``).
 """
 
-from companion.recorder.config import RecorderConfig
-from companion.recorder.logdata import read_recording_log
-from companion.recorder.reader import Damage, Record, RecordingReader, is_recording
-from companion.recorder.recorder import EventSink, Recorder
-from companion.recorder.replay import (
-    ReplayCheck,
-    check_replay,
-    decode_raw,
-    link_options_from_meta,
-    pipeline_events,
-    pipeline_from_meta,
-    pipeline_meta,
-    recorded_states,
-    replay_raw,
-    replay_recording,
-)
-from companion.recorder.taps import RecordingFrameSource
+from importlib import import_module
+from typing import Any
 
-__all__ = [
-    "Damage", "EventSink", "Record", "Recorder", "RecorderConfig", "RecordingFrameSource",
-    "RecordingReader",
-    "ReplayCheck", "check_replay", "decode_raw", "is_recording", "link_options_from_meta",
-    "pipeline_events", "pipeline_from_meta", "pipeline_meta", "read_recording_log",
-    "recorded_states", "replay_raw", "replay_recording",
-]
+# Exports are imported on first use (PEP 562): ``companion.service.config`` can then import
+# ``companion.recorder.config`` without a cycle through the service's pipeline.
+_EXPORTS = {
+    "RecorderConfig": "config",
+    "Damage": "reader", "Record": "reader", "RecordingReader": "reader",
+    "is_recording": "reader",
+    "EventSink": "recorder", "Recorder": "recorder",
+    "ReplayCheck": "replay", "check_replay": "replay", "decode_raw": "replay",
+    "link_options_from_meta": "replay", "pipeline_events": "replay",
+    "pipeline_from_meta": "replay", "pipeline_meta": "replay", "recorded_states": "replay",
+    "replay_raw": "replay", "replay_recording": "replay",
+    "RecordingFrameSource": "taps",
+    "read_recording_log": "logdata",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'companion.recorder' has no attribute {name!r}")
+    value = getattr(import_module(f"companion.recorder.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value

@@ -2,15 +2,14 @@
 
 Field metadata carries each option's documentation and range in the same form as the service's
 own sections (``companion.service.config``), so the lead can list ``RecorderConfig`` in the
-service's ``SECTIONS`` and ``companion config --print-default`` documents it.
+service's ``SECTIONS`` and ``companion config --print-default`` documents it. This module
+imports nothing of the service at import time, so ``companion.service.config`` can import it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
-
-from companion.service.config import ConfigError, section_from_dict
 
 MB = 1024 * 1024
 
@@ -43,6 +42,8 @@ class RecorderConfig:
     raw_mavlink: bool = _opt(True, "also record the raw MAVLink bytes in and out")
 
     def __post_init__(self) -> None:
+        from companion.service.config import ConfigError
+
         if self.budget_mb < 2.0 * self.segment_mb:
             raise ConfigError("recorder.budget_mb",
                               f"{self.budget_mb} must be at least 2 x segment_mb "
@@ -51,6 +52,8 @@ class RecorderConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RecorderConfig:
         """Validate a ``[recorder]`` table; unknown keys and bad values raise ``ConfigError``."""
+        from companion.service.config import section_from_dict
+
         return section_from_dict("recorder", cls, data)
 
     @property

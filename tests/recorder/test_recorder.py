@@ -304,3 +304,14 @@ def test_killed_process_leaves_a_readable_recording(tmp_path):
     assert [r.t_rec_s for r in records] == sorted(r.t_rec_s for r in records)
     assert all(r.payload.data == bytes(round(r.t_rec_s * 1e3) % 251 for _ in range(300))
                for r in records[:50])
+
+
+def test_config_module_imports_nothing_of_the_service():
+    """``companion.service.config`` may import ``RecorderConfig`` without an import cycle."""
+    import sys
+
+    code = ("import sys, companion.recorder.config; "
+            "print([m for m in sys.modules if m.startswith('companion.service')])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]"
