@@ -7,7 +7,8 @@ queue into one buffer, writes it, rotates segments at ``segment_mb``, keeps all 
 within ``budget_mb`` (oldest segments deleted) and fsyncs every ``flush_s``. Disk full (ENOSPC,
 or free space below ``min_free_mb``) stops recording with an event; ``record_*`` keep returning
 and navigation is not affected. Frames are JPEG-encoded in the writer thread (OpenCV releases
-the GIL), at most one per ``frame_every_s``.
+the GIL), at most one per ``frame_every_s``. The queue holds references: a payload must not be
+changed once recorded (images are copied; samples, fixes and states are never changed).
 """
 
 from __future__ import annotations
