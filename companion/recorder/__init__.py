@@ -8,7 +8,8 @@
 * ``replay``: ``replay_recording`` (bit-identical estimates), ``check_replay``, and the raw
   MAVLink path (``decode_raw``, ``replay_raw``);
 * ``taps``: ``RecordingFrameSource`` (frames recorded in the capture thread);
-* ``logdata``: ``read_recording_log`` (a recording as ``LogData`` for ``companion replay``).
+* ``logdata``: ``read_recording_log`` (a recording as ``LogData`` for ``companion replay``);
+* ``export``: ``export_frames`` (stored frames as files for the ``dir:`` camera source).
 """
 
 from importlib import import_module
@@ -27,6 +28,7 @@ _EXPORTS = {
     "replay_raw": "replay", "replay_recording": "replay",
     "RecordingFrameSource": "taps",
     "read_recording_log": "logdata",
+    "export_frames": "export",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -265,6 +265,15 @@ def test_recording_frame_source_records_in_passing(small_cfg):
     reader = RecordingReader(rec.session_dir)
     assert [r.payload.t_s for r in reader.records((RecordType.FRAME_TIME,))] == got
     assert [r.payload.t_s for r in reader.records((RecordType.FRAME_JPEG,))] == [0.0, 1.1]
+    from companion.recorder import export_frames
+    from companion.service.camera import DirectorySource, MonotonicClock
+
+    out = small_cfg.directory + "-frames"
+    assert export_frames(rec.session_dir, out) == 2
+    played = DirectorySource(out, MonotonicClock())  # what camera.source = "dir:OUT" builds
+    assert [round(t, 6) for t, _ in played.paths] == [0.0, 1.1]
+    image = played.read().image
+    assert image.shape == (8, 8, 3) and abs(float(image.mean()) - 0.0) < 2.0
 
 
 _KILLED_WRITER = """
