@@ -59,10 +59,6 @@ INIT_ACCEL_BIAS_SIGMA_MPS2 = 0.1
 INIT_LEVEL_SIGMA_DEG = 3.0  # the start assumes level: roads here slope a few percent
 INIT_HEADING_SIGMA_DEG = 5.0
 COV_INTERVAL_S = 0.1  # covariance propagation interval, the same for both filters
-# The drive is not spoofed: the GNSS integrity monitor (a spoofing detector) false-alarms on its
-# time-correlated errors and then never re-admits GNSS (docs/replay.md). The headline run
-# switches its verdicts off; the run with the defaults is reported beside it.
-INTEGRITY_RELAXED = {"integrity_false_alarm": 1e-15, "integrity_reject_limit": 10**9}
 G0 = 9.80665
 
 
@@ -144,7 +140,7 @@ def load_drive(folder: Path) -> Drive:
     return Drive(t0, pos, t, accel_v, gyro_v, calib)
 
 
-def nav_params(calib: dict, relaxed_integrity: bool = True) -> NavParams:
+def nav_params(calib: dict) -> NavParams:
     """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see pyins_models)."""
     gyro_walk = math.radians(IMU_SPEC["gyro_bias_walk_dps_rthz"])
     accel_walk = IMU_SPEC["accel_bias_walk_ug_rthz"] * 1e-6 * G0
@@ -167,7 +163,6 @@ def nav_params(calib: dict, relaxed_integrity: bool = True) -> NavParams:
         init_gyro_bias_sigma_radps=math.radians(INIT_GYRO_BIAS_SIGMA_DPS),
         cov_interval_s=COV_INTERVAL_S,
         discretization="taylor2",  # 8x cheaper than Van Loan (pyins), same P at 0.1 s steps
-        **(INTEGRITY_RELAXED if relaxed_integrity else {}),
     )
 
 
@@ -361,10 +356,6 @@ def main(argv: list[str] | None = None) -> int:
               "started_how": result.started_how, "counters": result.counters,
               "calibration": drive.calib, "upstream": UPSTREAM,
               "settings": _settings(params), "seed": args.seed}
-    default = run_replay(data, nav_params(drive.calib, relaxed_integrity=False),
-                         InitConfig(mode="gnss"), every_s=0.05)
-    report["ours_default_integrity"] = score(default.estimates, truth, t_from)
-    report["ours_default_integrity"]["counters"] = default.counters
     if not args.no_pyins:
         start = result.estimates.table[0, :10]
         wall0 = time.perf_counter()
@@ -399,7 +390,7 @@ def _fmt(v: object) -> str:
 
 
 def _print_table(r: dict) -> None:
-    names = [n for n in ("ours", "pyins", "gnss", "ours_default_integrity") if n in r]
+    names = [n for n in ("ours", "pyins", "gnss") if n in r]
     rows = ["h_rms_m", "v_rms_m", "h_rms_outside_outages_m", "outage_h_rms_m", "outage_h_max_m",
             "outage1_30s_end_h_m", "outage2_60s_end_h_m", "vel_rms_mps", "pitch_rms_deg",
             "yaw_rms_deg", "epochs"]

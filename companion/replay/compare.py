@@ -98,6 +98,7 @@ def summarize(c: Comparison, mask: np.ndarray | None = None) -> dict[str, float]
         "h_rms_m": _rms(h), "h_max_m": _max_abs(h),
         "v_rms_m": _rms(d_ned[:, 2]), "v_max_m": _max_abs(d_ned[:, 2]),
         "vel_rms_mps": _rms(vel_norm), "vel_h_rms_mps": _rms(np.hypot(d_vel[:, 0], d_vel[:, 1])),
+        "vd_rms_mps": _rms(d_vel[:, 2]),
         "roll_rms_deg": _rms(d_att[:, 0]), "pitch_rms_deg": _rms(d_att[:, 1]),
         "yaw_rms_deg": _rms(d_att[:, 2]),
     }
