@@ -316,6 +316,7 @@ def score_gnss(fixes: list[GnssFix], truth: Reference, t_from: float) -> dict:
     c = compare(Estimates(table), truth, max_gap_s=1e-3)
     s = summarize(c, c.t_s >= t_from)
     return {"h_rms_m": s["h_rms_m"], "v_rms_m": s["v_rms_m"], "outage_h_rms_m": None,
+            "h_rms_outside_outages_m": s["h_rms_m"],
             "vel_rms_mps": s["vel_rms_mps"], "epochs": s["epochs"]}
 
 
