@@ -1,1 +1,1 @@
-"""Optical scene matching (the paper's ОПС): camera model, map store, matcher; see docs/vision.md."""
+"""Optical scene matching (the paper's ОПС): camera, map store, matcher; docs/vision.md."""
