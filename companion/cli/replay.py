@@ -17,10 +17,12 @@ log = logging.getLogger("companion.replay")
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("replay", help="replay a DataFlash/ULog/tlog/CSV log offline",
                               description=__doc__.splitlines()[0])
-    p.add_argument("input", type=Path, help="log file (.BIN, .ulg, .tlog, or the IMU CSV)")
+    p.add_argument("input", type=Path,
+                   help="log file (.BIN, .ulg, .tlog, the IMU CSV, or a recording)")
     p.add_argument("--format", default="auto",
-                   choices=("auto", "dataflash", "ulog", "tlog", "csv"),
-                   help="input format (auto: from the file's first bytes)")
+                   choices=("auto", "dataflash", "ulog", "tlog", "csv", "recording"),
+                   help="input format (auto: from the file's first bytes); recording = a "
+                        "companion run recording (folder or segment), replayed exactly")
     p.add_argument("--gnss", type=Path, help="GNSS CSV (with --format csv)")
     p.add_argument("--reference", type=Path,
                    help="reference trajectory as an estimates CSV (overrides the log's own)")
@@ -42,7 +44,7 @@ def handler(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from companion.logs import LogError, read_log
-    from companion.replay.compare import compare, summarize
+    from companion.replay.compare import compare
     from companion.replay.estimates import Estimates
     from companion.replay.progress import ProgressBar
     from companion.replay.report import write_report
@@ -60,6 +62,12 @@ def handler(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"companion replay: {exc}", file=sys.stderr)
         return 2
+    from companion.recorder import is_recording
+
+    recording = args.format == "recording" or (args.format == "auto" and
+                                               is_recording(args.input))
+    if recording:
+        return _replay_recording(args)
     bar = ProgressBar(f"reading {args.input.name}")
     try:
         data = read_log(args.input, args.format, args.gnss, cfg.link.geoid_undulation_m,
@@ -102,6 +110,13 @@ def handler(args: argparse.Namespace) -> int:
         return 3
     if args.out is not None:
         result.estimates.write_csv(args.out)
+    _print_outcome(result, comparison)
+    return 0
+
+
+def _print_outcome(result: object, comparison: object) -> None:
+    from companion.replay.compare import summarize
+
     print(f"companion replay: {len(result.estimates)} estimates from t={result.start_t_s:.3f} s "
           f"(start: {result.started_how}), {result.speed_x_realtime:.0f}x real time",
           file=sys.stderr)
@@ -111,4 +126,32 @@ def handler(args: argparse.Namespace) -> int:
               f"vertical RMS {s['v_rms_m']:.3f} m, velocity RMS {s['vel_rms_mps']:.3f} m/s, "
               f"roll/pitch/yaw RMS {s['roll_rms_deg']:.2f}/{s['pitch_rms_deg']:.2f}/"
               f"{s['yaw_rms_deg']:.2f} deg over {s['epochs']} epochs", file=sys.stderr)
+
+
+def _replay_recording(args: argparse.Namespace) -> int:
+    """A recording replays exactly (vision, resets and all), compared with its own estimates."""
+    from companion.recorder import read_recording_log
+    from companion.recorder.format import FormatError
+    from companion.replay.compare import compare
+    from companion.replay.report import write_report
+    from companion.replay.runner import replay_recorded
+
+    try:
+        data = read_recording_log(args.input)
+        result = replay_recorded(str(args.input), data)
+    except (FormatError, OSError, ValueError) as exc:
+        print(f"companion replay: {args.input}: {exc}", file=sys.stderr)
+        return 1
+    for issue in data.issues:
+        print(f"companion replay: {data.path}: {issue}", file=sys.stderr)
+    print(f"companion replay: {data.summary()}", file=sys.stderr)
+    comparison = compare(result.estimates, data.reference) if data.reference else None
+    if args.report is not None:
+        write_report(args.report, data, result, comparison, "recorded")
+    if len(result.estimates) == 0:
+        print(f"companion replay: no estimate replayed: {result.status}", file=sys.stderr)
+        return 3
+    if args.out is not None:
+        result.estimates.write_csv(args.out)
+    _print_outcome(result, comparison)
     return 0

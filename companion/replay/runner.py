@@ -170,3 +170,22 @@ def run_replay(data: LogData, params: NavParams | None = None,
         cpu_s=cpu,
         filter_counters=pipe.filter.counters if pipe.filter is not None else {},
     )
+
+
+def replay_recorded(path: str, data: LogData) -> ReplayResult:
+    """A ``companion run`` recording (``companion.recorder``) replayed exactly: every recorded
+    pipeline input (vision fixes, resets, repositions included) through a pipeline built from the
+    recorded configuration, states where the recording stored one."""
+    from companion.recorder import RecordingReader, pipeline_from_meta, replay_recording
+
+    base = pipeline_from_meta(RecordingReader(path).meta())
+    pipe = RecordingPipeline(base.params, base.init_cfg, base.options)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    states = replay_recording(path, pipe)
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    return ReplayResult(
+        estimates=Estimates.from_states(states), innovations=pipe.innovations,
+        counters=dict(pipe.counters), status=pipe.status, started_how=pipe.started_how,
+        start_t_s=states[0].t_s if states else math.nan, wall_s=wall,
+        log_span_s=data.duration_s, cpu_s=cpu,
+        filter_counters=pipe.filter.counters if pipe.filter is not None else {})

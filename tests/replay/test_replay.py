@@ -160,3 +160,59 @@ def test_euler_sigma_of_a_pure_heading_error() -> None:
     cov = np.diag([0.0, 0.0, 0.01**2])
     s = euler_sigma_rad(np.array([0.0, 0.0, 1.0]), cov)
     assert s == pytest.approx([0.0, 0.0, 0.01], abs=1e-12)
+
+
+def test_realtime_pacing_gives_the_same_estimates(tmp_path: Path) -> None:
+    imu, gnss = _moving_csv(tmp_path, seconds=1.5)
+    fast = run_replay(read_log(imu, gnss_csv=gnss), every_s=0.1).estimates.table
+    paced = run_replay(read_log(imu, gnss_csv=gnss), every_s=0.1, realtime=True)
+    assert np.array_equal(fast, paced.estimates.table)
+
+
+def test_progress_bar_only_on_a_terminal() -> None:
+    import io
+
+    from companion.replay.progress import ProgressBar
+
+    quiet = io.StringIO()
+    ProgressBar("x", quiet)(0.5)
+    assert quiet.getvalue() == ""
+    shown = io.StringIO()
+    bar = ProgressBar("replaying", shown, enabled=True)
+    bar(0.25)
+    bar(1.0)
+    bar.close()
+    assert "replaying" in shown.getvalue() and "100.0%" in shown.getvalue()
+
+
+def test_recording_replays_exactly_through_the_cli(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture) -> None:
+    """A recording made as ``companion run`` makes one replays to its own estimates."""
+    from companion.nav.params import NavParams
+    from companion.recorder import Recorder, RecorderConfig, pipeline_meta
+    from companion.service.pipeline import Pipeline, PipelineOptions
+
+    imu, gnss = _moving_csv(tmp_path, seconds=6.0)
+    data = read_log(imu, gnss_csv=gnss)
+    recorder = Recorder(RecorderConfig(directory=str(tmp_path / "rec"), segment_mb=1.0,
+                                       budget_mb=16.0, min_free_mb=0.0, state_rate_hz=10.0))
+    pipe = Pipeline(NavParams(), InitConfig(), PipelineOptions(record=True),
+                    events=recorder.event_sink())
+    assert recorder.start(pipeline_meta(pipe))
+    fixes = iter(data.gnss)
+    fix = next(fixes, None)
+    for k, sample in enumerate(data.imu):
+        pipe.imu(sample)
+        while fix is not None and fix.t_s <= sample.t_s:
+            pipe.gnss(fix)
+            fix = next(fixes, None)
+        state = pipe.state() if k % 10 == 0 else None
+        if state is not None:
+            recorder.record_state(state)
+    recorder.stop()
+    out = tmp_path / "e.csv"
+    rc = main(["replay", str(recorder.session_dir), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "horizontal RMS 0.000 m" in err  # identical to the recorded estimates
+    assert len(Estimates.read_csv(out)) > 30
