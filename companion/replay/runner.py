@@ -153,7 +153,10 @@ def run_replay(data: LogData, params: NavParams | None = None,
             pipe.attitude(*ev.payload)
         else:  # vision, reset, ...: the pipeline input of that name (as recordings hold them)
             method = getattr(pipe, ev.kind)
-            method(*ev.payload) if isinstance(ev.payload, tuple) else method(ev.payload)
+            if isinstance(ev.payload, tuple):
+                method(*ev.payload)
+            else:
+                method(ev.payload)
         if progress is not None and i % step == 0:
             progress(i / n)
     wall = time.perf_counter() - wall0
