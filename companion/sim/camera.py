@@ -53,9 +53,8 @@ class Photometric:
         sigma = rng.uniform(*self.blur_sigma_px)
         if sigma > 0.05:
             img = cv2.GaussianBlur(img, (0, 0), sigma)
-        img += rng.normal(0.0, rng.uniform(*self.noise_sigma_dn) / 255.0, img.shape).astype(
-            np.float32
-        )
+        noise = rng.standard_normal(img.shape, dtype=np.float32)
+        img += noise * np.float32(rng.uniform(*self.noise_sigma_dn) / 255.0)
         return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
@@ -75,35 +74,33 @@ def render_view(
     if not height_agl_m > 0:
         raise ValueError("height above ground must be > 0")
     h_g2i = camera.homography_ground_to_image(roll_rad, pitch_rad, yaw_rad, height_agl_m)
-    ideal = camera.ideal_pixel_grid.reshape(-1, 1, 2).astype(np.float64)
-    ground = cv2.perspectiveTransform(ideal, np.linalg.inv(h_g2i)).reshape(-1, 2)
-    # Rays at or above the horizon meet the ground plane "behind" the camera: blank them.
-    rays = np.column_stack([(ideal[:, 0, 0] - camera.cx) / camera.fx,
-                            (ideal[:, 0, 1] - camera.cy) / camera.fy, np.ones(len(ground))])
-    down = (rays @ camera.c_nc(roll_rad, pitch_rad, yaw_rad).T)[:, 2] > 1e-6
     col0, row0 = source.latlon_to_pixel(lat_deg, lon_deg)
     jac = source.jacobian_px_per_ne(lat_deg, lon_deg)
-    src_px = ground @ jac.T + np.array([col0, row0])
-    src_px[~down] = np.nan
+    # ideal pixel -> ground (n, e) -> source level-0 pixel, as one homography.
+    ground_to_src = np.array([[jac[0, 0], jac[0, 1], col0], [jac[1, 0], jac[1, 1], row0],
+                              [0.0, 0.0, 1.0]])
+    h_src = ground_to_src @ np.linalg.inv(h_g2i)
+    ideal = camera.ideal_pixel_grid
+    src_px = cv2.perspectiveTransform(ideal.reshape(-1, 1, 2), h_src).reshape(ideal.shape)
+    # Rays at or above the horizon meet the ground plane "behind" the camera: blank them.
+    down_row = camera.c_nc(roll_rad, pitch_rad, yaw_rad)[2] @ np.linalg.inv(camera.k)
+    down = (ideal[..., 0] * down_row[0] + ideal[..., 1] * down_row[1] + down_row[2]) > 1e-6
     cam_gsd = height_agl_m / math.sqrt(camera.fx * camera.fy)
     dec = 1
     while dec * 2 * source.gsd_m(lat_deg, lon_deg) <= cam_gsd:
         dec *= 2
-    ok = np.isfinite(src_px[:, 0])
     out = np.zeros((camera.height, camera.width, 3), np.uint8)
-    if ok.any():
-        lo = np.floor(src_px[ok].min(axis=0)).astype(int) - 2 * dec
-        hi = np.ceil(src_px[ok].max(axis=0)).astype(int) + 2 * dec
-        lo = np.maximum(lo, -2 * dec)
-        hi = np.minimum(hi, [source.width + 2 * dec, source.height + 2 * dec])
+    if down.any():
+        pts = src_px[down]
+        lo = np.maximum(np.floor(pts.min(axis=0)).astype(int) - 2 * dec, -2 * dec)
+        hi = np.minimum(np.ceil(pts.max(axis=0)).astype(int) + 2 * dec,
+                        [source.width + 2 * dec, source.height + 2 * dec])
         if np.all(hi > lo):
             win = source.read(int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]),
                               dec, rgb=True)
-            jj, ii = win.from_level0(src_px[:, 0], src_px[:, 1])
-            jj = np.where(ok, jj, -10.0)
-            ii = np.where(ok, ii, -10.0)
-            map_x = jj.reshape(camera.height, camera.width).astype(np.float32)
-            map_y = ii.reshape(camera.height, camera.width).astype(np.float32)
+            map_x, map_y = win.from_level0(src_px[..., 0], src_px[..., 1])
+            map_x = np.where(down, map_x, -10.0).astype(np.float32)
+            map_y = np.where(down, map_y, -10.0).astype(np.float32)
             rgb = np.where(win.valid[..., None], win.image, 0).astype(np.uint8)
             out = cv2.remap(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), map_x, map_y,
                             cv2.INTER_LINEAR, borderValue=(0, 0, 0))

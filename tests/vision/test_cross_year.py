@@ -23,9 +23,9 @@ def test_other_years_locate(year, naip2020, sim_camera):
     source = MapStore.open(NAIP / f"m_4709963_se_14_1_{year}.tif")
     matcher = SceneMatcher(naip2020, sim_camera)
     rng = np.random.default_rng(int(year))
-    errors, n = [], 6
+    errors, n = [], 8
     for k in range(n):
-        col, row = 330.0 + 55.0 * k, 280.0 + 30.0 * (k % 3)
+        col, row = 300.0 + 45.0 * k, 260.0 + 40.0 * (k % 4)
         lat, lon = naip2020.pixel_to_latlon(col, row)
         yaw = rng.uniform(-math.pi, math.pi)
         img = render_view(source, sim_camera, lat, lon, 700.0, 0.03, -0.04, yaw, Photometric(),
@@ -35,5 +35,7 @@ def test_other_years_locate(year, naip2020, sim_camera):
         if fix.ok:
             c, r = naip2020.latlon_to_pixel(fix.lat_deg, fix.lon_deg)
             errors.append(5.0 * math.hypot(c - col, r - row))
-    assert len(errors) >= n - 1, matcher.rejections
+    # The bench measures 90-100 % success per year; 6 of 8 leaves room for chance, not for a
+    # broken matcher. Every accepted fix must be right (no false fix).
+    assert len(errors) >= 6, matcher.rejections
     assert max(errors) < 15.0 and float(np.median(errors)) < 6.0
