@@ -175,7 +175,15 @@ class SceneMatcher:
 
     # --- the pipeline ----------------------------------------------------------------------
 
-    def _match(self, frame, attitude_rad, height_agl_m, lat0, lon0, cov_prior) -> VisionFix:
+    def _match(
+        self,
+        frame: Frame,
+        attitude_rad: Sequence[float],
+        height_agl_m: float,
+        lat0: float,
+        lon0: float,
+        cov_prior: np.ndarray,
+    ) -> VisionFix:
         cfg = self.config
         gray = self._check_frame(frame)
         roll, pitch, yaw = _check_attitude(attitude_rad)
@@ -325,8 +333,22 @@ class SceneMatcher:
             valid = np.where(valid == 255, 255, 0).astype(np.uint8)
         return img, valid, cam
 
-    def _search(self, img, valid, cam, roll, pitch, yaw, jac, hyps, dec, col0, row0,
-                search_m, check) -> tuple[list[_Peak], MapWindow, TemplateGrid]:
+    def _search(
+        self,
+        img: np.ndarray,
+        valid: np.ndarray,
+        cam: CameraModel,
+        roll: float,
+        pitch: float,
+        yaw: float,
+        jac: np.ndarray,
+        hyps: list[tuple[float, float]],
+        dec: int,
+        col0: float,
+        row0: float,
+        search_m: float,
+        check: bool,
+    ) -> tuple[list[_Peak], MapWindow, TemplateGrid]:
         """Correlate the frame for each (yaw offset, height) over the window around (col0, row0)."""
         cfg = self.config
         a = np.linalg.inv(jac) * dec  # (n, e) m per template px
@@ -354,7 +376,10 @@ class SceneMatcher:
             peaks.append(replace(peak, edges=int((tfield.energy > 0.25).sum())))
         return peaks, win, grid
 
-    def _covariance(self, peak: _Peak, scores, k, step_rad, dec, ne_per_px0) -> np.ndarray:
+    def _covariance(
+        self, peak: _Peak, scores: list[float], k: int, step_rad: float, dec: int,
+        ne_per_px0: np.ndarray,
+    ) -> np.ndarray:
         """(n, e, heading) covariance: score noise over curvature (cf. Cramer-Rao for a peak)."""
         cfg = self.config
         hess = -peak.hess
