@@ -15,8 +15,12 @@ log = logging.getLogger("companion.replay")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("replay", help="replay a DataFlash/ULog/tlog/CSV log offline",
-                              description=__doc__.splitlines()[0])
+    p = subparsers.add_parser(
+        "replay", help="replay a DataFlash/ULog/tlog/CSV log offline",
+        description="Run a recorded log through the navigation pipeline offline and compare it "
+                    "with the log's reference solution (docs/replay.md).",
+        epilog="exit status: 0 estimates written; 1 nothing usable read; 2 bad arguments or "
+               "configuration; 3 read, but the filter could not start")
     p.add_argument("input", type=Path,
                    help="log file (.BIN, .ulg, .tlog, the IMU CSV, or a recording)")
     p.add_argument("--format", default="auto",
