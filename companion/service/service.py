@@ -118,6 +118,7 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
     ground_m = cfg.vision.ground_height_m if math.isfinite(cfg.vision.ground_height_m) else 0.0
     min_agl_m = cfg.vision.min_height_agl_m
     floor_m2 = cfg.vision.min_prior_sigma_m**2
+    tilt_floor_rad2 = math.radians(cfg.vision.min_tilt_sigma_deg) ** 2
 
     def match(frame: Any, prior: NavState) -> VisionFix:
         agl_m = prior.height_m - ground_m
@@ -126,24 +127,29 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
         search_cov = np.array(prior.cov[:2, :2]) + np.eye(2) * floor_m2
         fix = matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
                             search_cov)
-        return with_tilt_uncertainty(fix, prior, agl_m)
+        return with_tilt_uncertainty(fix, prior, agl_m, tilt_floor_rad2)
 
     return match
 
 
-def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float) -> VisionFix:
+def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float,
+                          floor_rad2: float = 0.0) -> VisionFix:
     """Add the prior's tilt uncertainty to a fix's north/east covariance.
 
     The matcher orthorectifies with the INS attitude; a tilt error phi = (phi_N, phi_E) moves
     the ground point under a down-looking camera by agl * (phi_E, -phi_N) (small angles), an
     error the matcher's own covariance cannot see: at 750 m, 1 deg is 13 m. Added as
-    independent noise (J P_att J^T), which ignores its correlation with the attitude states.
+    independent noise (J P_att J^T, tilt variances floored at ``floor_rad2``), which ignores
+    its correlation with the attitude states.
     """
     if not fix.ok or not np.all(np.isfinite(fix.cov_neh)):
         return fix
     j = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]) * agl_m
+    p_att = np.array(prior.cov[6:9, 6:9], dtype=float)
+    for i in (0, 1):
+        p_att[i, i] = max(p_att[i, i], floor_rad2)
     cov = fix.cov_neh.copy()
-    cov[:2, :2] += j @ prior.cov[6:9, 6:9] @ j.T
+    cov[:2, :2] += j @ p_att @ j.T
     fix.cov_neh = cov
     return fix
 
