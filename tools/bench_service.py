@@ -118,11 +118,15 @@ def measure(rate_hz: float, run_s: float) -> dict:
     time.sleep(0.5)
     autopilot = SimAutopilot(FreshGnssSource(data, plan.duration_s), "ardupilot",
                              f"udpout:127.0.0.1:{port}", MonotonicSimClock()).start()
+    started_s = time.monotonic()
     try:
         result = parent.recv() if parent.poll(run_s + 30.0) else {}
+        elapsed_s = time.monotonic() - started_s
     finally:
         autopilot.stop()
         proc.join(10.0)
+    # what the simulated autopilot managed to send (it shares this process's interpreter)
+    result["tx_hz"] = autopilot.state.sent["RAW_IMU"] / max(elapsed_s - 1.0, 1e-9)
     lat = np.array(result.pop("latency_s", [])) * 1e3
     result.update(rate_hz=rate_hz, vpe_measured=len(lat),
                   latency_median_ms=float(np.median(lat)) if len(lat) else math.nan,
@@ -133,6 +137,11 @@ def measure(rate_hz: float, run_s: float) -> dict:
 def keeps_up(r: dict) -> bool:
     return (r.get("navigating", False) and r["queue_drops"] == 0
             and r["imu_rx_hz"] >= 0.98 * r["rate_hz"] and r["vpe_hz"] >= 0.95 * 20.0)
+
+
+def sender_limited(r: dict) -> bool:
+    """The simulated autopilot, not the service, fell short of the rate."""
+    return r["tx_hz"] < 0.98 * r["rate_hz"]
 
 
 def main() -> int:
@@ -155,19 +164,23 @@ def main() -> int:
     load = os.getloadavg()[0]
     print(f"service benchmark (camera none; load average {load:.1f} on {os.cpu_count()} cores:"
           " shared machine, noisy)")
-    print(f"{'IMU Hz':>8} {'rx Hz':>8} {'VPE Hz':>7} {'CPU %':>6} {'lat med ms':>10} "
+    print(f"{'IMU Hz':>8} {'tx Hz':>8} {'rx Hz':>8} {'VPE Hz':>7} {'CPU %':>6} {'lat med ms':>10} "
           f"{'lat p99 ms':>10} {'drops':>6} keeps up")
     for r in runs.values():
-        print(f"{r['rate_hz']:8.0f} {r['imu_rx_hz']:8.0f} {r['vpe_hz']:7.1f} {r['cpu_pct']:6.1f} "
-              f"{r['latency_median_ms']:10.2f} {r['latency_p99_ms']:10.2f} "
-              f"{r['queue_drops']:6d} {'yes' if keeps_up(r) else 'no'}")
-    print(f"IMU message-rate ceiling: {ceiling:.0f} Hz (doubling series)")
+        verdict = "yes" if keeps_up(r) else ("no (sender-limited)" if sender_limited(r) else "no")
+        print(f"{r['rate_hz']:8.0f} {r['tx_hz']:8.0f} {r['imu_rx_hz']:8.0f} {r['vpe_hz']:7.1f} "
+              f"{r['cpu_pct']:6.1f} {r['latency_median_ms']:10.2f} {r['latency_p99_ms']:10.2f} "
+              f"{r['queue_drops']:6d} {verdict}")
+    last = list(runs.values())[-1]
+    bound = " (at least: the simulated sender fell short)" if sender_limited(last) else ""
+    print(f"IMU message-rate ceiling: {ceiling:.0f} Hz (doubling series){bound}")
     summary = {
         "latency_median_ms_200hz": runs[200.0]["latency_median_ms"],
         "latency_p99_ms_200hz": runs[200.0]["latency_p99_ms"],
         "cpu_pct_200hz": runs[200.0]["cpu_pct"],
         "cpu_pct_400hz": runs[400.0]["cpu_pct"],
         "imu_rate_ceiling_hz": ceiling,
+        "ceiling_sender_limited": sender_limited(list(runs.values())[-1]),
         "load_average": load,
         "runs": list(runs.values()),
     }
