@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from companion.logs.model import LogData, Reference, finalize_imu
 from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
@@ -110,8 +111,6 @@ def load_drive(folder: Path) -> Drive:
     c_vs = c_sv.T
     accel_v = imu.accel_mps2 @ c_vs.T
     gyro_v = imu.gyro_radps @ c_vs.T
-    from scipy.spatial.transform import Rotation
-
     # the same rotation written as upstream does: axes 180/0/180, then a small misalignment
     axes = Rotation.from_euler("xyz", [180.0, 0.0, 180.0], degrees=True).as_matrix()
     mis_ypr = Rotation.from_matrix(c_vs @ axes.T).as_euler("ZYX", degrees=True)
@@ -178,9 +177,9 @@ def truth_mask(pos: PosSolution) -> np.ndarray:
     return pos.q == 1
 
 
-def degraded_gnss(drive: Drive, seed: int) -> tuple[list[GnssFix], np.ndarray]:
+def degraded_gnss(drive: Drive, seed: int) -> list[GnssFix]:
     """1 Hz fixes from RTK-fixed epochs with Gauss-Markov position errors and white velocity
-    noise; none inside the outages. Returns (fixes, their position errors NED m)."""
+    noise; none inside the outages."""
     rng = np.random.default_rng(seed)
     pos = drive.pos
     t = pos.t_s - drive.t0
@@ -196,7 +195,7 @@ def degraded_gnss(drive: Drive, seed: int) -> tuple[list[GnssFix], np.ndarray]:
         err[k] = ph * err[k - 1] + rng.normal(0.0, sigma * math.sqrt(1.0 - ph * ph))
     vel_err = rng.normal(0.0, GNSS_VEL_SIGMA_MPS, (len(idx), 3))
     sigma_eff = effective_sigma_ned_m()
-    fixes, errs = [], []
+    fixes = []
     for k, i in enumerate(idx):
         if any(a <= t[i] < b for a, b in OUTAGES_S):
             continue
@@ -211,8 +210,7 @@ def degraded_gnss(drive: Drive, seed: int) -> tuple[list[GnssFix], np.ndarray]:
             vel_ned_mps=pos.vel_ned_mps[i] + vel_err[k],
             sigma_h_m=sigma_eff[0], sigma_v_m=sigma_eff[2],
             sigma_vel_mps=GNSS_VEL_SIGMA_MPS, fix_type=3, satellites=8))
-        errs.append(err[k])
-    return fixes, np.array(errs)
+    return fixes
 
 
 def imu_log(drive: Drive, fixes: list[GnssFix]) -> LogData:
@@ -336,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     drive = load_drive(args.data)
     params = nav_params(drive.calib)
-    fixes, _ = degraded_gnss(drive, args.seed)
+    fixes = degraded_gnss(drive, args.seed)
     data = imu_log(drive, fixes)
     truth = truth_reference(drive)
     result = run_replay(data, params, InitConfig(mode="gnss"), every_s=0.05)

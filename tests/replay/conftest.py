@@ -15,7 +15,6 @@ SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 LOGS = SHARED / "logs"
 BIN = LOGS / "ardupilot_plane_test.BIN"
 ULG = LOGS / "px4_sample_log_small.ulg"
-DRIVE = SHARED / "rtklib_drive"
 
 G0 = 9.80665
 LAT0, LON0, ALT0 = 47.397742, 8.545594, 488.0  # a field near Zurich
@@ -91,8 +90,3 @@ def bin_path() -> Path:
 @pytest.fixture
 def ulg_path() -> Path:
     return need(ULG)
-
-
-@pytest.fixture
-def drive_dir() -> Path:
-    return need(DRIVE)

@@ -68,9 +68,8 @@ def test_regular_sample_times_remove_stamp_jitter_but_keep_gaps() -> None:
     assert t[1000] - t[999] == pytest.approx(0.51, abs=1e-3)
 
 
-def test_drive_installation_matches_upstream(drive_dir: Path) -> None:
-    """The real drive: time offset and mounting worked out from the data land near upstream's
-    stated values (-0.125 s; 0/-6.79/5.35 deg)."""
+@pytest.fixture(scope="module")
+def bench():
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
@@ -78,10 +77,37 @@ def test_drive_installation_matches_upstream(drive_dir: Path) -> None:
         import bench_real
     finally:
         sys.path.pop(0)
-    drive = bench_real.load_drive(drive_dir)
+    return bench_real
+
+
+@pytest.fixture(scope="module")
+def drive(bench):
+    folder = bench.DATA
+    if not (folder / "imu_1934.csv").exists():
+        pytest.skip(f"{folder} absent (shared data not available)")
+    return bench.load_drive(folder)
+
+
+def test_drive_installation_matches_upstream(drive) -> None:
+    """The real drive: time offset and mounting worked out from the data land near upstream's
+    stated values (-0.125 s; 0/-6.79/5.35 deg)."""
     c = drive.calib
     assert c["time_offset_s"] == pytest.approx(-0.125, abs=0.02) and c["time_offset_corr"] > 0.99
     roll, pitch, yaw = c["mount_rpy_deg"]
     assert abs(roll) < 1.0 and pitch == pytest.approx(-6.79, abs=1.0)
     assert yaw == pytest.approx(5.35, abs=1.0)
     assert c["clock_rate_ppm"] == pytest.approx(12.7, abs=2.0)
+
+
+def test_degraded_gnss_is_seeded_with_outages_and_stated_errors(bench, drive) -> None:
+    fixes = bench.degraded_gnss(drive, seed=5)
+    again = bench.degraded_gnss(drive, seed=5)
+    assert [f.lat_deg for f in fixes] == [f.lat_deg for f in again]
+    t = np.array([f.t_s for f in fixes])
+    assert np.all(np.diff(t) >= 1.0 - 1e-6)
+    for a, b in bench.OUTAGES_S:
+        assert not np.any((t >= a) & (t < b))
+    truth = bench.truth_reference(drive)
+    idx = np.searchsorted(truth.t_s, t - 1e-6)
+    d_north = np.radians(np.array([f.lat_deg for f in fixes]) - truth.lat_deg[idx]) * 6.37e6
+    assert 1.5 < float(np.std(d_north)) < 3.5  # Gauss-Markov sigma 2.5 m
