@@ -27,7 +27,7 @@ def need(path: Path) -> Path:
 
 
 def write_tlog(path: Path, seconds: float = 6.0, imu_hz: float = 50.0, gps_hz: float = 5.0,
-               speed_mps: float = 0.0, seed: int = 1) -> Path:
+               speed_mps: float = 0.0, seed: int = 1, imu_message: str = "RAW_IMU") -> Path:
     """A small ArduPilot-like tlog: HEARTBEAT, RAW_IMU, GPS_RAW_INT, ATTITUDE,
     GLOBAL_POSITION_INT, encoded with pymavlink's MAVLink 2 encoder, level and heading north."""
     rng = np.random.default_rng(seed)
@@ -52,6 +52,11 @@ def write_tlog(path: Path, seconds: float = 6.0, imu_hz: float = 50.0, gps_hz: f
         if kind == "hb":
             put(t, mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3))
+        elif kind == "imu" and imu_message == "HIGHRES_IMU":
+            acc = np.array([0.0, 0.0, -G0]) + rng.normal(0, 0.05, 3)
+            gyr = rng.normal(0, 0.002, 3)
+            put(t, mavlink.MAVLink_highres_imu_message(
+                boot_ms * 1000, *acc, *gyr, 0, 0, 0, 1013.0, 0, 0, 20.0, 0x3F))
         elif kind == "imu":
             acc = np.array([0.0, 0.0, -G0]) + rng.normal(0, 0.05, 3)
             gyr = rng.normal(0, 0.002, 3)

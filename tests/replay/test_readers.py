@@ -120,6 +120,14 @@ def test_tlog_decoded_like_a_live_link(tlog_path: Path) -> None:
     assert not d.issues
 
 
+def test_tlog_with_highres_imu_in_si_units(make_tlog, tmp_path: Path) -> None:
+    d = read_tlog(make_tlog(tmp_path / "hr.tlog", imu_message="HIGHRES_IMU"))
+    assert d.meta["imu_source"] == "HIGHRES_IMU"
+    accel = np.array([s.accel_mps2 for s in d.imu])
+    assert accel[:, 2].mean() == pytest.approx(-9.80665, abs=0.02)
+    assert np.all(np.abs(np.array([s.gyro_radps for s in d.imu])) < 0.02)
+
+
 def test_tlog_truncated_and_damaged(tmp_path: Path, tlog_path: Path) -> None:
     blob = tlog_path.read_bytes()
     cut = tmp_path / "cut.tlog"
