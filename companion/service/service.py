@@ -115,7 +115,7 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
     camera = load_calibration(calibration, mount)
     matcher = SceneMatcher(MapStore.open(cfg.vision.map), camera,
                            MatcherConfig.from_dict(cfg.vision.matcher))
-    ground_m = cfg.vision.ground_height_m if math.isfinite(cfg.vision.ground_height_m) else 0.0
+    ground_m = ground_height_m(cfg)
     min_agl_m = cfg.vision.min_height_agl_m
     floor_m2 = cfg.vision.min_prior_sigma_m**2
     tilt_floor_rad2 = math.radians(cfg.vision.min_tilt_sigma_deg) ** 2
@@ -154,6 +154,11 @@ def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float,
     return fix
 
 
+def ground_height_m(cfg: ServiceConfig) -> float:
+    """The flat-ground model's height (``vision.ground_height_m``; 0 when not given)."""
+    return cfg.vision.ground_height_m if math.isfinite(cfg.vision.ground_height_m) else 0.0
+
+
 def default_calibration() -> Path:
     """The shipped sim camera calibration (``maps/sim_camera_640x480.yaml``)."""
     return Path(__file__).resolve().parents[2] / "maps" / "sim_camera_640x480.yaml"
@@ -180,7 +185,8 @@ class Service:
                        AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m))
         vision_on = cfg.vision.enabled and frame_source is not None
         self.pipeline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
-            use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record))
+            use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record,
+            ground_height_m=ground_height_m(cfg)))
         self.health = HealthMonitor(cfg.health, cfg.vision.stale_s, vision_on)
         self.history = StateHistory(HISTORY_S)
         self.crosscheck = VisionCrossCheck()

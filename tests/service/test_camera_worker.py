@@ -127,3 +127,29 @@ def test_fix_offset_in_metres():
     assert abs(d.offset_ne_m[0] - 30.0) < 0.2 and abs(d.offset_ne_m[1]) < 1e-6
     assert abs(d.d2 - 30.0**2 / 13.0) < 1.0
     assert fix_offset(VisionFix(t_s=0.0, ok=False, reason="weak"), prior) is None
+
+
+def test_line_of_sight_adapter_sets_lever_and_moves_fix():
+    import math
+
+    from companion.nav.filter import NavFilter
+    from companion.nav.params import NavParams
+    from companion.nav.rotations import euler_to_quat
+    from companion.service.los import prepare_vision_fix
+
+    params = NavParams()
+    nav = NavFilter(params)
+    nav.initialize(10.0, math.radians(47.0), math.radians(-99.0), 1250.0, np.zeros(3),
+                   euler_to_quat(math.radians(10.0), 0.0, 0.0))
+    fix = VisionFix(t_s=10.0, ok=True, lat_deg=47.0, lon_deg=-99.0, cov_neh=np.eye(3) * 4.0)
+    out = prepare_vision_fix(nav, params, fix, 500.0, np.zeros(3), 10.0)
+    assert nav.params.lever_arm_camera_body_m == (0.0, 0.0, 750.0)
+    assert params.lever_arm_camera_body_m == (0.0, 0.0, 0.0)  # the base is not touched
+    moved_m = math.hypot((out.lat_deg - 47.0) * 111_200.0,
+                         (out.lon_deg + 99.0) * 111_200.0 * math.cos(math.radians(47.0)))
+    assert abs(moved_m - 750.0 * math.sin(math.radians(10.0))) < 1.0
+    # the filter, evaluating the same lever, sees the original fix: a zero innovation
+    result = nav.update_vision(out)
+    assert result.accepted and np.allclose(result.innovation[:2], 0.0, atol=0.05)
+    assert prepare_vision_fix(nav, params, VisionFix(t_s=10.0, ok=False), 500.0, np.zeros(3),
+                              10.0).ok is False
