@@ -126,7 +126,7 @@ def run_replay(data: LogData, params: NavParams | None = None,
     params = params if params is not None else NavParams()
     init_cfg = init_cfg if init_cfg is not None else InitConfig()
     events = events if events is not None else events_from_log(data)
-    pipe = RecordingPipeline(params, init_cfg, PipelineOptions(use_vision=False))
+    pipe = RecordingPipeline(params, init_cfg, PipelineOptions())
     states: list[NavState] = []
     next_t_s = -math.inf
     t0_log = data.imu[0].t_s if data.imu else 0.0
