@@ -21,9 +21,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import rasterio
-from affine import Affine
 from pyproj import CRS, Transformer
 from rasterio.enums import Resampling
+from rasterio.transform import Affine
 
 from companion.nav.earth import radii_m
 
