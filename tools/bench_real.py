@@ -140,17 +140,20 @@ def load_drive(folder: Path) -> Drive:
 
 
 def nav_params(calib: dict) -> NavParams:
-    """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see pyins_models)."""
+    """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see run_pyins)."""
     gyro_walk = math.radians(IMU_SPEC["gyro_bias_walk_dps_rthz"])
     accel_walk = IMU_SPEC["accel_bias_walk_ug_rthz"] * 1e-6 * G0
-    gyro_tau, accel_tau = NavParams.gyro_bias_tau_s, NavParams.accel_bias_tau_s
+    # pyins models a bias as a random constant (sigma_0) plus a random walk; the equivalent
+    # Gauss-Markov process has variance D = sigma_0^2 and the same driving noise 2 D / tau
+    gyro_var = math.radians(INIT_GYRO_BIAS_SIGMA_DPS) ** 2
+    accel_var = INIT_ACCEL_BIAS_SIGMA_MPS2**2
     return NavParams(
         accel_noise_psd=calib["accel_noise_mps2_rthz"] ** 2,
         gyro_noise_psd=math.radians(calib["gyro_noise_dps_rthz"]) ** 2,
-        accel_bias_var_m2ps4=accel_walk**2 * accel_tau / 2.0,
-        accel_bias_tau_s=accel_tau,
-        gyro_bias_var_rad2ps2=gyro_walk**2 * gyro_tau / 2.0,
-        gyro_bias_tau_s=gyro_tau,
+        accel_bias_var_m2ps4=accel_var,
+        accel_bias_tau_s=2.0 * accel_var / accel_walk**2,
+        gyro_bias_var_rad2ps2=gyro_var,
+        gyro_bias_tau_s=2.0 * gyro_var / gyro_walk**2,
         gnss_pos_var_ned_m2=tuple(float(s) ** 2 for s in effective_sigma_ned_m()),
         gnss_vel_var_m2ps2=GNSS_VEL_SIGMA_MPS**2,
         lever_arm_gnss_body_m=UPSTREAM["lever_arm_imu_to_antenna_m"],
