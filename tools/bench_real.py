@@ -329,6 +329,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="seed of the GNSS degradation")
     ap.add_argument("--json", type=Path, help="write the results as JSON here")
     ap.add_argument("--no-pyins", action="store_true", help="skip pyins (it is slow)")
+    ap.add_argument("--report", type=Path, metavar="DIR",
+                    help="plots and summary of our run against RTK truth (as companion replay)")
     ap.add_argument("--estimates", type=Path, metavar="DIR",
                     help="write ours.csv, pyins.csv and gnss.csv (estimates CSV format) here")
     args = ap.parse_args(argv)
@@ -351,6 +353,11 @@ def main(argv: list[str] | None = None) -> int:
         result.estimates.write_csv(args.estimates / "ours.csv")
     t_from = result.start_t_s
     ours = score(result.estimates, truth, t_from)
+    if args.report:
+        from companion.replay.report import write_report
+
+        data.reference = truth
+        write_report(args.report, data, result, compare(result.estimates, truth, 0.2), "gnss")
     gnss = score_gnss(fixes, truth, t_from)
     report = {"ours": ours, "gnss": gnss, "speed_x_realtime": speed,
               "speed_x_realtime_cpu": span / result.cpu_s, "ours_wall_s": result.wall_s,
