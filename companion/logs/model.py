@@ -87,10 +87,6 @@ class LogData:
         """Span of the IMU stream (0 when it has fewer than two samples)."""
         return self.imu[-1].t_s - self.imu[0].t_s if len(self.imu) > 1 else 0.0
 
-    def usable(self) -> bool:
-        """True when there is an IMU stream and at least one GNSS fix to start from."""
-        return len(self.imu) > 1 and len(self.gnss) > 0
-
     def summary(self) -> str:
         ref = f"{self.reference.source} ({len(self.reference)})" if self.reference else "none"
         return (f"{self.format} {self.path}: {len(self.imu)} IMU, {len(self.gnss)} GNSS, "
