@@ -23,7 +23,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from companion.nav import earth
-from companion.types import NavState, VisionFix
+from companion.types import GnssFix, NavState, VisionFix
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,3 +83,63 @@ class VisionCrossCheck:
 
     def reset(self) -> None:
         self._recent.clear()
+
+
+class GnssVisionCheck:
+    """GNSS against vision directly: two absolute positions, the INS not involved.
+
+    Each ok vision fix is paired with the GNSS fix nearest in time (within ``max_dt_s``, moved by
+    its own ground velocity to the fix's time); over the last ``window`` pairs the mean difference
+    ``m`` is tested against its covariance, ``d² = mᵀ (S̄ / n)⁻¹ m`` with ``S̄`` the mean of
+    ``R_gnss + R_vision`` (the vision covariance already carries the tilt term). A slow spoofing
+    ramp that drags the whole solution along shows up here at once, while the filter (following
+    the GNSS) would still accept it. ``add_vision`` returns True (inconsistent), False (a full
+    consistent window) or None (not enough pairs).
+    """
+
+    def __init__(self, window: int = 10, probability: float = 0.9999, max_dt_s: float = 0.3,
+                 default_sigma_m: float = 5.0) -> None:
+        self.window = window
+        self.threshold = float(chi2.ppf(probability, 2))
+        self.max_dt_s = max_dt_s
+        self.default_sigma_m = default_sigma_m
+        self._gnss: deque[GnssFix] = deque(maxlen=32)
+        self._pairs: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=window)
+        self.last_d2 = math.nan
+
+    def add_gnss(self, fix: GnssFix) -> None:
+        if math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg):
+            self._gnss.append(fix)
+
+    def _pair(self, fix: VisionFix) -> tuple[np.ndarray, np.ndarray] | None:
+        near = min(self._gnss, key=lambda g: abs(g.t_s - fix.t_s), default=None)
+        if near is None or abs(near.t_s - fix.t_s) > self.max_dt_s:
+            return None
+        vel = np.asarray(near.vel_ned_mps[:2], dtype=float)
+        if not np.all(np.isfinite(vel)):
+            return None
+        lat = math.radians(near.lat_deg)
+        r_n, r_e = earth.radii_m(lat)
+        d = np.array([math.radians(fix.lat_deg - near.lat_deg) * (r_n + near.height_m),
+                      math.radians(fix.lon_deg - near.lon_deg) * (r_e + near.height_m)
+                      * math.cos(lat)]) - vel * (fix.t_s - near.t_s)
+        sigma = near.sigma_h_m if math.isfinite(near.sigma_h_m) else self.default_sigma_m
+        return d, np.eye(2) * sigma**2 + np.asarray(fix.cov_neh[:2, :2], dtype=float)
+
+    def add_vision(self, fix: VisionFix) -> bool | None:
+        if not fix.ok or not np.all(np.isfinite(fix.cov_neh[:2, :2])):
+            return None
+        pair = self._pair(fix)
+        if pair is None:
+            return None
+        self._pairs.append(pair)
+        if len(self._pairs) < self.window:
+            return None
+        n = len(self._pairs)
+        mean = np.mean([d for d, _ in self._pairs], axis=0)
+        s_mean = np.mean([s for _, s in self._pairs], axis=0) / n
+        self.last_d2 = float(mean @ np.linalg.solve(s_mean, mean))
+        return self.last_d2 > self.threshold
+
+    def reset(self) -> None:
+        self._pairs.clear()

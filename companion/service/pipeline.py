@@ -35,7 +35,7 @@ REPOSITION_VEL_VAR_M2PS2 = 1.0  # velocity variance added on a reposition (the I
 @dataclass(slots=True)
 class Event:
     """One pipeline input, as recorded for replay: imu, gnss, attitude, vision, reset, and the
-    service's vision-based decisions reposition and block_gnss."""
+    service's vision-based decisions reposition, block_gnss and unblock_gnss."""
 
     kind: str
     payload: Any
@@ -113,7 +113,8 @@ class Pipeline:
         self._last_fix_t_s = max(self._last_fix_t_s, fix.t_s)
         if not self.options.use_gnss:
             return
-        if self.gnss_blocked and not self._gnss_agrees(fix):
+        if self.gnss_blocked and (self.gnss_blocked != "vision_disagrees"
+                                  or not self._gnss_agrees(fix)):
             self.counters["gnss_blocked"] += 1
             return
         if self.filter is None:
@@ -142,15 +143,24 @@ class Pipeline:
         return bool(result.accepted)
 
     def block_gnss(self, reason: str) -> None:
-        """Stop fusing GNSS (the service's vision cross-check disagrees with it) until
-        ``GNSS_UNBLOCK_FIXES`` consecutive fixes agree with the solution again."""
+        """Stop fusing GNSS (the service's vision checks disagree with it). Blocked for
+        ``vision_disagrees`` it comes back by itself after ``GNSS_UNBLOCK_FIXES`` consecutive
+        fixes agree with the solution; any other reason waits for ``unblock_gnss``."""
         self._record("block_gnss", reason)
         if not self.options.use_vision:
             return
+        if self.gnss_blocked != reason:
+            self.counters[f"gnss_block_{reason}"] += 1
         self.gnss_blocked = reason
         self._gnss_agree = 0
         self._pending_gnss.clear()
-        self.counters[f"gnss_block_{reason}"] += 1
+
+    def unblock_gnss(self, reason: str) -> None:
+        """Trust GNSS again (the service's GNSS-vs-vision check is consistent)."""
+        self._record("unblock_gnss", reason)
+        if self.gnss_blocked and self.options.use_vision:
+            self.gnss_blocked = ""
+            self.counters[f"gnss_unblock_{reason}"] += 1
 
     def _gnss_agrees(self, fix: GnssFix) -> bool:
         """While blocked: count fixes within the chi-square bound of the solution."""
@@ -279,3 +289,5 @@ def replay(
             pipeline.reposition(*ev.payload)
         elif ev.kind == "block_gnss":
             pipeline.block_gnss(ev.payload)
+        elif ev.kind == "unblock_gnss":
+            pipeline.unblock_gnss(ev.payload)

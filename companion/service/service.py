@@ -41,7 +41,12 @@ from companion.mavlink.output import AutopilotOutput
 from companion.service import sdnotify
 from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
 from companion.service.config import ServiceConfig
-from companion.service.crosscheck import VisionCrossCheck, fix_offset
+from companion.service.crosscheck import (
+    Disagreement,
+    GnssVisionCheck,
+    VisionCrossCheck,
+    fix_offset,
+)
 from companion.service.health import Health, HealthMonitor
 from companion.service.logsetup import event
 from companion.service.pipeline import Pipeline, PipelineOptions
@@ -190,6 +195,7 @@ class Service:
         self.health = HealthMonitor(cfg.health, cfg.vision.stale_s, vision_on)
         self.history = StateHistory(HISTORY_S)
         self.crosscheck = VisionCrossCheck()
+        self.gnss_check = GnssVisionCheck()
         self.counters: Counter[str] = Counter()
         self.stop_event = asyncio.Event()
         self._period_s = 1.0 / cfg.output.rate_hz
@@ -277,6 +283,7 @@ class Service:
                 if item.t_s >= self._next_out_s:
                     self._output(item.t_s)
             elif isinstance(item, GnssFix):
+                self.gnss_check.add_gnss(item)
                 self.pipeline.gnss(item)
             elif isinstance(item, AutopilotAttitude):
                 self.pipeline.attitude(item.t_s, item.euler_rad)
@@ -299,6 +306,7 @@ class Service:
         accepted = self.pipeline.vision(fix)
         self.observer.vision(fix, accepted)
         item = fix_offset(fix, prior) if prior is not None else None
+        self._check_gnss_against_vision(fix, item)
         alarm = self.crosscheck.add(item) if item is not None else None
         if alarm is None:
             return
@@ -310,6 +318,23 @@ class Service:
         if gnss_in_use:
             self.pipeline.block_gnss("vision_disagrees")
         self._sync_resets()
+
+    def _check_gnss_against_vision(self, fix: VisionFix, item: Disagreement | None) -> None:
+        """GNSS vs vision directly: block GNSS while they disagree (and move the solution back
+        onto the map if it was dragged off), unblock after a consistent window."""
+        verdict = self.gnss_check.add_vision(fix)
+        blocked = self.pipeline.gnss_blocked == "gnss_vs_vision"
+        if verdict is True:
+            if not blocked:
+                event(log, "gnss_vision_disagree", logging.WARNING, t_s=fix.t_s,
+                      d2=self.gnss_check.last_d2)
+                if item is not None and item.d2 > self.crosscheck.threshold:
+                    self.pipeline.reposition(item.offset_ne_m, item.cov_ne_m2, "gnss_vs_vision")
+                    self._sync_resets()
+            self.pipeline.block_gnss("gnss_vs_vision")
+        elif verdict is False and blocked:
+            event(log, "gnss_vision_agree", t_s=fix.t_s, d2=self.gnss_check.last_d2)
+            self.pipeline.unblock_gnss("gnss_vs_vision")
 
     # ----- outputs ------------------------------------------------------------------------
     def _output(self, t_s: float) -> None:
@@ -410,7 +435,8 @@ class Service:
             "vision_nofix": sum(v for k, v in p.counters.items()
                                 if k.startswith("vision_nofix")),
             "queue_drops": self.link.counters["queue_drops"],
-            "vision_repositions": p.counters["reposition_vision"],
+            "vision_repositions": p.counters["reposition_vision"]
+            + p.counters["reposition_gnss_vs_vision"],
             "gnss_blocked": p.counters["gnss_blocked"],
         }
         if self.worker is not None:
