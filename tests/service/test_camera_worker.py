@@ -153,3 +153,31 @@ def test_line_of_sight_adapter_sets_lever_and_moves_fix():
     assert result.accepted and np.allclose(result.innovation[:2], 0.0, atol=0.05)
     assert prepare_vision_fix(nav, params, VisionFix(t_s=10.0, ok=False), 500.0, np.zeros(3),
                               10.0).ok is False
+
+
+def test_gnss_vision_check_flags_a_ramp_not_noise():
+    from companion.service.crosscheck import GnssVisionCheck
+    from companion.types import GnssFix
+
+    rng = np.random.default_rng(5)
+    m_per_deg = 111_200.0
+
+    def run(rate_mps: float) -> list:
+        check = GnssVisionCheck(window=10)
+        verdicts = []
+        for k in range(60):
+            t = k * 0.5
+            offset = rate_mps * t  # GNSS pulled north at rate_mps
+            g = GnssFix(t, 47.0 + (offset + rng.normal(0, 3.0)) / m_per_deg, -99.0, 1250.0,
+                        np.array([0.0, 0.0, np.nan]), sigma_h_m=3.0)
+            check.add_gnss(g)
+            v = VisionFix(t_s=t + 0.05, ok=True, lat_deg=47.0 + rng.normal(0, 2.0) / m_per_deg,
+                          lon_deg=-99.0, cov_neh=np.diag([4.0, 4.0, 1e-4]))
+            verdicts.append(check.add_vision(v))
+        return verdicts
+
+    clean = run(0.0)
+    assert clean[:9] == [None] * 9 and not any(v for v in clean[9:])
+    ramp = run(1.0)
+    first = next(i for i, v in enumerate(ramp) if v)
+    assert first * 0.5 <= 15.0  # 1 m/s seen within 15 s by GNSS-vs-map alone
