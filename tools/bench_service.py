@@ -126,7 +126,7 @@ def measure(rate_hz: float, run_s: float) -> dict:
         autopilot.stop()
         proc.join(10.0)
     # what the simulated autopilot managed to send (it shares this process's interpreter)
-    result["tx_hz"] = autopilot.state.sent["RAW_IMU"] / max(elapsed_s - 1.0, 1e-9)
+    result["tx_hz"] = autopilot.state.sent["RAW_IMU"] / max(elapsed_s, 1e-9)
     lat = np.array(result.pop("latency_s", [])) * 1e3
     result.update(rate_hz=rate_hz, vpe_measured=len(lat),
                   latency_median_ms=float(np.median(lat)) if len(lat) else math.nan,
