@@ -371,8 +371,12 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
     cfg = service.cfg
     offline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
         use_vision=False, diverged_sigma_m=cfg.health.diverged_sigma_m))
+    # the live run's own divergence resets are consequences of its (vision-aided) state, not
+    # inputs: the offline pass judges divergence itself
+    inputs = (e for e in service.pipeline.events
+              if not (e.kind == "reset" and e.payload == "diverged"))
     no_vis = [(s.t_s - t0_s, truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg))
-              for s in replay(service.pipeline.events, offline, every_s=1.0 / cfg.output.rate_hz)]
+              for s in replay(inputs, offline, every_s=1.0 / cfg.output.rate_hz)]
     t_nv = np.array([t for t, _ in no_vis])
     e_nv = np.array([e for _, e in no_vis])
     spoof_delay = math.nan
