@@ -107,9 +107,9 @@ class VisionConfig:
                                         "dropped (counted): a slow match never queues up", gt=0)
     min_height_agl_m: float = _opt(50.0, "no matching below this height above ground", gt=0)
     min_tilt_sigma_deg: float = _opt(
-        0.0, "floor on the INS tilt sigma used to widen each fix's covariance (a tilt error "
-             "moves a down-looking fix by height x tilt: 13 m per degree at 750 m); 0 = trust the "
-             "filter's attitude covariance", min=0, max=10)
+        0.0, "floor on the INS tilt sigma the vision consistency checks add to each fix's "
+             "covariance (a tilt error moves a down-looking fix by height x tilt: 13 m per "
+             "degree at 750 m); 0 = trust the filter's attitude covariance", min=0, max=10)
     min_prior_sigma_m: float = _opt(
         15.0, "floor on the prior position sigma handed to the matcher: it searches at least "
               "3x this around the estimate, so an overconfident filter cannot narrow the search "

@@ -28,7 +28,7 @@ import signal
 import threading
 import time
 from collections import Counter, deque
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -123,30 +123,30 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
     ground_m = ground_height_m(cfg)
     min_agl_m = cfg.vision.min_height_agl_m
     floor_m2 = cfg.vision.min_prior_sigma_m**2
-    tilt_floor_rad2 = math.radians(cfg.vision.min_tilt_sigma_deg) ** 2
 
     def match(frame: Any, prior: NavState) -> VisionFix:
         agl_m = prior.height_m - ground_m
         if agl_m < min_agl_m:
             return VisionFix(t_s=frame.t_s, ok=False, reason="too_low")
         search_cov = np.array(prior.cov[:2, :2]) + np.eye(2) * floor_m2
-        fix = matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
-                            search_cov)
-        return with_tilt_uncertainty(fix, prior, agl_m, tilt_floor_rad2)
+        return matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
+                             search_cov)
 
     return match
 
 
 def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float,
                           floor_rad2: float = 0.0) -> VisionFix:
-    """Add the prior's tilt uncertainty to a fix's north/east covariance.
+    """A copy of the fix whose north/east covariance includes the prior's tilt uncertainty.
 
     The matcher orthorectifies with the INS attitude; a tilt error phi = (phi_N, phi_E) moves
     the ground point under a down-looking camera by agl * (phi_E, -phi_N) (small angles), an
-    error the matcher's own covariance cannot see: at 750 m, 1 deg is 13 m. Added as
-    independent noise (J P_att J^T, tilt variances floored at ``floor_rad2``), which ignores
-    its correlation with the attitude states.
+    error the matcher's own covariance cannot see: at 750 m, 1 deg is 13 m. The filter models
+    it through its measurement matrix (``companion.service.los``); the service's consistency
+    checks, which compare the fix with the prior or with GNSS directly, add it here as noise
+    (J P_att J^T, tilt variances floored at ``floor_rad2``).
     """
+    fix = replace(fix)
     if not fix.ok or not np.all(np.isfinite(fix.cov_neh)):
         return fix
     j = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]) * agl_m
@@ -195,6 +195,7 @@ class Service:
         self.health = HealthMonitor(cfg.health, cfg.vision.stale_s, vision_on)
         self.history = StateHistory(HISTORY_S)
         self.crosscheck = VisionCrossCheck()
+        self._tilt_floor_rad2 = math.radians(cfg.vision.min_tilt_sigma_deg) ** 2
         self.gnss_check = GnssVisionCheck()
         self.counters: Counter[str] = Counter()
         self.stop_event = asyncio.Event()
@@ -305,8 +306,12 @@ class Service:
         prior = self.history.at(fix.t_s)
         accepted = self.pipeline.vision(fix)
         self.observer.vision(fix, accepted)
-        item = fix_offset(fix, prior) if prior is not None else None
-        self._check_gnss_against_vision(fix, item)
+        if prior is None:
+            return
+        checked = with_tilt_uncertainty(fix, prior, prior.height_m - ground_height_m(self.cfg),
+                                        self._tilt_floor_rad2)
+        item = fix_offset(checked, prior)
+        self._check_gnss_against_vision(checked, item)
         alarm = self.crosscheck.add(item) if item is not None else None
         if alarm is None:
             return
