@@ -8,7 +8,9 @@ Pipeline (docs/vision.md has the reasoning and the measured figures):
    around the INS yaw (paper eqs. 1-3 as a homography, :mod:`companion.vision.ortho`);
 4. correlate doubled-angle gradient orientations (:mod:`companion.vision.orientation`) over
    the map window that the prior's 3-sigma ellipse and the footprint span;
-5. reject weak, ambiguous (second peak close to the first) or edge-of-search results;
+5. reject weak, ambiguous (second peak close to the first) or edge-of-search results; a rival
+   too close to call at the coarse level, or a weak peak's strongest rival, is re-scored at the
+   fine level (coarse-to-fine verification) instead of being rejected outright;
 6. refine position and heading at the fine level; sub-pixel peak by a quadratic fit, heading by a
    parabola through the hypotheses' peaks; covariance from the score surface's curvature and
    noise.
@@ -37,6 +39,7 @@ from companion.vision.orientation import correlate, orientation_field
 from companion.vision.ortho import TemplateGrid, orthorectify, template_grid
 
 log = logging.getLogger(__name__)
+_N_RIVALS = 4  # local maxima kept per score surface as rival candidates
 
 
 @dataclass(frozen=True)
@@ -55,8 +58,12 @@ class MatcherConfig:
     min_overlap: float = 0.15  # share of the template that must fall on valid map
     min_frame_texture: float = 0.02  # mean edge energy of the orthorectified frame
     min_map_valid: float = 0.05  # share of the search window with map data
-    min_peak: float = 0.14  # normalised orientation correlation of an accepted match
-    max_peak_ratio: float = 0.75  # second-best / best peak above this is ambiguous
+    min_peak: float = 0.14  # normalised orientation correlation accepted without verification
+    min_verified_peak: float = 0.10  # weaker peaks down to this are verified at the fine level
+    max_peak_ratio: float = 0.75  # coarse second-best / best above this: verify at the fine level
+    max_fine_peak_ratio: float = 0.75  # fine-level rival / best above this is ambiguous
+    min_fine_retention: float = 0.65  # verified fixes: fine-level / coarse best score at least
+    max_verified_rivals: int = 2  # more coarse rivals than this above max_peak_ratio: ambiguous
     exclusion_px: float = 4.0  # radius around the best peak not counted as a rival
     stable_px: float = 2.0  # the peak may move this far between adjacent heading hypotheses
     max_tilt_deg: float = 35.0
@@ -75,6 +82,10 @@ class MatcherConfig:
                 raise ValueError(f"matcher.{f.name} must be a finite number, got {v!r}")
         if self.max_search_px < 1:
             raise ValueError("matcher.max_search_px must be >= 1")
+        if self.min_verified_peak > self.min_peak:
+            raise ValueError("matcher.min_verified_peak must be <= min_peak")
+        if self.max_verified_rivals < 0:
+            raise ValueError("matcher.max_verified_rivals must be >= 0")
         if self.coarse_template_px < 32 or self.fine_template_px < self.coarse_template_px:
             raise ValueError("need 32 <= coarse_template_px <= fine_template_px")
         if self.attitude_sigma_deg < 0 or self.map_sigma_m < 0:
@@ -84,7 +95,8 @@ class MatcherConfig:
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"matcher.{name} must be > 0")
-        unit = ("min_overlap", "min_frame_texture", "min_map_valid", "min_peak", "max_peak_ratio")
+        unit = ("min_overlap", "min_frame_texture", "min_map_valid", "min_peak", "max_peak_ratio",
+                "max_fine_peak_ratio", "min_verified_peak", "min_fine_retention")
         for name in unit:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"matcher.{name} must be in [0, 1]")
@@ -125,7 +137,7 @@ class _Peak:
     j: float  # sub-pixel template offset in the search window
     i: float
     hess: np.ndarray  # 2x2 score Hessian at the peak (per px^2)
-    rival: float  # best other local maximum
+    rivals: tuple[tuple[float, float, float], ...]  # strongest other maxima (score, j, i)
     noise: float  # robust std of the score surface
     edges: int = 0  # template pixels with a strong edge: the support of the fit
     on_border: bool = False  # at the search area's edge or next to unscored positions
@@ -247,14 +259,10 @@ class SceneMatcher:
         peaks, win_c, grid_c = coarse
         best_k = int(np.argmax([p.score for p in peaks]))
         best = peaks[best_k]
-        if best.score < cfg.min_peak:
-            raise NoFix(f"weak match: peak {best.score:.3f} < {cfg.min_peak}")
+        if best.score < cfg.min_verified_peak:
+            raise NoFix(f"weak match: peak {best.score:.3f} < {cfg.min_verified_peak}")
         if best.on_border:
             raise NoFix("edge: best match on the border of the searched area")
-        rival = max([best.rival] + [p.score for k, p in enumerate(peaks)
-                                    if abs(k - best_k) > 1 and _far(p, best, cfg.exclusion_px)])
-        if rival > cfg.max_peak_ratio * best.score:
-            raise NoFix(f"ambiguous: second peak {rival:.3f} vs best {best.score:.3f}")
         if len(offsets) > 1 and best_k in (0, len(offsets) - 1):
             raise NoFix("heading: best match at the edge of the heading search")
         # A true match barely moves when the heading changes by one step; a chance peak jumps.
@@ -262,18 +270,49 @@ class SceneMatcher:
             if 0 <= k < len(peaks) and _far(peaks[k], best, cfg.stable_px):
                 raise NoFix("unstable: the peak moves between heading hypotheses")
         d_yaw = offsets[best_k] + _parabola_offset([p.score for p in peaks], best_k) * step
-        col_c, row_c = win_c.to_level0(best.j + grid_c.nadir_j, best.i + grid_c.nadir_i)
+        rivals = _rivals(peaks, best_k, offsets, cfg.exclusion_px)
+        ratio = rivals[0][0] / best.score if rivals else 0.0
+        close = [r for r in rivals if r[0] > cfg.max_peak_ratio * best.score]
+        if best.score < cfg.min_peak:  # weak: accepted only if the best rival fails the fine test
+            if not rivals:
+                raise NoFix(f"weak match: peak {best.score:.3f} < {cfg.min_peak}, no rival to test")
+            close = close or rivals[:1]
+        if len(close) > cfg.max_verified_rivals:
+            raise NoFix(f"ambiguous: {len(close)} rival peaks >= {cfg.max_peak_ratio} of the best")
 
         # Fine refinement around the coarse result, three headings for the heading parabola.
         fine_step = step * dec_f / dec_c if dec_f < dec_c else step / 2
-        fine_offsets = [d_yaw - fine_step, d_yaw, d_yaw + fine_step]
         refine_m = 2.5 * dec_c * gsd0
-        peaks_f, win_f, grid_f = self._search(
-            *search, [(d, h_m) for d in fine_offsets], dec_f, float(col_c), float(row_c),
-            refine_m, check=False)
+
+        def refine(d0: float, j: float, i: float) -> tuple[list[_Peak], MapWindow, TemplateGrid]:
+            col_c, row_c = win_c.to_level0(j + grid_c.nadir_j, i + grid_c.nadir_i)
+            return self._search(*search, [(d, h_m) for d in (d0 - fine_step, d0, d0 + fine_step)],
+                                dec_f, float(col_c), float(row_c), refine_m, check=False)
+
+        fine_offsets = [d_yaw - fine_step, d_yaw, d_yaw + fine_step]
+        peaks_f, win_f, grid_f = refine(d_yaw, best.j, best.i)
         scores_f = [p.score for p in peaks_f]
         kf = int(np.argmax(scores_f))
         pf = peaks_f[kf]
+        log.debug("fine/coarse score %.4f / %.4f", pf.score, best.score)
+        # Coarse-to-fine verification: a coarse rival too close to call is re-scored at the fine
+        # level, where the finer edges of the true place still agree and a chance one does not.
+        if close:
+            # A true match keeps most of its score at the finer scale; a chance alignment of
+            # coarse blobs does not (measured: chance fine/coarse <= 0.64, true >= 0.67).
+            if pf.score < cfg.min_fine_retention * best.score:
+                raise NoFix(f"ambiguous: fine-level score {pf.score:.3f} keeps less than "
+                            f"{cfg.min_fine_retention} of the coarse {best.score:.3f}")
+            ratios = [r[0] / best.score for r in rivals[len(close):]]
+            for _, d0, j, i in close:
+                s_rival = max(p.score for p in refine(d0, j, i)[0])
+                log.debug("fine verification: rival %.4f best %.4f coarse %.4f", s_rival, pf.score,
+                          best.score)
+                if s_rival > cfg.max_fine_peak_ratio * pf.score:
+                    raise NoFix(f"ambiguous: second peak {s_rival:.3f} vs best {pf.score:.3f} "
+                                "at the fine level")
+                ratios.append(s_rival / pf.score)
+            ratio = max(ratios)
         d_yaw_f = fine_offsets[kf] + _parabola_offset(scores_f, kf) * fine_step
         col, row = win_f.to_level0(pf.j + grid_f.nadir_j, pf.i + grid_f.nadir_i)
         col, row = float(col), float(row)
@@ -285,7 +324,7 @@ class SceneMatcher:
         # A tilt error d rotates every ray and moves the ground fix by h d / cos^2(tilt).
         att_m = h_m * math.radians(cfg.attitude_sigma_deg) / math.cos(tilt) ** 2
         cov[:2, :2] += (att_m**2 + cfg.map_sigma_m**2) * np.eye(2)
-        quality = float(np.clip(best.score * (1.0 - rival / best.score), 0.0, 1.0))
+        quality = float(np.clip(best.score * (1.0 - ratio), 0.0, 1.0))
         return VisionFix(
             t_s=float(frame.t_s), ok=True, lat_deg=lat, lon_deg=lon,
             north_m=float(d_ne[0]), east_m=float(d_ne[1]),
@@ -421,6 +460,25 @@ def _heading_radius_px(fp_ne: np.ndarray, jac: np.ndarray, dec: int) -> float:
     return max(float(np.linalg.norm(fp_ne @ jac.T, axis=1).max()) / dec, 1.0)
 
 
+def _rivals(
+    peaks: list[_Peak], best_k: int, offsets: list[float], exclusion_px: float
+) -> list[tuple[float, float, float, float]]:
+    """Rival maxima (score, yaw offset, j, i), strongest first, one per place.
+
+    They are the best heading's other local maxima and the peaks of headings more than one step
+    away that lie elsewhere; maxima within ``exclusion_px`` of a stronger one are the same place.
+    """
+    best = peaks[best_k]
+    cands = [(s, offsets[best_k], j, i) for s, j, i in best.rivals]
+    cands += [(p.score, offsets[k], p.j, p.i) for k, p in enumerate(peaks)
+              if abs(k - best_k) > 1 and _far(p, best, exclusion_px)]
+    kept: list[tuple[float, float, float, float]] = []
+    for c in sorted(cands, reverse=True):
+        if all(math.hypot(c[2] - q[2], c[3] - q[3]) > exclusion_px for q in kept):
+            kept.append(c)
+    return kept
+
+
 def _far(p: _Peak, q: _Peak, radius: float) -> bool:
     return math.hypot(p.j - q.j, p.i - q.i) > radius
 
@@ -435,7 +493,7 @@ def _parabola_offset(values: Sequence[float], k: int) -> float:
 
 
 def _peak(score: np.ndarray, exclusion_px: float) -> _Peak:
-    """Best peak with a sub-pixel quadratic fit, its Hessian, best rival maximum and noise."""
+    """Best peak with a sub-pixel quadratic fit, its Hessian, strongest rival maxima and noise."""
     i, j = np.unravel_index(int(np.argmax(score)), score.shape)
     s0 = float(score[i, j])
     h, w = score.shape
@@ -456,9 +514,10 @@ def _peak(score: np.ndarray, exclusion_px: float) -> _Peak:
     yy, xx = np.ogrid[:h, :w]
     far = (yy - i) ** 2 + (xx - j) ** 2 > exclusion_px**2
     local_max = score >= cv2.dilate(score, np.ones((5, 5), np.uint8))
-    rivals = score[far & local_max]
-    rival = float(rivals.max()) if rivals.size else 0.0
+    ri, rj = np.nonzero(far & local_max)
+    order = np.argsort(score[ri, rj])[::-1][:_N_RIVALS]
+    rivals = tuple((float(score[ri[k], rj[k]]), float(rj[k]), float(ri[k])) for k in order)
     rest = score[far]
     noise = float(1.4826 * np.median(np.abs(rest - np.median(rest)))) if rest.size else 0.0
-    return _Peak(s0, float(j + dj), float(i + di), hess, rival, max(noise, 1e-4),
+    return _Peak(s0, float(j + dj), float(i + di), hess, rivals, max(noise, 1e-4),
                  on_border=on_border)

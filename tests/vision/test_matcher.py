@@ -130,6 +130,31 @@ def test_config_validation():
         MatcherConfig.from_dict({"min_peak": "high"})
     with pytest.raises(ValueError):
         MatcherConfig(coarse_template_px=400, fine_template_px=200)
+    with pytest.raises(ValueError, match="min_verified_peak"):
+        MatcherConfig(min_peak=0.1, min_verified_peak=0.12)
+    with pytest.raises(ValueError, match="max_verified_rivals"):
+        MatcherConfig.from_dict({"max_verified_rivals": -1})
+    assert isinstance(MatcherConfig.from_dict({"max_verified_rivals": 3}).max_verified_rivals, int)
+
+
+def test_fine_verification_of_rivals(naip2020, sim_camera, frame_2017, truth):
+    """Every coarse rival sent to the fine level: the true place still wins there, and a fine
+    test nobody can pass turns the same frame into an 'ambiguous' no-fix."""
+    plat, plon = _prior(naip2020, *truth, 30.0, 20.0)
+    verify_all = {"max_peak_ratio": 0.0, "max_verified_rivals": 10}
+    m = SceneMatcher(naip2020, sim_camera, MatcherConfig.from_dict(verify_all))
+    fix = m.match(frame_2017, ATT, H_M, plat, plon, np.eye(2) * 40.0**2)
+    assert fix.ok, fix.reason
+    assert np.hypot(*_err_ne(naip2020, fix, *truth)) < 10.0
+    assert 0.0 < fix.quality < 1.0
+    strict = SceneMatcher(naip2020, sim_camera,
+                          MatcherConfig.from_dict({**verify_all, "max_fine_peak_ratio": 0.0}))
+    fix = strict.match(frame_2017, ATT, H_M, plat, plon, np.eye(2) * 40.0**2)
+    assert not fix.ok and fix.reason.startswith("ambiguous") and "fine level" in fix.reason
+    few = SceneMatcher(naip2020, sim_camera, MatcherConfig(max_peak_ratio=0.0,
+                                                           max_verified_rivals=0))
+    fix = few.match(frame_2017, ATT, H_M, plat, plon, np.eye(2) * 40.0**2)
+    assert not fix.ok and fix.reason.startswith("ambiguous") and "rival peaks" in fix.reason
 
 
 def test_prior_too_uncertain(matcher, frame_2017, truth):
