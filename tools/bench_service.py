@@ -172,7 +172,12 @@ def main() -> int:
               f"{r['cpu_pct']:6.1f} {r['latency_median_ms']:10.2f} {r['latency_p99_ms']:10.2f} "
               f"{r['queue_drops']:6d} {verdict}")
     last = list(runs.values())[-1]
-    bound = " (at least: the simulated sender fell short)" if sender_limited(last) else ""
+    if keeps_up(last):
+        bound = " (at least: --max-rate reached)"
+    elif sender_limited(last):
+        bound = " (at least: the simulated sender fell short)"
+    else:
+        bound = ""
     print(f"IMU message-rate ceiling: {ceiling:.0f} Hz (doubling series){bound}")
     summary = {
         "latency_median_ms_200hz": runs[200.0]["latency_median_ms"],
