@@ -65,7 +65,11 @@ def handler(args: argparse.Namespace) -> int:
     configure_logging(LoggingConfig(level="warning"), args.verbose)
     plan = LoopbackPlan(duration_s=args.duration, speedup=args.speedup, dialect=args.dialect,
                         seed=args.seed, imu_rate_hz=args.imu_rate, camera=not args.no_camera)
-    result = run_loopback(plan, sys.stderr)
+    try:
+        result = run_loopback(plan, sys.stderr)
+    except FileNotFoundError as exc:
+        print(f"companion sim: {exc}", file=sys.stderr)
+        return 2
     width = max(len(label) for _, label, _ in ROWS)
     for key, label, fmt in ROWS:
         print(f"{label:<{width}}  {_fmt(result.get(key), fmt)}")

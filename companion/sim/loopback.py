@@ -442,6 +442,11 @@ class LoopbackRun:
 
 def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr) -> LoopbackRun:
     """Simulate, fly and score one loopback flight."""
+    if plan.camera:
+        missing = [p for p in (MAP_DIR, SIM_IMAGE_DIR, SIM_CALIBRATION) if not p.exists()]
+        if missing:
+            raise FileNotFoundError(f"simulated camera needs {', '.join(map(str, missing))} "
+                                    "(or fly with --no-camera)")
     params = NavParams()
     data = sensor_data(plan, params)
     truth = Truth(data.traj, plan.duration_s)
