@@ -77,7 +77,7 @@ def bench_synthetic(frames_per_year: int, negatives: int, seed: int) -> dict:
     neg_accepted, neg_ms = 0, []
     for year in YEARS:
         source = MapStore.open(SHARED / "naip" / NAIP.format(year))
-        errs, oks, mss = [], [], []
+        errs, oks, mss, cpus = [], [], [], []
         n_total = frames_per_year + (negatives // len(YEARS))
         for k in range(n_total):
             negative = k >= frames_per_year
@@ -116,7 +116,9 @@ def bench_synthetic(frames_per_year: int, negatives: int, seed: int) -> dict:
             errs.append(err)
             oks.append(fix.ok)
             mss.append(fix.ms)
+            cpus.append(cpu[-1])
         per_year[year[:4]] = _summary(errs, oks, mss)
+        per_year[year[:4]]["cpu_ms_per_frame"] = float(np.mean(cpus))
         all_err += errs
         all_ok += oks
         all_ms += mss
@@ -197,7 +199,8 @@ def _print_table(res: dict) -> None:
     if "synthetic" in res:
         s = res["synthetic"]
         print(f"CPU time per frame (one thread): mean {s['cpu_ms_per_frame']:.1f} ms, "
-              f"p95 {s['cpu_ms_p95']:.1f} ms (positives and negatives)")
+              f"p95 {s['cpu_ms_p95']:.1f} ms (positives and negatives); per year (positives) "
+              + ", ".join(f"{y} {r['cpu_ms_per_frame']:.1f} ms" for y, r in s["per_year"].items()))
         print(f"heading error median {s['heading_err_deg_median']:.2f} deg, "
               f"p95 {s['heading_err_deg_p95']:.2f} deg; position NEES mean "
               f"{s['position_nees_mean']:.2f} (2 = consistent); negatives {s['negatives']}, "
