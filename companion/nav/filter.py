@@ -27,15 +27,28 @@ import numpy as np
 
 from companion.nav import earth
 from companion.nav.aiding import Measurement, baro, gnss, optical
-from companion.nav.errormodel import N_STATES, continuous_model, discretize_q, state_noise_psd
+from companion.nav.errormodel import (
+    ATT,
+    N_STATES,
+    VEL,
+    continuous_model,
+    discretize_q,
+    state_noise_psd,
+)
 from companion.nav.integrity import GnssIntegrity
-from companion.nav.kalman import UpdateResult, chi2_threshold, innovation_stats, joseph_update
+from companion.nav.kalman import (
+    PartResult,
+    UpdateResult,
+    chi2_threshold,
+    innovation_stats,
+    joseph_update,
+)
 from companion.nav.params import NavParams
 from companion.nav.rotations import quat_mult, quat_normalize, quat_to_euler, rotvec_to_quat
 from companion.nav.strapdown import Strapdown
 from companion.types import GnssFix, ImuSample, NavState, VisionFix
 
-__all__ = ["NavFilter", "UpdateResult"]
+__all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
 log = logging.getLogger(__name__)
 _EPS_T = 1e-6
@@ -60,6 +73,7 @@ class NavFilter:
         self._diverged = False
         self._replaying = False
         self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
+        self._dist0 = disturbance_covariance(self.params)  # D0 of the integrity monitor
 
     # ------------------------------------------------------------------ set-up
     def initialize(
@@ -343,7 +357,7 @@ class NavFilter:
         self._count(f"{kind}_delayed")
         return result
 
-    def _apply(self, kind: str, t_s: float, payload: Any, allowed: bool | None) -> UpdateResult:
+    def _apply(self, kind: str, t_s: float, payload: Any, allowed: Any) -> UpdateResult:
         """Fuse at the current state. ``allowed`` is the integrity decision on a replay."""
         self._propagate_p()
         if kind == "gnss":
@@ -354,59 +368,124 @@ class NavFilter:
                 "heading": lambda: optical.heading_model(self.ins, *payload),
                 "baro": lambda: baro.height_model(self.ins, *payload),
             }[kind]()
+            if kind == "vision" and not isinstance(model, str):
+                self._align_to_stamp([model], payload.t_s)
             result = self._rejected(kind, model) if isinstance(model, str) else \
                 self._gated_update(kind, [model])
+            if kind == "vision" and result.accepted:
+                self.integrity.note_independent_fix()
         self._record((kind, t_s, payload, allowed))
         return result
 
-    def _apply_gnss(self, fix: GnssFix, allowed: bool | None) -> tuple[UpdateResult, bool]:
+    def _apply_gnss(self, fix: GnssFix, decision: tuple[bool, float] | None
+                    ) -> tuple[UpdateResult, tuple[bool, float]]:
+        """Integrity decision (kept on a replay), then each part gated and fused on its own.
+
+        ``decision`` = (fix allowed, P scale of a re-admission: 0 when not re-admitted).
+        """
         parts = [gnss.position_model(self.ins, fix, self.params)]
         vel = gnss.velocity_model(self.ins, fix, self.params)
         if vel is not None:
             parts.append(vel)
+        self._align_to_stamp(parts, fix.t_s)
         stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
-        if allowed is None:
+        if decision is None:
             nis = [(s[2] if s is not None else math.nan, len(m.innovation))
                    for s, m in zip(stats, parts, strict=True)]
-            allowed = self.integrity.assess(fix.t_s, nis, fix.sigma_h_m)
+            p_d = self.p + self._dist0  # could an unmodelled INS upset explain it?
+            nis_d = []
+            for m in parts:
+                sd = innovation_stats(p_d, m.h, m.r, m.innovation)
+                nis_d.append((sd[2] if sd is not None else math.nan, len(m.innovation)))
+            allowed = self.integrity.assess(fix.t_s, nis, fix.sigma_h_m, nis_d)
+            decision = (allowed, self.integrity.inflation if self.integrity.readmitted else 0.0)
+        allowed, scale = decision
+        if scale > 0.0:
+            self._count("gnss_readmitted")
+            if scale > 1.0:  # drift: the INS covariance was too small to contain the GNSS
+                self.p = self.p * scale
+                self._count("gnss_readmitted_inflated")
+                stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
         if not allowed:
             innov = np.concatenate([m.innovation for m in parts])
-            return self._rejected("gnss", "integrity", innov), allowed
-        return self._gated_update("gnss", parts, stats), allowed
+            return self._rejected("gnss", "integrity", innov), decision
+        return self._gated_update("gnss", parts, stats), decision
+
+    def _align_to_stamp(self, parts: list[Measurement], t_m: float) -> None:
+        """Predict position (and velocity) rows at the measurement's own stamp.
+
+        A measurement is fused at the IMU sample at or before its stamp (or the latest one),
+        up to one IMU interval off: at 20 m/s and 100 Hz that is 0.2 m of along-track bias,
+        so the innovation takes the INS position at t_m, p + v (t_m - t), and velocity
+        v + a (t_m - t), a = f + g from the last covariance interval (first order).
+        """
+        lead = t_m - self.t
+        if lead == 0.0 or abs(lead) > self.params.max_imu_gap_s:
+            return
+        v = np.array(self.ins.v)
+        for m in parts:
+            if m.kind == "gnss_vel":
+                acc = self._f_ned + np.array([0.0, 0.0, earth.gravity_mps2(self.ins.lat,
+                                                                           self.ins.h)])
+                rows = len(m.innovation)
+                m.innovation = m.innovation - acc[:rows] * lead
+            else:  # gnss_pos (N, E, D) or vision (N, E[, heading])
+                k = min(len(m.innovation), 3 if m.kind == "gnss_pos" else 2)
+                m.innovation = m.innovation.copy()
+                m.innovation[:k] -= v[:k] * lead
 
     def _gated_update(self, kind: str, parts: list[Measurement],
                       part_stats: list | None = None) -> UpdateResult:
-        """Gate each part on its own chi-square test; fuse all parts together only if all pass.
+        """Gate each part on its own chi-square test; fuse the parts that pass together.
 
-        One receiver solution whose position or velocity fails is distrusted as a whole.
+        A GNSS velocity upset (a bump the error model does not cover) then leaves the position
+        fused, and a position glitch leaves the velocity.
         """
         innov_all = np.concatenate([m.innovation for m in parts])
         if part_stats is None:
             part_stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
-        for m, stats in zip(parts, part_stats, strict=True):
+        results: list[PartResult] = []
+        passed: list[Measurement] = []
+        for m, st in zip(parts, part_stats, strict=True):
+            n = len(m.innovation)
+            nis = st[2] if st is not None else math.nan
             reason = ""
-            if stats is None:
-                reason, nis = f"{m.kind}_not_pd", math.nan
-            elif not stats[2] <= chi2_threshold(self.params.gate_probability, len(m.innovation)):
-                reason, nis = f"{m.kind}_gate", stats[2]
+            if st is None:
+                reason = f"{m.kind}_not_pd"
+            elif not nis <= chi2_threshold(self.params.gate_probability, n):
+                reason = f"{m.kind}_gate"
             if reason:
                 self._count(reason, f"nis {nis:.1f}")
-                return UpdateResult(False, nis, len(m.innovation), reason, innov_all)
-        if len(parts) == 1:
-            h, r, stats = parts[0].h, parts[0].r, part_stats[0]
+            else:
+                passed.append(m)
+            results.append(PartResult(m.kind, not reason, nis, n, reason))
+        refused = ",".join(r.reason for r in results if r.reason)
+        if not passed:
+            total = sum(r.nis for r in results)
+            return UpdateResult(False, total, len(innov_all), refused, innov_all, tuple(results))
+        if len(passed) == 1:
+            h, r = passed[0].h, passed[0].r
+            stats = part_stats[parts.index(passed[0])]
+            innov = passed[0].innovation
         else:
-            h = np.vstack([m.h for m in parts])
-            r = _block_diag([m.r for m in parts])
-            stats = innovation_stats(self.p, h, r, innov_all)
-        upd = None if stats is None else joseph_update(self.p, h, r, innov_all, stats[0],
-                                                       stats[1])
+            h = np.vstack([m.h for m in passed])
+            r = _block_diag([m.r for m in passed])
+            innov = np.concatenate([m.innovation for m in passed])
+            stats = innovation_stats(self.p, h, r, innov)
+        upd = None if stats is None else joseph_update(self.p, h, r, innov, stats[0], stats[1])
         if upd is None:
             self._count(f"{kind}_not_pd")
-            return UpdateResult(False, math.nan, len(innov_all), f"{kind}_not_pd", innov_all)
+            results = [PartResult(x.kind, False, x.nis, x.dof, x.reason or f"{kind}_not_pd")
+                       for x in results]
+            return UpdateResult(False, math.nan, len(innov_all), f"{kind}_not_pd", innov_all,
+                                tuple(results))
         dx, self.p = upd
         self._correct(dx)
         self._count(f"{kind}_accepted")
-        return UpdateResult(True, stats[2], len(innov_all), "", innov_all)
+        if len(parts) > 1:
+            for m in passed:
+                self._count(f"{m.kind}_accepted")
+        return UpdateResult(True, stats[2], len(innov), refused, innov_all, tuple(results))
 
     def _correct(self, dx: np.ndarray) -> None:
         """Closed-loop feedback of the error estimate into the INS (then dx is zero)."""
@@ -458,6 +537,15 @@ def initial_covariance(params: NavParams) -> np.ndarray:
          params.init_level_sigma_rad, params.init_level_sigma_rad, params.init_heading_sigma_rad,
          *[params.init_accel_bias_sigma_mps2] * 3, *[params.init_gyro_bias_sigma_radps] * 3]
     return np.diag(np.square(s))
+
+
+def disturbance_covariance(params: NavParams) -> np.ndarray:
+    """D0: the unmodelled attitude and velocity upset the integrity monitor allows the INS
+    between two fixes when it classifies the onset of an inconsistency (docs/filter.md)."""
+    d = np.zeros((N_STATES, N_STATES))
+    d[ATT, ATT] = np.eye(3) * params.integrity_disturbance_att_rad**2
+    d[VEL, VEL] = np.eye(3) * params.integrity_disturbance_vel_mps**2
+    return d
 
 
 def _floats3(v: Any) -> list[float]:

@@ -10,15 +10,34 @@ fix is fused (so a fix that is not fused still counts):
   clipped at its gate threshold (one outlier cannot trip the test alone), is compared with
   the chi-square quantile 1 - ``integrity_false_alarm`` of the summed degrees of freedom.
   Under a consistent filter the unclipped sum is chi-square with that many degrees of
-  freedom, so the threshold bounds the per-epoch false-alarm probability.
+  freedom, so the threshold bounds the per-epoch false-alarm probability. With
+  time-correlated GNSS errors (``gnss_error_tau_s`` > 0) consecutive NIS terms are
+  correlated; the sum is then approximated by a scaled chi-square c chi2(dof / c) with the
+  same mean and variance (Satterthwaite 1946), c = (1 + phi^2) / (1 - phi^2) for an AR(1)
+  error of lag-one correlation phi = exp(-T / tau) (the NIS, quadratic in the error, has
+  correlation ~phi^2).
 
-Once flagged (``spoof_suspected``) GNSS is not fused until it is consistent again over the
-whole suspicion: ``integrity_recover_epochs`` consecutive epochs pass their gates *and* the
-clipped NIS summed over every epoch since the flag passes the same chi-square test. The
-first condition alone would re-admit a continuing spoof as soon as the coasting covariance
-has grown enough to hide it (~20 s with the Table 1 gyro and heading-only aiding); the
-second remembers that the discrepancy appeared as a step the INS could not have made, while
-after a false alarm (a few rejected epochs) it passes within seconds of consistent data.
+Re-admission depends on how the inconsistency began. At the first inconsistent epoch of a
+run the filter also gives each part's NIS against P + D0, D0 the largest unmodelled INS upset
+accepted between two fixes (attitude ``integrity_disturbance_att_rad``, velocity
+``integrity_disturbance_vel_mps``, 1 sigma: a pothole, a shock, an optimistic noise model):
+
+* **step** (a part fails its gate even against P + D0: the discrepancy appeared faster than
+  the INS can err; a glitch or a spoofer's velocity step): GNSS is not fused until
+  ``integrity_recover_epochs`` consecutive epochs pass their gates *and* the clipped NIS
+  summed over every epoch since the flag passes the same chi-square test. The first condition
+  alone would re-admit a continuing spoof as soon as the coasting covariance has grown enough
+  to hide it; the sum remembers the step.
+* **drift** (the onset is within P + D0, or the window test fired without a gate failure:
+  the INS slid away from GNSS, or errors are correlated): the INS covariance is what failed,
+  so after ``integrity_recover_epochs`` epochs of suspicion GNSS is re-admitted with P scaled
+  by lambda = max(1, NIS / dof) of that epoch (fading memory, Sorenson & Sacks 1971), unless
+  lambda exceeds ``integrity_max_inflation`` or an independent fix (vision) was fused during
+  the episode (the INS had support: the GNSS is the odd one out); those cases fall back to
+  the step rule.
+
+A spoofer that drifts away slower than D0 allows is, by construction, indistinguishable from
+INS drift without an independent source; docs/filter.md states the trade-off.
 ``lost``: no usable fix for ``integrity_lost_s``; ``degraded``: a recent gate rejection or a
 receiver sigma above ``integrity_max_sigma_h_m``.
 """
@@ -29,12 +48,15 @@ import logging
 import math
 from collections import deque
 
+import scipy.stats
+
 from companion.nav.kalman import chi2_threshold
 from companion.nav.params import NavParams
 
 log = logging.getLogger(__name__)
 
 GOOD, DEGRADED, LOST, SPOOF = "good", "degraded", "lost", "spoof_suspected"
+Parts = list[tuple[float, int]]  # (NIS, dof) per part of one fix
 
 
 class GnssIntegrity:
@@ -47,11 +69,19 @@ class GnssIntegrity:
         self._consistent_run = 0
         self._suspected = False
         self._since_flag = [0.0, 0]  # clipped NIS sum and dof since the flag
+        self._episode = ""  # "step" | "drift" from the onset of the current rejection run
+        self._epochs_suspected = 0
+        self._independent_support = False  # an independent fix fused since the onset
         self._last_fix_t = -math.inf
         self._last_sigma_h_m = math.nan
         self._now = -math.inf
+        self._corr = 1.0
         self.flags = 0  # times spoof_suspected was raised
+        self.readmissions = 0  # times GNSS was trusted again after a flag
+        self.inflation = 1.0  # P scale the caller applies when the last assess() re-admitted
+        self.readmitted = False
         self.last_reason = ""
+        self.episode = ""  # class of the last flag: "step" or "drift"
 
     def set_time(self, t_s: float) -> None:
         self._now = t_s
@@ -72,37 +102,74 @@ class GnssIntegrity:
     def suspected(self) -> bool:
         return self._suspected
 
-    def assess(self, t_s: float, parts: list[tuple[float, int]], sigma_h_m: float) -> bool:
-        """Record one epoch's (NIS, dof) per part; True if this fix may be fused."""
-        self._now = max(self._now, t_s)
-        self._last_fix_t = t_s
-        self._last_sigma_h_m = sigma_h_m
+    def note_independent_fix(self) -> None:
+        """An aiding source independent of GNSS (vision) was fused: the INS is supported."""
+        if self._episode:
+            self._independent_support = True
+
+    def _threshold(self, total_dof: int) -> float:
+        """Chi-square quantile 1 - false alarm of a sum of ``total_dof`` NIS terms, scaled for
+        correlated terms (c chi2(dof / c), see the module docstring)."""
+        p = 1.0 - self.params.integrity_false_alarm
+        if self._corr == 1.0:
+            return chi2_threshold(p, total_dof)
+        return self._corr * float(scipy.stats.chi2.ppf(p, total_dof / self._corr))
+
+    def _update_correlation(self, t_s: float) -> None:
+        tau = self.params.gnss_error_tau_s
+        gap = t_s - self._last_fix_t
+        if tau > 0.0 and math.isfinite(gap) and gap > 0.0:
+            phi2 = math.exp(-2.0 * gap / tau)
+            self._corr = (1.0 + phi2) / (1.0 - phi2)
+
+    def _clip(self, parts: Parts) -> tuple[float, int, bool]:
         gate_p = self.params.gate_probability
-        rejected = False
-        clipped = 0.0
-        dof = 0
+        rejected, clipped, dof = False, 0.0, 0
         for nis, n in parts:
             gate = chi2_threshold(gate_p, n)
             rejected |= not nis <= gate  # NaN counts as a rejection
             clipped += min(nis, gate) if math.isfinite(nis) else gate
             dof += n
+        return clipped, dof, rejected
+
+    def assess(self, t_s: float, parts: Parts, sigma_h_m: float,
+               parts_disturbed: Parts | None = None) -> bool:
+        """Record one epoch's (NIS, dof) per part against P and (``parts_disturbed``) against
+        P + D0; True if this fix may be fused. When this call ends a suspicion, ``readmitted``
+        is True and the caller scales P by ``inflation`` before fusing."""
+        self._update_correlation(t_s)
+        self._now = max(self._now, t_s)
+        self._last_fix_t = t_s
+        self._last_sigma_h_m = sigma_h_m
+        self.readmitted = False
+        self.inflation = 1.0
+        clipped, dof, rejected = self._clip(parts)
         self._window.append((clipped, dof, rejected))
         self._consecutive_rejects = self._consecutive_rejects + 1 if rejected else 0
         self._consistent_run = 0 if rejected else self._consistent_run + 1
 
         if self._suspected:
+            self._epochs_suspected += 1
             self._since_flag[0] += clipped
             self._since_flag[1] += dof
             total, total_dof = self._since_flag
+            scale = max(1.0, sum(n for n, _ in parts) / dof) if all(
+                math.isfinite(n) for n, _ in parts) else math.inf
             if (self._consistent_run >= self.params.integrity_recover_epochs
-                    and total <= chi2_threshold(1.0 - self.params.integrity_false_alarm,
-                                                total_dof)):
-                log.warning("GNSS consistent again after spoofing suspicion at t=%.2f", t_s)
-                self._suspected = False
-                self._window.clear()
-                self._consecutive_rejects = 0
-                return True
+                    and total <= self._threshold(total_dof)):
+                return self._readmit(t_s, 1.0)
+            if (self._episode == "drift" and not self._independent_support
+                    and self._epochs_suspected >= self.params.integrity_recover_epochs
+                    and scale <= self.params.integrity_max_inflation):
+                return self._readmit(t_s, scale)
             return False
+
+        if rejected and not self._episode:  # onset of a run: could the INS have done it?
+            _, _, step = self._clip(parts_disturbed if parts_disturbed is not None else parts)
+            self._episode = "step" if step else "drift"
+            self._independent_support = False
+        elif not rejected and self._consistent_run >= self.params.integrity_window:
+            self._episode = ""  # the run ended long ago without a verdict
 
         reason = ""
         if self._consecutive_rejects >= self.params.integrity_reject_limit:
@@ -110,15 +177,31 @@ class GnssIntegrity:
         elif len(self._window) == self._window.maxlen:
             total = sum(c for c, _, _ in self._window)
             total_dof = sum(n for _, n, _ in self._window)
-            if total > chi2_threshold(1.0 - self.params.integrity_false_alarm, total_dof):
+            if total > self._threshold(total_dof):
                 reason = "windowed_nis"
         if reason:
-            log.warning("GNSS spoofing suspected at t=%.2f (%s)", t_s, reason)
+            self._episode = self._episode or "drift"
+            log.warning("GNSS spoofing suspected at t=%.2f (%s, %s onset)", t_s, reason,
+                        self._episode)
             self._suspected = True
             self._consistent_run = 0
+            self._epochs_suspected = 0
             self._since_flag = [sum(c for c, _, _ in self._window),
                                 sum(n for _, n, _ in self._window)]
             self.flags += 1
             self.last_reason = reason
+            self.episode = self._episode
             return False
+        return True
+
+    def _readmit(self, t_s: float, scale: float) -> bool:
+        log.warning("GNSS re-admitted at t=%.2f after a %s suspicion (P x %.1f)", t_s,
+                    self._episode, scale)
+        self._suspected = False
+        self._episode = ""
+        self._window.clear()
+        self._consecutive_rejects = 0
+        self.readmissions += 1
+        self.readmitted = True
+        self.inflation = scale
         return True

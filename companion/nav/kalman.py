@@ -9,15 +9,37 @@ import numpy as np
 import scipy.stats
 
 
+@dataclass(frozen=True)
+class PartResult:
+    """Outcome of one gated part of a measurement (e.g. ``gnss_pos``, ``gnss_vel``)."""
+
+    kind: str
+    accepted: bool
+    nis: float  # against the covariance at the gate (NaN when not computed)
+    dof: int
+    reason: str = ""  # empty when fused
+
+
 @dataclass
 class UpdateResult:
-    """Outcome of one measurement update; ``reason`` is empty when accepted."""
+    """Outcome of one measurement update.
+
+    ``accepted`` is True when at least one part was fused; ``reason`` is empty only when every
+    part was fused, else it names the refusals (e.g. ``gnss_vel_gate``), so a partly fused
+    GNSS fix has ``accepted`` True and a non-empty ``reason``. ``nis``/``dof`` are those of the
+    fused rows (of all rows when nothing was fused); ``parts`` gives each part's own outcome.
+    """
 
     accepted: bool
     nis: float
     dof: int
     reason: str = ""
     innovation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    parts: tuple[PartResult, ...] = ()
+
+    def part(self, kind: str) -> PartResult | None:
+        """The outcome of part ``kind``, or None if the measurement had no such part."""
+        return next((p for p in self.parts if p.kind == kind), None)
 
 
 @lru_cache(maxsize=4096)

@@ -19,6 +19,7 @@ from typing import Any
 
 DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
 DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
+_NON_NEGATIVE = ("cov_interval_s", "gnss_error_tau_s")
 
 
 @dataclass
@@ -67,6 +68,15 @@ class NavParams:
     integrity_recover_epochs: int = 10  # consistent epochs needed to trust GNSS again
     integrity_lost_s: float = 2.0  # no fix for this long: "lost"
     integrity_max_sigma_h_m: float = 10.0  # receiver sigma above this: "degraded"
+    # largest unmodelled INS upset between two fixes (1 sigma, added to P at the onset of an
+    # inconsistency to tell a step/spoof from INS drift) and the largest P scale a drift
+    # re-admission may apply (companion.nav.integrity)
+    integrity_disturbance_att_rad: float = math.radians(0.5)
+    integrity_disturbance_vel_mps: float = 0.1
+    integrity_max_inflation: float = 100.0
+    # correlation time of the GNSS position error (0: white, Table 1); the integrity sums then
+    # use the scaled chi-square of correlated terms (docs/filter.md)
+    gnss_error_tau_s: float = 0.0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -87,8 +97,8 @@ class NavParams:
                     raise ValueError(f"{f.name}: {v!r} is not a number")
                 if not math.isfinite(v):
                     raise ValueError(f"{f.name}: {v!r} is not finite")
-                if f.name.startswith("lever_arm") or f.name == "cov_interval_s":
-                    if f.name == "cov_interval_s" and v < 0.0:
+                if f.name.startswith("lever_arm") or f.name in _NON_NEGATIVE:
+                    if f.name in _NON_NEGATIVE and v < 0.0:
                         raise ValueError(f"{f.name}: {v!r} must be >= 0")
                     continue
                 if v <= 0.0:

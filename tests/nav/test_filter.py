@@ -79,14 +79,18 @@ def test_gnss_jump_of_50m_is_rejected(flight_120s) -> None:
     fly(f, flight_120s, 0, 3000, rng)
     before = f.state()
     res = f.update_gnss(flight_120s.gnss(f.t, rng, f.params, offset_ned_m=np.array([50.0, 0, 0])))
-    assert not res.accepted and "gnss_pos_gate" in res.reason
-    assert res.nis > 0 and res.innovation.shape == (6,)
-    assert f.counters["gnss_pos_gate"] == 1
+    # parts are gated separately: the position is refused, the consistent velocity fused
+    assert res.reason == "gnss_pos_gate" and res.innovation.shape == (6,)
+    assert not res.part("gnss_pos").accepted and res.part("gnss_pos").nis > 50.0
+    assert res.accepted and res.part("gnss_vel").accepted and res.dof == 3
+    assert f.counters["gnss_pos_gate"] == 1 and f.counters["gnss_vel_accepted"] > 0
     after = f.state()
     moved = geodetic_offset_ned_m(math.radians(after.lat_deg), math.radians(after.lon_deg),
                                   after.height_m, (math.radians(before.lat_deg),
                                                    math.radians(before.lon_deg), before.height_m))
-    assert np.abs(moved).max() < 1e-6  # the whole fix was refused
+    assert np.abs(moved).max() < 0.05  # only the velocity's small correction, not 50 m
+    assert f.update_gnss(flight_120s.gnss(f.t + 0.2, rng, f.params, offset_ned_m=np.array(
+        [50.0, 0, 0]), vel_offset_mps=np.array([5.0, 0, 0]))).accepted is False
 
 
 def test_spoofing_ramp_flagged_within_10s_and_gnss_blocked(flight_120s) -> None:

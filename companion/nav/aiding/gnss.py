@@ -52,10 +52,15 @@ def position_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measureme
 
 
 def velocity_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measurement | None:
-    """Antenna velocity innovation (NED m/s), or None when the fix has no finite velocity."""
+    """Antenna velocity innovation (NED m/s) of the finite components (a receiver reporting
+    only ground speed and course, e.g. MAVLink GPS_RAW_INT, gives north and east), or None
+    when the fix has no usable velocity."""
     vel = np.asarray(fix.vel_ned_mps, dtype=float)
-    if vel.shape != (3,) or not np.isfinite(vel).all() or np.abs(vel).max() > 1e3:
+    if vel.shape != (3,):
         return None
+    rows = np.flatnonzero(np.isfinite(vel))
+    if len(rows) < 2 or np.abs(vel[rows]).max() > 1e3 or (len(rows) == 2 and 2 in rows):
+        return None  # fuse N+E or N+E+D; a lone or vertical-only pair is not a receiver output
     c = ins.c_nb()
     lever = np.asarray(params.lever_arm_gnss_body_m)
     v_lever_ned = c @ (skew(np.asarray(ins.w_body)) @ lever)  # C (w x l); np.cross is slow
@@ -64,4 +69,5 @@ def velocity_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measureme
     h[:, ATT] = -skew(v_lever_ned)
     h[:, BG] = c @ skew(lever)
     var = fix.sigma_vel_mps**2 if valid_variance(fix.sigma_vel_mps) else params.gnss_vel_var_m2ps2
-    return Measurement("gnss_vel", vel - ins.vel_ned() - v_lever_ned, h, np.eye(3) * var)
+    innov = vel - ins.vel_ned() - v_lever_ned
+    return Measurement("gnss_vel", innov[rows], h[rows], np.eye(len(rows)) * var)
