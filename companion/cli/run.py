@@ -14,7 +14,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", metavar="SOURCE",
                    help="frame source, or 'none' for INS + GNSS only [camera.source]")
     p.add_argument("--map", metavar="PATH", help="map tiles folder or GeoTIFF [vision.map]")
+    add_telemetry_options(p)
     p.set_defaults(func=handler)
+
+
+def add_telemetry_options(p: argparse.ArgumentParser) -> None:
+    """``--mqtt`` and ``--record``, shared with ``companion sim``."""
+    p.add_argument("--mqtt", metavar="URL",
+                   help="publish telemetry: mqtt://host[:port] or mqtts://user@host "
+                        "[telemetry.enabled, telemetry.mqtt.url]")
+    p.add_argument("--record", metavar="DIR",
+                   help="record every input for replay into DIR "
+                        "[recorder.enabled, recorder.directory]")
+
+
+def apply_record(cfg, directory: str | None):
+    """``--record DIR``: the recorder on, writing below DIR."""
+    if not directory:
+        return cfg
+    return replace(cfg, recorder=replace(cfg.recorder, enabled=True, directory=directory))
 
 
 def apply_overrides(cfg, args: argparse.Namespace):
@@ -28,17 +46,18 @@ def apply_overrides(cfg, args: argparse.Namespace):
         cfg = replace(cfg, camera=replace(cfg.camera, source=args.camera))
     if args.map:
         cfg = replace(cfg, vision=replace(cfg.vision, map=args.map))
-    return cfg
+    return apply_record(cfg, args.record)
 
 
 def handler(args: argparse.Namespace) -> int:
     from companion.service.camera import MonotonicClock, open_source
-    from companion.service.config import ConfigError, load_config
+    from companion.service.config import ConfigError, load_config, mqtt_config
     from companion.service.logsetup import configure_logging
     from companion.service.service import Service, run_service
 
     try:
         cfg = apply_overrides(load_config(args.config), args)
+        mqtt = mqtt_config(cfg, args.mqtt)
     except (ConfigError, ValueError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
@@ -49,7 +68,7 @@ def handler(args: argparse.Namespace) -> int:
         return 2
     try:
         source = open_source(cfg.camera.source, clock) if cfg.vision.enabled else None
-        service = Service(cfg, clock=clock, frame_source=source)
+        service = Service(cfg, clock=clock, frame_source=source, mqtt=mqtt)
     except (ValueError, OSError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2

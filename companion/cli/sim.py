@@ -7,6 +7,8 @@ import json
 import math
 import sys
 
+from companion.cli.run import add_telemetry_options
+
 # (key, label, format) of the summary table
 ROWS = (
     ("dialect", "autopilot dialect", "{}"),
@@ -45,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--imu-rate", type=float, default=200.0, metavar="HZ")
     p.add_argument("--no-camera", action="store_true", help="fly without the simulated camera")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    add_telemetry_options(p)
     p.set_defaults(func=handler)
 
 
@@ -55,18 +58,23 @@ def _fmt(value: object, fmt: str) -> str:
 
 
 def handler(args: argparse.Namespace) -> int:
-    from companion.service.config import LoggingConfig
+    from companion.service.config import ConfigError, LoggingConfig, ServiceConfig, mqtt_config
     from companion.service.logsetup import configure_logging
     from companion.sim.loopback import LoopbackPlan, run_loopback
 
     if not (args.duration > 0 and args.speedup > 0 and args.imu_rate > 0):
         print("companion sim: --duration, --speedup and --imu-rate must be > 0", file=sys.stderr)
         return 2
+    try:
+        mqtt = mqtt_config(ServiceConfig(), args.mqtt) if args.mqtt else None
+    except ConfigError as exc:
+        print(f"companion sim: {exc}", file=sys.stderr)
+        return 2
     configure_logging(LoggingConfig(level="warning"), args.verbose)
     plan = LoopbackPlan(duration_s=args.duration, speedup=args.speedup, dialect=args.dialect,
                         seed=args.seed, imu_rate_hz=args.imu_rate, camera=not args.no_camera)
     try:
-        result = run_loopback(plan, sys.stderr)
+        result = run_loopback(plan, sys.stderr, mqtt=mqtt, record_dir=args.record)
     except FileNotFoundError as exc:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2

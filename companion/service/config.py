@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from companion.nav.params import NavParams
+from companion.recorder.config import RecorderConfig
+from companion.telemetry.config import MqttConfig
 
 
 class ConfigError(ValueError):
@@ -158,13 +160,13 @@ class LoggingConfig:
 
 @dataclass(frozen=True)
 class TelemetryConfig:
-    enabled: bool = _opt(False, "MQTT telemetry (reserved for the telemetry issue)")
-
-
-@dataclass(frozen=True)
-class RecorderConfig:
-    enabled: bool = _opt(False, "record inputs for replay (reserved for the recorder issue)")
-    path: str = _opt("", "recording folder")
+    enabled: bool = _opt(False, "publish MQTT telemetry (state, fixes, health, events); "
+                                "--mqtt URL turns it on")
+    mqtt: dict[str, Any] = field(
+        default_factory=dict,
+        metadata={"doc": "broker and publisher options: url, vehicle, password_file, ca_file, "
+                         "state_rate_hz, ... (see docs/telemetry.md); empty = defaults"},
+    )
 
 
 SECTIONS: dict[str, type] = {
@@ -274,9 +276,26 @@ def config_from_dict(data: dict[str, Any]) -> ServiceConfig:
     for name, cls in SECTIONS.items():
         kwargs[name] = section_from_dict(name, cls, data.get(name, {}))
     cfg = ServiceConfig(**kwargs)
+    mqtt_config(cfg)  # a telemetry typo fails at load, not silently in flight
     if cfg.health.ekf_source_set_gnss == cfg.health.ekf_source_set_vision:
         raise ConfigError("health.ekf_source_set_vision", "must differ from ekf_source_set_gnss")
     return cfg
+
+
+def mqtt_config(cfg: ServiceConfig, url: str | None = None) -> MqttConfig | None:
+    """The publisher's configuration from ``[telemetry]``, the broker of ``url`` (``--mqtt``)
+    over it; None when telemetry is off and no ``url`` is given."""
+    try:
+        mqtt = MqttConfig.from_dict(cfg.telemetry.mqtt)
+    except ValueError as exc:
+        key, _, reason = str(exc).partition(": ")
+        raise ConfigError(f"telemetry.mqtt.{key}", reason or str(exc)) from exc
+    if url is not None:
+        try:
+            return mqtt.with_url(url)
+        except ValueError as exc:
+            raise ConfigError("--mqtt", str(exc)) from exc
+    return mqtt if cfg.telemetry.enabled else None
 
 
 def load_config(path: str | Path | None) -> ServiceConfig:

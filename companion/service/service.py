@@ -34,13 +34,14 @@ from typing import Any
 
 import numpy as np
 
+from companion import __version__
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
 from companion.mavlink.output import AutopilotOutput
 from companion.service import sdnotify
 from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
-from companion.service.config import ServiceConfig
+from companion.service.config import ServiceConfig, mqtt_config
 from companion.service.crosscheck import (
     Disagreement,
     GnssVisionCheck,
@@ -49,14 +50,30 @@ from companion.service.crosscheck import (
 )
 from companion.service.health import Health, HealthMonitor
 from companion.service.logsetup import event
+from companion.service.observers import FanOut
 from companion.service.pipeline import Pipeline, PipelineOptions
 from companion.service.vision_worker import Matcher, VisionWorker
+from companion.telemetry.bridge import TelemetryObserver
+from companion.telemetry.config import MqttConfig
+from companion.telemetry.publisher import TelemetryPublisher
 from companion.types import GnssFix, ImuSample, NavState, VisionFix
 
 log = logging.getLogger("companion.service")
 
 HISTORY_S = 5.0  # output states kept as priors for frames captured in the past
 ORIGIN_WAIT_S = 5.0  # navigating this long with no EKF origin: set it from our own position
+
+
+class RecordedEvents(list):
+    """``Pipeline.events`` kept in memory (the loopback's second pass) and recorded to disk."""
+
+    def __init__(self, record: Any) -> None:
+        super().__init__()
+        self._record = record
+
+    def append(self, ev: Any) -> None:
+        super().append(ev)
+        self._record(ev)
 
 
 class ServiceObserver:
@@ -181,10 +198,20 @@ class Service:
         matcher: Matcher | None = None,
         observer: ServiceObserver | None = None,
         record: bool = False,
+        mqtt: MqttConfig | None = None,
     ) -> None:
+        """``record`` keeps every pipeline input in ``pipeline.events`` (in memory); ``mqtt``
+        publishes telemetry to that broker (default: ``[telemetry]`` when enabled)."""
         self.cfg = cfg
         self.clock = clock or MonotonicClock()
-        self.observer = observer or ServiceObserver()
+        mqtt = mqtt or mqtt_config(cfg)
+        self.telemetry = (TelemetryPublisher(mqtt, clock=self.clock.now) if mqtt is not None
+                          else None)
+        observers = [o for o in (observer,) if o is not None]
+        if self.telemetry is not None:
+            observers.append(TelemetryObserver(self.telemetry))
+        self.observer: Any = (FanOut(*observers) if len(observers) > 1 else
+                              observers[0] if observers else ServiceObserver())
         self.link = MavlinkLink(link_options(cfg), clock=self.clock.now)
         self.output = (None if cfg.output.message == "none" else
                        AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m))
@@ -210,6 +237,22 @@ class Service:
         self._matcher = (matcher or build_matcher(cfg)) if vision_on else None
         self.worker: VisionWorker | None = None
         self.last_state: NavState | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.recorder = self._build_recorder(record) if cfg.recorder.enabled else None
+
+    def _build_recorder(self, keep_events: bool) -> Any:
+        """The flight recorder tapped into every input (docs/recorder.md, "Wiring")."""
+        from companion.recorder import Recorder, RecordingFrameSource
+
+        recorder = Recorder(self.cfg.recorder, clock=self.clock.now,
+                            on_event=self._recorder_event)
+        self.pipeline.options.record = True
+        self.pipeline.events = (RecordedEvents(recorder.record_event) if keep_events
+                                else recorder.event_sink())
+        self.link.raw_tap = recorder.record_raw
+        if self._frame_source is not None:
+            self._frame_source = RecordingFrameSource(self._frame_source, recorder)
+        return recorder
 
     # ----- lifecycle ----------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -224,6 +267,15 @@ class Service:
         event(log, "service_start", connect=self.cfg.link.connect,
               camera="none" if self._frame_source is None else self.cfg.camera.source,
               output=self.cfg.output.message, rate_hz=self.cfg.output.rate_hz)
+        self._loop = loop
+        if self.telemetry is not None:
+            self.telemetry.start()
+            self._publish_event("started", f"companion {__version__}, link {self.cfg.link.connect}")
+        if self.recorder is not None:
+            from companion.recorder import pipeline_meta
+
+            await asyncio.to_thread(self.recorder.start,
+                                    {**pipeline_meta(self.pipeline), "link": asdict(self.cfg.link)})
         await self.link.start()
         self._start_vision(loop)
         sdnotify.ready(f"link {self.cfg.link.connect} open, waiting for the autopilot")
@@ -270,10 +322,36 @@ class Service:
 
     async def _shutdown(self) -> None:
         sdnotify.stopping()
+        self._publish_event("stopping")
         if self.worker is not None:
             await asyncio.to_thread(self.worker.stop)
         await self.link.close()
+        if self.recorder is not None:
+            await asyncio.to_thread(self.recorder.stop)
+            await asyncio.sleep(0)  # its "recording_stopped" hand-over runs before telemetry stops
         event(log, "service_stop", **self.summary())
+        if self.telemetry is not None:
+            await self.telemetry.stop()
+
+    def _publish_event(self, kind: str, message: str = "", severity: str = "info",
+                       **detail: Any) -> None:
+        """An event only the service sees (the observer hooks carry states, fixes, health)."""
+        if self.telemetry is not None:
+            self.telemetry.publish_event(kind, message, severity=severity,
+                                         t_s=self.clock.now(), **detail)
+
+    def _recorder_event(self, kind: str, detail: str) -> None:
+        """The recorder's writer thread: hand the event over to the loop."""
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._on_recorder_event, kind, detail)
+
+    def _on_recorder_event(self, kind: str, detail: str) -> None:
+        stopped = kind == "recording_stopped"
+        event(log, kind, logging.WARNING if stopped else logging.INFO, detail=detail)
+        if stopped and self.output is not None:
+            self.output.statustext(f"companion: recording stopped ({detail.split(':')[0]})",
+                                   mavlink.MAV_SEVERITY_WARNING)
+        self._publish_event(kind, detail, "warning" if stopped else "info")
 
     # ----- inputs -------------------------------------------------------------------------
     async def _consume_link(self) -> None:
@@ -299,6 +377,8 @@ class Service:
         level = logging.WARNING if ev.kind in ("link_lost", "reboot", "stream_refused") \
             else logging.INFO
         event(log, f"link_{ev.kind}", level, detail=ev.detail)
+        if ev.kind in ("link_lost", "link_restored"):
+            self._publish_event(ev.kind, ev.detail, "warning" if ev.kind == "link_lost" else "info")
         if ev.kind == "reboot":
             self.pipeline.reset("autopilot_reboot")
 
@@ -356,6 +436,8 @@ class Service:
                   resets=self.pipeline.reset_counter)
         self.last_state = state
         self.history.add(state)
+        if self.recorder is not None:
+            self.recorder.record_state(state)
         sent = self.output.send(state) if self.output is not None else False
         if self.output is not None and not sent:
             self._maybe_set_origin(state, t_s)
@@ -368,6 +450,8 @@ class Service:
             self.history.clear()
             if self.output is not None:
                 self.output.mark_reset()
+            self._publish_event("filter_reset", self.pipeline.status, "warning",
+                                resets=self._resets_seen)
 
     def _maybe_set_origin(self, state: NavState, t_s: float) -> None:
         """No EKF origin after ORIGIN_WAIT_S of navigation (no GPS on the autopilot): set it."""
@@ -417,6 +501,8 @@ class Service:
             self.output.set_ekf_source_set(wanted)
             self.output.statustext(f"companion: EKF source set {wanted}",
                                    mavlink.MAV_SEVERITY_WARNING)
+            self._publish_event("source_switched", f"EKF source set {wanted} (gnss {h.gnss})",
+                                "warning", source_set=wanted)
 
     async def _status_loop(self) -> None:
         while True:
@@ -448,6 +534,14 @@ class Service:
             out.update({f"frames_{k}": v for k, v in self.worker.counters.items()})
         if self.output is not None:
             out.update({f"output_rejected_{k}": v for k, v in self.output.rejected.items()})
+        if self.telemetry is not None:
+            stats = self.telemetry.stats
+            out.update(mqtt_connected=stats.connected, mqtt_published=sum(stats.published.values()),
+                       mqtt_dropped=sum(stats.dropped.values()), mqtt_reconnects=stats.reconnects)
+        if self.recorder is not None:
+            out.update(recorder=self.recorder.status,
+                       recorder_dropped=self.recorder.counters["dropped"],
+                       recorder_mb=round(self.recorder.counters["bytes"] / 1e6, 1))
         return out
 
 

@@ -42,6 +42,7 @@ from companion.sim.run import Scenario, SensorData, simulate
 from companion.sim.scoring import Truth
 from companion.sim.source import TrajectorySource
 from companion.sim.trajectory import Flight, Straight, Turn
+from companion.telemetry.config import MqttConfig
 from companion.types import GnssFix, NavState, VisionFix
 
 REPO = Path(__file__).resolve().parents[2]
@@ -295,14 +296,21 @@ class Progress:
 
 
 async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,
-              camera: SimCamera | None, progress: Progress | None
-              ) -> tuple[Service, SimAutopilot, Recorder, float]:
-    """Run autopilot + service until the flight ends; return them for scoring."""
+              camera: SimCamera | None, progress: Progress | None, mqtt: MqttConfig | None = None,
+              record_dir: str | None = None) -> tuple[Service, SimAutopilot, Recorder, float]:
+    """Run autopilot + service until the flight ends; return them for scoring.
+
+    ``mqtt`` publishes telemetry as ``companion run --mqtt`` does; ``record_dir`` records the
+    flight as ``--record`` does (the in-memory copy of the inputs is kept for scoring too).
+    """
     port = free_udp_port()
     cfg = service_config(plan, port)
+    if record_dir:
+        cfg = replace(cfg, recorder=replace(cfg.recorder, enabled=True, directory=record_dir))
     recorder = Recorder()
     frames = ScheduledFrameSource(camera, clock) if camera is not None else None
-    service = Service(cfg, clock=clock, frame_source=frames, observer=recorder, record=True)
+    service = Service(cfg, clock=clock, frame_source=frames, observer=recorder, record=True,
+                      mqtt=mqtt)
     task = asyncio.create_task(service.run())
     await asyncio.sleep(0.2)  # the link is bound before the autopilot sends
     autopilot = SimAutopilot(FreshGnssSource(data, truth.end_s), plan.dialect,
@@ -440,8 +448,9 @@ class LoopbackRun:
     t0_s: float
 
 
-def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr) -> LoopbackRun:
-    """Simulate, fly and score one loopback flight."""
+def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr, *,
+                 mqtt: MqttConfig | None = None, record_dir: str | None = None) -> LoopbackRun:
+    """Simulate, fly and score one loopback flight (telemetry and recording as in ``fly``)."""
     if plan.camera:
         missing = [p for p in (MAP_DIR, SIM_IMAGE_DIR, SIM_CALIBRATION) if not p.exists()]
         if missing:
@@ -455,14 +464,15 @@ def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
     clock = ScaledClock(plan.speedup)
     camera = SimCamera(truth, plan.camera_fps, plan.seed, clock) if plan.camera else None
     service, autopilot, recorder, t0_s = asyncio.run(
-        fly(plan, data, truth, clock, camera, progress))
+        fly(plan, data, truth, clock, camera, progress, mqtt, record_dir))
     wall_s = time.monotonic() - wall0
     result = score(plan, truth, service, autopilot, recorder, t0_s, wall_s,
                    camera.skipped if camera is not None else 0)
     return LoopbackRun(result, service, autopilot, recorder, truth, t0_s)
 
 
-def run_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
+def run_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr, *,
+                 mqtt: MqttConfig | None = None, record_dir: str | None = None
                  ) -> dict[str, Any]:
     """The summary of one loopback flight (``companion sim``)."""
-    return fly_loopback(plan, progress_stream).result
+    return fly_loopback(plan, progress_stream, mqtt=mqtt, record_dir=record_dir).result

@@ -51,6 +51,8 @@ EVENT_KINDS = (
     "vision_restored",
     "filter_reset",
     "filter_diverged",
+    "recording_started",
+    "recording_stopped",
 )
 SEVERITIES = ("info", "warning", "critical")
 
