@@ -1,0 +1,123 @@
+"""The service with telemetry and the recorder on, end to end: the loopback flight (simulated
+autopilot over real UDP on 127.0.0.1) publishing to a real Mosquitto that a test kills and
+restarts, a SIGKILLed ``companion sim`` whose Last Will the broker delivers, and a recorded
+flight that replays to the very estimates it flew."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.recorder import check_replay
+from companion.sim.loopback import MAP_DIR, SIM_IMAGE_DIR, LoopbackPlan, fly_loopback
+from companion.telemetry.config import MqttConfig
+
+pytestmark = pytest.mark.timeout(90)
+
+REPO = Path(__file__).resolve().parents[2]
+OUTPUT_PERIOD_S = 1.0 / 20.0  # the default output.rate_hz
+
+
+def mqtt(url: str, vehicle: str) -> MqttConfig:
+    return MqttConfig.from_dict({"url": url, "vehicle": vehicle, "backoff_min_s": 0.05,
+                                 "backoff_max_s": 0.4, "keepalive_s": 5})
+
+
+@pytest.mark.skipif(not (MAP_DIR.is_dir() and SIM_IMAGE_DIR.is_dir()),
+                    reason="shipped maps missing")
+def test_loopback_publishes_schema_valid_telemetry(broker, collector):
+    plan = LoopbackPlan(duration_s=16.0, speedup=4.0, camera=True, denied=False, spoof=False)
+    run = fly_loopback(plan, None, mqtt=mqtt(broker.url, "loop1"))
+    assert collector.wait_for(lambda: "offline" in collector.of("status"), 5.0)
+    invalid = [(n, v, e) for _, n, v, e in collector.messages if e]
+    assert not invalid, invalid[:3]
+    names = {n for _, n, _, _ in collector.messages}
+    assert {"state", "fix", "health", "events", "status"} <= names
+    kinds = [e["kind"] for e in collector.of("events")]
+    assert kinds[0] == "started" and kinds[-1] == "stopping", kinds
+    assert collector.of("status")[0] == "online"
+    states = collector.of("state")
+    assert all(s["vehicle"] == "loop1" for s in states)
+    # every state the 5 Hz limit let through arrived (some 20 Hz outputs are delivered in
+    # bursts on the loop, so the limiter keeps somewhat fewer than a quarter)
+    stats = run.service.telemetry.stats
+    assert len(states) == stats.enqueued["state"] == stats.published["state"]
+    assert 0.7 * len(run.recorder.states) / 4 <= len(states) <= len(run.recorder.states) / 4 + 2
+    fixes = collector.of("fix")
+    assert len(fixes) == len(run.recorder.fixes) > 0
+    assert run.service.telemetry.stats.reconnects == 0
+
+
+def test_broker_outage_does_not_touch_navigation(broker, collector):
+    plan = LoopbackPlan(duration_s=24.0, speedup=4.0, camera=False, denied=False, spoof=False,
+                        seed=3)
+    outage: dict[str, float] = {}
+
+    def kill_then_restart() -> None:
+        time.sleep(2.0)
+        outage["down"] = time.monotonic()
+        broker.kill()
+        time.sleep(1.5)
+        broker.start()
+        outage["up"] = time.monotonic()
+
+    chaos = threading.Thread(target=kill_then_restart, daemon=True)
+    chaos.start()
+    run = fly_loopback(plan, None, mqtt=mqtt(broker.url, "loop2"))
+    chaos.join(10.0)
+    assert "up" in outage, "the broker was not restarted during the flight"
+    vpe_t = np.array([v.recv_t_s for v in run.autopilot.state.vpe])
+    gaps = np.diff(vpe_t)
+    assert len(vpe_t) > 300 and gaps.max() < 6 * OUTPUT_PERIOD_S, gaps.max()
+    # output decimated on IMU time: one state per period over the whole flight, outage or not
+    t = np.array([s.t_s for s in run.recorder.states])
+    expected = (t[-1] - t[0]) / OUTPUT_PERIOD_S + 1
+    assert abs(len(t) - expected) <= 2, (len(t), expected)
+    assert run.result["vpe_received"] >= 0.98 * run.result["vpe_sent"]
+    stats = run.service.telemetry.stats
+    assert stats.reconnects >= 1
+    resumed = [m for m in collector.messages if m[1] == "state" and m[0] > outage["up"]]
+    assert resumed, "no state published after the broker came back"
+    assert "online" in [v for ts, n, v, _ in collector.messages
+                        if n == "status" and ts > outage["up"]]
+
+
+def test_last_will_offline_when_killed(broker, collector):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion", "sim", "--duration", "60", "--no-camera",
+         "--mqtt", broker.url], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL)
+    try:
+        assert collector.wait_for(lambda: "online" in collector.of("status"), 30.0)
+        assert collector.wait_for(lambda: len(collector.of("state")) > 3, 10.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(5.0)
+        assert collector.wait_for(lambda: collector.of("status")[-1] == "offline", 10.0)
+        assert "stopping" not in [e["kind"] for e in collector.of("events")]  # no clean exit
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
+
+
+def test_recorded_loopback_replays_exactly(tmp_path):
+    plan = LoopbackPlan(duration_s=12.0, speedup=4.0, camera=False, denied=False, spoof=True,
+                        spoof_start_s=6.0, seed=4)
+    run = fly_loopback(plan, None, record_dir=str(tmp_path))
+    recorder = run.service.recorder
+    assert recorder is not None and recorder.session_dir is not None
+    assert recorder.counters["dropped"] == 0
+    check = check_replay(recorder.session_dir)
+    assert check.states > 50
+    assert check.exact, (check.first_mismatch_t_s, check.max_horizontal_diff_m)
+    # the in-memory copy for the loopback's second pass is kept alongside the recording
+    assert len(run.service.pipeline.events) > 1000
