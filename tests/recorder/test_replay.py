@@ -142,7 +142,8 @@ def test_recording_as_log_data_for_the_replay_cli(recording):
 
     session, _, _ = recording
     data = read_recording_log(session)
-    assert data.format == "recording" and len(data.imu) > 1 and len(data.gnss) > 0 and not data.issues
+    assert data.format == "recording" and not data.issues
+    assert len(data.imu) > 1 and len(data.gnss) > 0
     assert len(data.imu) > 3000 and len(data.gnss) > 100 and len(data.attitude) > 300
     assert data.meta["events"]["vision"] > 10
     states = replay_recording(session)
