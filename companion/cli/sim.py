@@ -32,7 +32,11 @@ ROWS = (
     ("att_rms_deg", "attitude RMS (deg)", "{:.2f}"),
     ("resets", "filter resets (reset_counter bumps)", "{}"),
     ("vision_repositions", "  of which repositioned on the map", "{}"),
+    ("telemetry_published", "MQTT messages published", "{}"),
+    ("recording", "recording (companion replay it)", "{}"),
 )
+
+OPTIONAL = ("telemetry_published", "recording")  # rows shown only with --mqtt / --record
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -80,6 +84,8 @@ def handler(args: argparse.Namespace) -> int:
         return 2
     width = max(len(label) for _, label, _ in ROWS)
     for key, label, fmt in ROWS:
+        if key in OPTIONAL and key not in result:
+            continue
         print(f"{label:<{width}}  {_fmt(result.get(key), fmt)}")
     if args.json:
         clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)

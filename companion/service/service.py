@@ -272,10 +272,7 @@ class Service:
             self.telemetry.start()
             self._publish_event("started", f"companion {__version__}, link {self.cfg.link.connect}")
         if self.recorder is not None:
-            from companion.recorder import pipeline_meta
-
-            await asyncio.to_thread(self.recorder.start,
-                                    {**pipeline_meta(self.pipeline), "link": asdict(self.cfg.link)})
+            await asyncio.to_thread(self.recorder.start, self._recording_meta())
         await self.link.start()
         self._start_vision(loop)
         sdnotify.ready(f"link {self.cfg.link.connect} open, waiting for the autopilot")
@@ -339,6 +336,16 @@ class Service:
         if self.telemetry is not None:
             self.telemetry.publish_event(kind, message, severity=severity,
                                          t_s=self.clock.now(), **detail)
+
+    def _recording_meta(self) -> dict[str, Any]:
+        """What a replay needs to rebuild this pipeline. ``pipeline_meta`` leaves out the
+        line-of-sight adapter's ground height, without which no vision update replays exactly:
+        added here until it carries it."""
+        from companion.recorder import pipeline_meta
+
+        meta = pipeline_meta(self.pipeline)
+        meta["pipeline"]["options"]["ground_height_m"] = self.pipeline.options.ground_height_m
+        return {**meta, "link": asdict(self.cfg.link)}
 
     def _recorder_event(self, kind: str, detail: str) -> None:
         """The recorder's writer thread: hand the event over to the loop."""

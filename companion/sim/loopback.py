@@ -468,6 +468,10 @@ def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
     wall_s = time.monotonic() - wall0
     result = score(plan, truth, service, autopilot, recorder, t0_s, wall_s,
                    camera.skipped if camera is not None else 0)
+    if service.recorder is not None:
+        result["recording"] = str(service.recorder.session_dir or service.recorder.status)
+    if service.telemetry is not None:
+        result["telemetry_published"] = sum(service.telemetry.stats.published.values())
     return LoopbackRun(result, service, autopilot, recorder, truth, t0_s)
 
 

@@ -109,10 +109,14 @@ def test_last_will_offline_when_killed(broker, collector):
             proc.wait(5.0)
 
 
+@pytest.mark.skipif(not (MAP_DIR.is_dir() and SIM_IMAGE_DIR.is_dir()),
+                    reason="shipped maps missing")
 def test_recorded_loopback_replays_exactly(tmp_path):
-    plan = LoopbackPlan(duration_s=12.0, speedup=4.0, camera=False, denied=False, spoof=True,
-                        spoof_start_s=6.0, seed=4)
+    """With vision fixes fused between IMU samples and the spoofing monitor acting."""
+    plan = LoopbackPlan(duration_s=14.0, speedup=4.0, camera=True, denied=False, spoof=True,
+                        spoof_start_s=7.0, seed=4)
     run = fly_loopback(plan, None, record_dir=str(tmp_path))
+    assert run.result["vision_fixes_accepted"] > 5
     recorder = run.service.recorder
     assert recorder is not None and recorder.session_dir is not None
     assert recorder.counters["dropped"] == 0
