@@ -289,6 +289,8 @@ def mqtt_config(cfg: ServiceConfig, url: str | None = None) -> MqttConfig | None
         mqtt = MqttConfig.from_dict(cfg.telemetry.mqtt)
     except ValueError as exc:
         key, _, reason = str(exc).partition(": ")
+        if key.startswith("mqtt url"):  # parse_mqtt_url names the URL, not the key
+            key, reason = "url", str(exc)
         raise ConfigError(f"telemetry.mqtt.{key}", reason or str(exc)) from exc
     if url is not None:
         try:
