@@ -24,8 +24,8 @@ def test_telemetry_table_is_validated_at_load():
 
 def test_mqtt_config_from_table_and_flag():
     assert mqtt_config(ServiceConfig()) is None  # off, no flag
-    cfg = config_from_dict({"telemetry": {"enabled": True,
-                                          "mqtt": {"url": "mqtt://ground:1999", "vehicle": "uav7"}}})
+    table = {"url": "mqtt://ground:1999", "vehicle": "uav7"}
+    cfg = config_from_dict({"telemetry": {"enabled": True, "mqtt": table}})
     mqtt = mqtt_config(cfg)
     assert (mqtt.host, mqtt.port, mqtt.vehicle) == ("ground", 1999, "uav7")
     flagged = mqtt_config(cfg, "mqtts://pilot@other")  # the flag's broker, the table's vehicle
