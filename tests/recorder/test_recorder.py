@@ -77,19 +77,13 @@ def test_rotation_and_budget_bound_across_recordings(tmp_path):
     assert names[-1].startswith("000002-")  # sequence numbers, not clock order
 
 
-class _BlockingFile(io.RawIOBase):
-    """A segment file whose writes block once ``armed`` (a stalled disk)."""
+class _SegmentFile(io.RawIOBase):
+    """A real segment file; subclasses replace ``write`` to stand in for a misbehaving disk."""
 
     def __init__(self, path: Path) -> None:
         self._fh = open_segment_file(path)
-        self.armed = False
-        self.entered = threading.Event()
-        self.release = threading.Event()
 
     def write(self, data) -> int:
-        if self.armed:
-            self.entered.set()
-            self.release.wait(30.0)
         return self._fh.write(data)
 
     def fileno(self) -> int:
@@ -100,6 +94,22 @@ class _BlockingFile(io.RawIOBase):
 
     def close(self) -> None:
         self._fh.close()
+
+
+class _BlockingFile(_SegmentFile):
+    """A segment file whose writes block once ``armed`` (a stalled disk)."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        self.armed = False
+        self.entered = threading.Event()
+        self.release = threading.Event()
+
+    def write(self, data) -> int:
+        if self.armed:
+            self.entered.set()
+            self.release.wait(30.0)
+        return super().write(data)
 
 
 def test_full_queue_drops_and_counts_without_blocking(small_cfg):
@@ -126,12 +136,12 @@ def test_full_queue_drops_and_counts_without_blocking(small_cfg):
     assert reader.damage.dropped_records == 50 and not reader.damage.clean
 
 
-class _FullDisk(io.RawIOBase):
+class _FullDisk(_SegmentFile):
     """A file on a device with ``room`` bytes left: short write, then ENOSPC (a real disk's
     behaviour, for machines where a small tmpfs cannot be mounted)."""
 
     def __init__(self, path: Path, room: list[int]) -> None:
-        self._fh = open_segment_file(path)
+        super().__init__(path)
         self._room = room
 
     def write(self, data) -> int:
@@ -139,16 +149,7 @@ class _FullDisk(io.RawIOBase):
             raise OSError(errno.ENOSPC, "No space left on device")
         n = min(len(data), self._room[0])
         self._room[0] -= n
-        return self._fh.write(bytes(data[:n]))
-
-    def fileno(self) -> int:
-        return self._fh.fileno()
-
-    def truncate(self, size=None) -> int:
-        return self._fh.truncate(size)
-
-    def close(self) -> None:
-        self._fh.close()
+        return super().write(bytes(data[:n]))
 
 
 def _check_stops_on_full_disk(rec: Recorder, events: list) -> None:
