@@ -7,6 +7,7 @@ import math
 
 import cv2
 import numpy as np
+import pytest
 
 from companion.cli import main
 from companion.sim.camera import Photometric, render_view
@@ -17,19 +18,25 @@ MAP = str(ROOT / "maps" / "naip2020")
 CALIB = str(ROOT / "maps" / "sim_camera_640x480.yaml")
 
 
-def _frame(tmp_path, naip2017, sim_camera, lat, lon):
+@pytest.fixture
+def scene(tmp_path, naip2020, naip2017, sim_camera):
+    """A frame rendered over map pixel (500, 380): its image path and true lat/lon."""
+    lat, lon = naip2020.pixel_to_latlon(500.0, 380.0)
     img = render_view(naip2017, sim_camera, lat, lon, 900.0, 0.0, math.radians(2.0),
                       math.radians(-120.0), Photometric(), np.random.default_rng(4))
     path = tmp_path / "frame.png"
     cv2.imwrite(str(path), img)
-    return str(path)
+    return str(path), lat, lon
 
 
-def test_locate_json(tmp_path, capsys, naip2020, naip2017, sim_camera):
-    lat, lon = naip2020.pixel_to_latlon(500.0, 380.0)
-    image = _frame(tmp_path, naip2017, sim_camera, lat, lon)
-    rc = main(["locate", image, "--map", MAP, "--camera", CALIB, "--height-agl", "900",
-               "--attitude=0,2,-119", f"--prior={lat + 0.0003},{lon - 0.0004},40", "--json"])
+def _locate(image: str, attitude: str, prior: str, *extra: str) -> int:
+    return main(["locate", image, "--map", MAP, "--camera", CALIB, "--height-agl", "900",
+                 f"--attitude={attitude}", f"--prior={prior}", *extra])
+
+
+def test_locate_json(capsys, scene):
+    image, lat, lon = scene
+    rc = _locate(image, "0,2,-119", f"{lat + 0.0003},{lon - 0.0004},40", "--json")
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["ok"], out["reason"]
     assert set(out) == {"ok", "lat_deg", "lon_deg", "heading_deg", "sigma_n_m", "sigma_e_m",
@@ -37,17 +44,13 @@ def test_locate_json(tmp_path, capsys, naip2020, naip2017, sim_camera):
     assert abs(out["lat_deg"] - lat) * 111e3 < 10 and abs(out["heading_deg"] - 240.0) < 1.0
 
 
-def test_locate_no_fix_and_bad_args(tmp_path, capsys, naip2020, naip2017, sim_camera):
-    lat, lon = naip2020.pixel_to_latlon(500.0, 380.0)
-    image = _frame(tmp_path, naip2017, sim_camera, lat, lon)
-    rc = main(["locate", image, "--map", MAP, "--camera", CALIB, "--height-agl", "900",
-               "--attitude=0,2,-119", f"--prior={lat + 1.0},{lon},40", "--json"])
+def test_locate_no_fix_and_bad_args(tmp_path, capsys, scene):
+    image, lat, lon = scene
+    rc = _locate(image, "0,2,-119", f"{lat + 1.0},{lon},40", "--json")
     out = json.loads(capsys.readouterr().out)
     assert rc == 1 and not out["ok"] and out["reason"].startswith("no map coverage")
     assert out["lat_deg"] is None
-    rc = main(["locate", str(tmp_path / "missing.png"), "--map", MAP, "--camera", CALIB,
-               "--height-agl", "900", "--attitude=0,0,0", f"--prior={lat},{lon},40"])
+    rc = _locate(str(tmp_path / "missing.png"), "0,0,0", f"{lat},{lon},40")
     assert rc == 2 and "cannot read image" in capsys.readouterr().err
-    rc = main(["locate", image, "--map", MAP, "--camera", CALIB, "--height-agl", "900",
-               "--attitude=0,0", f"--prior={lat},{lon},40"])
+    rc = _locate(image, "0,0", f"{lat},{lon},40")
     assert rc == 2
