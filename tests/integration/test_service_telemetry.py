@@ -125,3 +125,18 @@ def test_recorded_loopback_replays_exactly(tmp_path):
     assert check.exact, (check.first_mismatch_t_s, check.max_horizontal_diff_m)
     # the in-memory copy for the loopback's second pass is kept alongside the recording
     assert len(run.service.pipeline.events) > 1000
+
+
+def test_recorder_failure_is_an_event_not_a_fault(tmp_path, broker, collector):
+    """A recording folder that cannot be made: one ``recording_stopped`` event, and the flight
+    navigates and outputs as without a recorder."""
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    plan = LoopbackPlan(duration_s=8.0, speedup=4.0, camera=False, denied=False, spoof=False)
+    run = fly_loopback(plan, None, mqtt=mqtt(broker.url, "loop3"),
+                       record_dir=str(blocker / "recordings"))
+    assert run.service.recorder.status.startswith("stopped: ")
+    assert collector.wait_for(lambda: "offline" in collector.of("status"), 5.0)
+    stopped = [e for e in collector.of("events") if e["kind"] == "recording_stopped"]
+    assert len(stopped) == 1 and stopped[0]["severity"] == "warning"
+    assert run.result["vpe_received"] > 100 and run.result["pos_rms_m"] < 10.0
