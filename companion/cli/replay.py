@@ -48,7 +48,6 @@ def handler(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from companion.logs import LogError, read_log
-    from companion.replay.compare import compare
     from companion.replay.estimates import Estimates
     from companion.replay.progress import ProgressBar
     from companion.replay.report import write_report
@@ -106,11 +105,21 @@ def handler(args: argparse.Namespace) -> int:
     result = run_replay(data, cfg.nav, init_cfg, every_s=1.0 / args.rate_hz,
                         realtime=args.realtime, progress=bar)
     bar.close()
+    return _finish(args, data, result, init_cfg.mode, "the filter never started")
+
+
+def _finish(args: argparse.Namespace, data: object, result: object, mode: str,
+            no_estimates: str) -> int:
+    """Compare with the reference, write the report and CSV, print the outcome: the same for a
+    log and a recording; ``no_estimates`` says why an empty result is empty (exit 3)."""
+    from companion.replay.compare import compare
+    from companion.replay.report import write_report
+
     comparison = compare(result.estimates, data.reference) if data.reference else None
     if args.report is not None:
-        write_report(args.report, data, result, comparison, init_cfg.mode)
+        write_report(args.report, data, result, comparison, mode)
     if len(result.estimates) == 0:
-        print(f"companion replay: the filter never started: {result.status}", file=sys.stderr)
+        print(f"companion replay: {no_estimates}: {result.status}", file=sys.stderr)
         return 3
     if args.out is not None:
         result.estimates.write_csv(args.out)
@@ -136,8 +145,6 @@ def _replay_recording(args: argparse.Namespace) -> int:
     """A recording replays exactly (vision, resets and all), compared with its own estimates."""
     from companion.recorder import read_recording_log
     from companion.recorder.format import FormatError
-    from companion.replay.compare import compare
-    from companion.replay.report import write_report
     from companion.replay.runner import replay_recorded
 
     try:
@@ -149,13 +156,4 @@ def _replay_recording(args: argparse.Namespace) -> int:
     for issue in data.issues:
         print(f"companion replay: {data.path}: {issue}", file=sys.stderr)
     print(f"companion replay: {data.summary()}", file=sys.stderr)
-    comparison = compare(result.estimates, data.reference) if data.reference else None
-    if args.report is not None:
-        write_report(args.report, data, result, comparison, "recorded")
-    if len(result.estimates) == 0:
-        print(f"companion replay: no estimate replayed: {result.status}", file=sys.stderr)
-        return 3
-    if args.out is not None:
-        result.estimates.write_csv(args.out)
-    _print_outcome(result, comparison)
-    return 0
+    return _finish(args, data, result, "recorded", "no estimate replayed")
