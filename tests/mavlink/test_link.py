@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import os
 import socket
 import tty
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 
 import numpy as np
 import pytest
@@ -60,19 +61,27 @@ def count(items: list[LinkItem], cls: type) -> int:
     return sum(isinstance(i, cls) for i in items)
 
 
-async def start_pair(port: int, dialect: str = "ardupilot", **link_kw):
-    clock = ScaledClock()
+@contextlib.asynccontextmanager
+async def linked(port: int, dialect: str = "ardupilot", *, clock: ScaledClock | None = None,
+                 seed: int = 7, ap_kw: dict | None = None,
+                 **link_kw) -> AsyncIterator[tuple[MavlinkLink, SimAutopilot]]:
+    """A started link on ``udpin`` and a simulated autopilot sending to it (``ap_kw`` to
+    ``SimAutopilot``, ``link_kw`` to ``LinkOptions``); both closed on the way out."""
+    clock = ScaledClock() if clock is None else clock
     link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{port}", **link_kw), clock=clock)
     await link.start()
-    ap = SimAutopilot(StationarySource(seed=7), dialect, f"udpout:127.0.0.1:{port}",
-                      clock=clock).start()
-    return link, ap
+    ap = SimAutopilot(StationarySource(seed=seed), dialect, f"udpout:127.0.0.1:{port}",
+                      clock=clock, **(ap_kw or {})).start()
+    try:
+        yield link, ap
+    finally:
+        await link.close()
+        ap.stop()
 
 
 @run_async
 async def test_ardupilot_streams_decode_and_vpe_round_trip(udp_port):
-    link, ap = await start_pair(udp_port, imu_rate_hz=200.0)
-    try:
+    async with linked(udp_port, imu_rate_hz=200.0) as (link, ap):
         link.set_health(mavlink.MAV_STATE_ACTIVE)
         items = await collect(link, lambda it: count(it, ImuSample) >= 300
                               and count(it, GnssFix) >= 2 and count(it, GlobalOrigin) >= 1
@@ -109,15 +118,11 @@ async def test_ardupilot_streams_decode_and_vpe_round_trip(udp_port):
         assert vpe.euler_rad[2] == pytest.approx(0.5)
         assert link.time_synced  # our TIMESYNC requests were answered
         assert link.counters["bad_data"] == 0
-    finally:
-        await link.close()
-        ap.stop()
 
 
 @run_async
 async def test_px4_refuses_raw_imu_and_link_falls_back_to_highres(udp_port):
-    link, ap = await start_pair(udp_port, "px4")
-    try:
+    async with linked(udp_port, "px4") as (link, ap):
         items = await collect(link, lambda it: count(it, ImuSample) >= 50
                               and count(it, GlobalOrigin) == 1)
         assert [e.detail for e in events(items, "stream_refused")] == ["RAW_IMU MAV_RESULT_FAILED"]
@@ -129,9 +134,6 @@ async def test_px4_refuses_raw_imu_and_link_falls_back_to_highres(udp_port):
         enc = AutopilotOutput(link).encoder()
         assert enc.encoding == "variance"  # PX4 reads the slots as variances
         assert enc.odometry_frame == mavlink.MAV_FRAME_LOCAL_NED
-    finally:
-        await link.close()
-        ap.stop()
 
 
 def _raw_peer(port: int) -> socket.socket:
@@ -208,8 +210,7 @@ async def test_imu_duplicates_out_of_order_and_gaps(udp_port, encoder):
 @run_async
 async def test_autopilot_reboot_detected_and_streams_requested_again(udp_port):
     # the simulated reboot is instantaneous: the offset falls by the uptime before it (1.5 s)
-    link, ap = await start_pair(udp_port, reboot_threshold_s=0.5)
-    try:
+    async with linked(udp_port, reboot_threshold_s=0.5) as (link, ap):
         await collect(link, lambda it: count(it, ImuSample) >= 300)
         n_requests = len(ap.state.interval_requests)
         ap.reboot()
@@ -221,29 +222,25 @@ async def test_autopilot_reboot_detected_and_streams_requested_again(udp_port):
         assert link.counters["reboots"] == 1
         after = items.index(events(items, "reboot")[0])
         assert count(items[after:], ImuSample) >= 1  # streaming again after the reboot
-    finally:
-        await link.close()
-        ap.stop()
 
 
 @run_async
 async def test_link_lost_and_restored_with_a_new_autopilot_process(udp_port):
-    link, ap = await start_pair(udp_port, timeout_s=0.5)
-    try:
+    async with linked(udp_port, timeout_s=0.5) as (link, ap):
         await collect(link, lambda it: count(it, ImuSample) >= 20)
         ap.stop()
         await collect(link, lambda it: bool(events(it, "link_lost")))
         assert not link.connected
-        ap = SimAutopilot(StationarySource(seed=8), "ardupilot", f"udpout:127.0.0.1:{udp_port}",
-                          clock=link.clock).start()
-        await collect(link, lambda it: bool(events(it, "link_restored"))
-                      and count(it, ImuSample) >= 20)
-        assert link.connected
-        assert link.imu_source == "RAW_IMU"
-        assert ap.state.interval_requests  # the new process was asked for its streams
-    finally:
-        await link.close()
-        ap.stop()
+        restarted = SimAutopilot(StationarySource(seed=8), "ardupilot",
+                                 f"udpout:127.0.0.1:{udp_port}", clock=link.clock).start()
+        try:
+            await collect(link, lambda it: bool(events(it, "link_restored"))
+                          and count(it, ImuSample) >= 20)
+            assert link.connected
+            assert link.imu_source == "RAW_IMU"
+            assert restarted.state.interval_requests  # the new process was asked for its streams
+        finally:
+            restarted.stop()
 
 
 @run_async
@@ -271,27 +268,18 @@ async def test_tcp_reconnects_after_the_autopilot_restarts(udp_port):
 
 @run_async
 async def test_faster_than_real_time_with_a_shared_sim_clock(udp_port):
-    clock = ScaledClock(speedup=4.0)
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"), clock=clock)
-    await link.start()
-    ap = SimAutopilot(StationarySource(), "px4", f"udpout:127.0.0.1:{udp_port}",
-                      clock=clock).start()
-    try:
+    async with linked(udp_port, "px4", clock=ScaledClock(speedup=4.0), seed=1) as (link, _):
         items = await collect(link, lambda it: count(it, ImuSample) >= 800)
         imu = [i for i in items if isinstance(i, ImuSample)][200:]
         span_s = imu[-1].t_s - imu[0].t_s
         # companion times follow the autopilot's stamps on the shared sim clock
         assert span_s == pytest.approx(sum(s.dt_s for s in imu[1:]), abs=0.05)
         assert link.time_synced
-    finally:
-        await link.close()
-        ap.stop()
 
 
 @run_async
 async def test_request_streams_and_close_ends_iteration(udp_port):
-    link, ap = await start_pair(udp_port)
-    try:
+    async with linked(udp_port) as (link, ap):
         await collect(link, lambda it: count(it, ImuSample) >= 10)
         n = len(ap.state.interval_requests)
         link.request_streams()
@@ -306,24 +294,17 @@ async def test_request_streams_and_close_ends_iteration(udp_port):
         assert await asyncio.wait_for(task, 5.0) > 0  # the async for ended
         with pytest.raises(LinkClosed):
             await link.get()
-    finally:
-        await link.close()
-        ap.stop()
 
 
 @run_async
 async def test_full_queue_drops_oldest_and_counts(udp_port):
-    link, ap = await start_pair(udp_port, queue_size=16)
-    try:
+    async with linked(udp_port, queue_size=16) as (link, _):
         await collect(link, lambda it: count(it, ImuSample) >= 1)
         await asyncio.sleep(0.5)  # not consuming: ≈ 100 IMU samples arrive
         assert link.counters["queue_drops"] > 0
         items = await collect(link, lambda it: len(it) >= 16)
         imu_t = [i.t_s for i in items if isinstance(i, ImuSample)]
         assert imu_t == sorted(imu_t)
-    finally:
-        await link.close()
-        ap.stop()
 
 
 @run_async
@@ -331,19 +312,11 @@ async def test_signed_link(udp_port, tmp_path):
     key = bytes(range(32))
     key_file = tmp_path / "key.hex"
     key_file.write_text(key.hex() + "\n")
-    clock = ScaledClock()
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}",
-                                   signing_key_file=str(key_file)), clock=clock)
-    await link.start()
-    ap = SimAutopilot(StationarySource(), "ardupilot", f"udpout:127.0.0.1:{udp_port}",
-                      clock=clock, signing_key=key).start()
-    try:
+    async with linked(udp_port, seed=1, ap_kw={"signing_key": key},
+                      signing_key_file=str(key_file)) as (link, ap):
         await collect(link, lambda it: count(it, ImuSample) >= 20
                       and ap.state.received["HEARTBEAT"] >= 1)  # our signed messages accepted
         assert link.counters["bad_data"] == 0
-    finally:
-        await link.close()
-        ap.stop()
 
 
 @run_async
@@ -380,12 +353,7 @@ def test_bad_options_raise_clear_errors(tmp_path):
 
 @run_async
 async def test_origin_set_by_us_then_every_output_form_reaches_the_autopilot(udp_port):
-    clock = ScaledClock()
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"), clock=clock)
-    await link.start()
-    ap = SimAutopilot(StationarySource(), "ardupilot", f"udpout:127.0.0.1:{udp_port}",
-                      clock=clock, origin_from_gnss=False).start()
-    try:
+    async with linked(udp_port, seed=1, ap_kw={"origin_from_gnss": False}) as (link, ap):
         items = await collect(link, lambda it: count(it, ImuSample) >= 20)
         assert link.origin is None and count(items, GlobalOrigin) == 0
         out = AutopilotOutput(link)
@@ -420,9 +388,6 @@ async def test_origin_set_by_us_then_every_output_form_reaches_the_autopilot(udp
                 mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN} <= commands
         odo = next(m for m in ap.state.messages if m.get_type() == "ODOMETRY")
         assert odo.frame_id == mavlink.MAV_FRAME_LOCAL_FRD
-    finally:
-        await link.close()
-        ap.stop()
 
 
 @run_async
