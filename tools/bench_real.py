@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from companion.logs.model import LogData, Reference, finalize_imu
 from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
-from companion.nav.earth import gravity_mps2, radii_m
+from companion.nav.earth import OMEGA_IE_RADPS, gravity_mps2, radii_m
 from companion.nav.params import NavParams
 from companion.replay.calibrate import (
     allan_deviation,
@@ -79,8 +79,12 @@ def _rest_mask(t: np.ndarray, pos: PosSolution, t0: float) -> np.ndarray:
     return (t > 0.0) & (t < first_move - 1.0)
 
 
-def load_drive(folder: Path) -> Drive:
-    """Read and calibrate: clock, time offset, mounting and noise, all from the data."""
+def load_drive(folder: Path, rest_gyro_bias: bool = False) -> Drive:
+    """Read and calibrate: clock, time offset, mounting and noise, all from the data.
+
+    ``rest_gyro_bias``: subtract the gyro mean over the initial rest (less the Earth rate's
+    vertical component) from every sample, the zero-rate calibration of a static alignment;
+    both filters then get the same compensated IMU."""
     pos = read_pos(folder / "gnss_1934_sf.pos")
     imu = read_tagged_imu(folder / "imu_1934.csv")
     a, b, delay = fit_clock(imu.t_imu_s, imu.arrival_gpst_s)
@@ -121,7 +125,16 @@ def load_drive(folder: Path) -> Drive:
     def density(x: np.ndarray, tau: float) -> float:
         return float(np.sqrt(np.mean(allan_deviation(x[rest], dt, tau) ** 2)) * math.sqrt(tau))
 
+    bias_rest = gyro_v[rest].mean(axis=0)
+    lat0 = math.radians(float(pos.lat_deg[0]))
+    earth_down = np.array([0.0, 0.0, -OMEGA_IE_RADPS * math.sin(lat0)])  # level at rest
+    if rest_gyro_bias:
+        gyro_v = gyro_v - (bias_rest - earth_down)
     calib = {
+        "rest_gyro_bias_removed_dps": np.degrees(bias_rest - earth_down).tolist()
+        if rest_gyro_bias else None,
+        "rest_gyro_bias_sigma_dps": math.degrees(density(gyro_v, 1.0)) / math.sqrt(
+            rest.sum() * dt),
         "clock_offset_s": a, "clock_rate_ppm": (b - 1.0) * 1e6,
         "arrival_delay_median_s": delay,
         "time_offset_s": lag, "time_offset_corr": corr,
@@ -129,7 +142,7 @@ def load_drive(folder: Path) -> Drive:
         "mount_rpy_deg": [float(mis_ypr[2]), float(mis_ypr[1]), float(mis_ypr[0])],
         "mount_fit_rms_mps2": resid,
         "rest_s": float(rest.sum() * 0.01),
-        "gyro_bias_at_rest_dps": np.degrees(gyro_v[rest].mean(axis=0)).tolist(),
+        "gyro_bias_at_rest_dps": np.degrees(bias_rest).tolist(),
         "gyro_noise_dps_rthz": math.degrees(density(gyro_v, dt)),
         "accel_noise_mps2_rthz": density(accel_v, dt),
         "gyro_noise_1s_dps_rthz": math.degrees(density(gyro_v, 1.0)),
@@ -139,8 +152,13 @@ def load_drive(folder: Path) -> Drive:
     return Drive(t0, pos, t, accel_v, gyro_v, calib)
 
 
-def nav_params(calib: dict) -> NavParams:
-    """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see run_pyins)."""
+def nav_params(calib: dict, noise_at: str = "sample") -> NavParams:
+    """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see run_pyins).
+
+    ``noise_at`` = "1s" takes the white noise from the Allan deviation at 1 s instead of at
+    the sample interval (3-5x lower: the setting that exposed the GNSS re-admission problem).
+    """
+    suffix = "_1s" if noise_at == "1s" else ""
     gyro_walk = math.radians(IMU_SPEC["gyro_bias_walk_dps_rthz"])
     accel_walk = IMU_SPEC["accel_bias_walk_ug_rthz"] * 1e-6 * G0
     # pyins models a bias as a random constant (sigma_0) plus a random walk; the equivalent
@@ -148,14 +166,15 @@ def nav_params(calib: dict) -> NavParams:
     gyro_var = math.radians(INIT_GYRO_BIAS_SIGMA_DPS) ** 2
     accel_var = INIT_ACCEL_BIAS_SIGMA_MPS2**2
     return NavParams(
-        accel_noise_psd=calib["accel_noise_mps2_rthz"] ** 2,
-        gyro_noise_psd=math.radians(calib["gyro_noise_dps_rthz"]) ** 2,
+        accel_noise_psd=calib[f"accel_noise{suffix}_mps2_rthz"] ** 2,
+        gyro_noise_psd=math.radians(calib[f"gyro_noise{suffix}_dps_rthz"]) ** 2,
         accel_bias_var_m2ps4=accel_var,
         accel_bias_tau_s=2.0 * accel_var / accel_walk**2,
         gyro_bias_var_rad2ps2=gyro_var,
         gyro_bias_tau_s=2.0 * gyro_var / gyro_walk**2,
         gnss_pos_var_ned_m2=tuple(float(s) ** 2 for s in effective_sigma_ned_m()),
         gnss_vel_var_m2ps2=GNSS_VEL_SIGMA_MPS**2,
+        gnss_error_tau_s=GNSS_TAU_S,  # the degradation's correlation time, for the integrity sums
         lever_arm_gnss_body_m=UPSTREAM["lever_arm_imu_to_antenna_m"],
         init_pos_sigma_ned_m=GNSS_SIGMA_NED_M,
         init_vel_sigma_mps=GNSS_VEL_SIGMA_MPS,
@@ -329,6 +348,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="seed of the GNSS degradation")
     ap.add_argument("--json", type=Path, help="write the results as JSON here")
     ap.add_argument("--no-pyins", action="store_true", help="skip pyins (it is slow)")
+    ap.add_argument("--rest-gyro-bias", action="store_true",
+                    help="remove the at-rest gyro mean from the IMU (both filters)")
+    ap.add_argument("--imu-noise", choices=("sample", "1s"), default="sample",
+                    help="white noise from the Allan deviation at the sample interval "
+                         "(default) or at 1 s (a robustness check: too optimistic here)")
     ap.add_argument("--report", type=Path, metavar="DIR",
                     help="plots and summary of our run against RTK truth (as companion replay)")
     ap.add_argument("--estimates", type=Path, metavar="DIR",
@@ -337,8 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.data / "imu_1934.csv").exists():
         print(f"data absent: {args.data}", file=sys.stderr)
         return 2
-    drive = load_drive(args.data)
-    params = nav_params(drive.calib)
+    drive = load_drive(args.data, args.rest_gyro_bias)
+    params = nav_params(drive.calib, args.imu_noise)
     fixes = degraded_gnss(drive, args.seed)
     data = imu_log(drive, fixes)
     truth = truth_reference(drive)

@@ -113,7 +113,7 @@ def _plot_innovations(fig: Any, result: ReplayResult) -> None:
     axes = fig.subplots(4, 1, sharex=True)
     innov = [i for i in result.innovations if len(i.innovation) >= 3]
     t = np.array([i.t_s for i in innov])
-    ok = np.array([i.accepted for i in innov], dtype=bool)
+    ok = np.array([i.position_accepted for i in innov], dtype=bool)
     vals = np.array([i.innovation[:3] for i in innov]) if innov else np.empty((0, 3))
     for j, label in enumerate(("north m", "east m", "down m")):
         ax = axes[j]

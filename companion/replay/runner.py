@@ -31,10 +31,11 @@ class Innovation:
     """One GNSS update as the filter saw it (innovation = measured minus predicted)."""
 
     t_s: float
-    accepted: bool
+    accepted: bool  # at least one part (position, velocity) fused
     innovation: np.ndarray
     nis: float
     reason: str
+    position_accepted: bool = False  # the position part itself fused (the plotted rows)
 
 
 class RecordingPipeline(Pipeline):
@@ -51,9 +52,11 @@ class RecordingPipeline(Pipeline):
         assert self.filter is not None
         result = self.filter.update_gnss(fix)
         self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
+        pos = result.part("gnss_pos")
         self.innovations.append(Innovation(fix.t_s, bool(result.accepted),
                                            np.asarray(result.innovation, dtype=float).copy(),
-                                           float(result.nis), result.reason))
+                                           float(result.nis), result.reason,
+                                           bool(pos.accepted) if pos is not None else False))
 
 
 @dataclass
