@@ -207,9 +207,9 @@ class Service:
         mqtt = mqtt or mqtt_config(cfg)
         self.telemetry = (TelemetryPublisher(mqtt, clock=self.clock.now) if mqtt is not None
                           else None)
-        observers = [o for o in (observer,) if o is not None]
-        if self.telemetry is not None:
-            observers.append(TelemetryObserver(self.telemetry))
+        self._telemetry_observer = (TelemetryObserver(self.telemetry)
+                                    if self.telemetry is not None else None)
+        observers = [o for o in (observer, self._telemetry_observer) if o is not None]
         self.observer: Any = (FanOut(*observers) if len(observers) > 1 else
                               observers[0] if observers else ServiceObserver())
         self.link = MavlinkLink(link_options(cfg), clock=self.clock.now)
@@ -271,6 +271,8 @@ class Service:
         if self.telemetry is not None:
             self.telemetry.start()
             self._publish_event("started", f"companion {__version__}, link {self.cfg.link.connect}")
+            # the initial verdicts replace whatever a previous run left retained on the broker
+            self._telemetry_observer.health(self.clock.now(), self.health.current)
         if self.recorder is not None:
             await asyncio.to_thread(self.recorder.start, self._recording_meta())
         await self.link.start()
