@@ -74,6 +74,7 @@ class LoopbackPlan:
     spoof: bool = True
     spoof_start_s: float | None = None  # default: 62.5 % of the flight
     jumps: tuple[sensors.GnssJump, ...] = ()
+    ekf_source_switch: bool = False  # health.ekf_source_switch: EKF source set follows GNSS
 
     @property
     def denied_s(self) -> tuple[float, float] | None:
@@ -173,6 +174,7 @@ def service_config(plan: LoopbackPlan, port: int) -> ServiceConfig:
         vision=replace(cfg.vision, map=str(MAP_DIR), ground_height_m=GROUND_HEIGHT_M,
                        max_frame_age_s=budget_s),
         logging=replace(cfg.logging, status_s=1e9),
+        health=replace(cfg.health, ekf_source_switch=plan.ekf_source_switch),
     )
 
 

@@ -140,3 +140,15 @@ def test_recorder_failure_is_an_event_not_a_fault(tmp_path, broker, collector):
     stopped = [e for e in collector.of("events") if e["kind"] == "recording_stopped"]
     assert len(stopped) == 1 and stopped[0]["severity"] == "warning"
     assert run.result["vpe_received"] > 100 and run.result["pos_rms_m"] < 10.0
+
+
+def test_source_switch_is_published(broker, collector):
+    """GNSS denied, then back: the EKF source set goes to vision and back, each an event."""
+    plan = LoopbackPlan(duration_s=32.0, speedup=6.0, camera=False, denied=True, spoof=False,
+                        ekf_source_switch=True, seed=5)
+    fly_loopback(plan, None, mqtt=mqtt(broker.url, "loop4"))
+    assert collector.wait_for(lambda: "offline" in collector.of("status"), 5.0)
+    switched = [e for e in collector.of("events") if e["kind"] == "source_switched"]
+    sets = [e["detail"]["source_set"] for e in switched]
+    assert 2 in sets and sets[-1] == 1, switched
+    assert all(e["severity"] == "warning" for e in switched)
