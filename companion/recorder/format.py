@@ -54,12 +54,18 @@ class RecordType(IntEnum):
     EV_RESET = 14
     EV_REPOSITION = 15  # the service's vision cross-check moved the solution
     EV_BLOCK_GNSS = 16  # ... or stopped trusting GNSS
+    EV_UNBLOCK_GNSS = 17  # ... or trusts it again
 
 
 EVENT_TYPES = {"imu": RecordType.EV_IMU, "gnss": RecordType.EV_GNSS,
                "attitude": RecordType.EV_ATTITUDE, "vision": RecordType.EV_VISION,
                "reset": RecordType.EV_RESET, "reposition": RecordType.EV_REPOSITION,
-               "block_gnss": RecordType.EV_BLOCK_GNSS}
+               "block_gnss": RecordType.EV_BLOCK_GNSS,
+               "unblock_gnss": RecordType.EV_UNBLOCK_GNSS}
+
+
+TEXT_EVENT_KINDS = {RecordType.EV_RESET: "reset", RecordType.EV_BLOCK_GNSS: "block_gnss",
+                    RecordType.EV_UNBLOCK_GNSS: "unblock_gnss"}  # events whose payload is a reason
 
 
 class FormatError(ValueError):
@@ -254,6 +260,7 @@ PAYLOAD_ENCODERS: dict[int, Callable[[Any], bytes]] = {
     RecordType.EV_RESET: encode_text,
     RecordType.EV_REPOSITION: encode_reposition,
     RecordType.EV_BLOCK_GNSS: encode_text,
+    RecordType.EV_UNBLOCK_GNSS: encode_text,
 }
 
 
@@ -267,12 +274,10 @@ def decode_payload(rtype: int, t_rec_s: float, b: bytes) -> Any:
         return Event("attitude", decode_attitude(b))
     if rtype == RecordType.EV_VISION:
         return Event("vision", decode_vision(b))
-    if rtype == RecordType.EV_RESET:
-        return Event("reset", bytes(b).decode())
+    if rtype in (RecordType.EV_RESET, RecordType.EV_BLOCK_GNSS, RecordType.EV_UNBLOCK_GNSS):
+        return Event(TEXT_EVENT_KINDS[rtype], bytes(b).decode())
     if rtype == RecordType.EV_REPOSITION:
         return Event("reposition", decode_reposition(b))
-    if rtype == RecordType.EV_BLOCK_GNSS:
-        return Event("block_gnss", bytes(b).decode())
     if rtype == RecordType.NAV_STATE:
         return decode_state(b)
     if rtype in (RecordType.MAV_RX, RecordType.MAV_TX):

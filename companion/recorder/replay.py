@@ -50,10 +50,9 @@ PIPELINE_TYPES = tuple(EVENT_TYPES.values())
 # ----- configuration in META --------------------------------------------------------------------
 def pipeline_meta(pipeline: Pipeline) -> dict[str, Any]:
     """What ``Recorder.start(meta=...)`` should carry so a replay builds the same pipeline."""
-    o = pipeline.options
+    options = {k: v for k, v in asdict(pipeline.options).items() if k != "record"}
     return {"pipeline": {"nav": pipeline.params.to_dict(), "init": asdict(pipeline.init_cfg),
-                         "options": {"use_vision": o.use_vision, "use_gnss": o.use_gnss,
-                                     "diverged_sigma_m": o.diverged_sigma_m}}}
+                         "options": options}}
 
 
 def pipeline_from_meta(meta: dict[str, Any]) -> Pipeline:

@@ -340,14 +340,10 @@ class Service:
                                          t_s=self.clock.now(), **detail)
 
     def _recording_meta(self) -> dict[str, Any]:
-        """What a replay needs to rebuild this pipeline. ``pipeline_meta`` leaves out the
-        line-of-sight adapter's ground height, without which no vision update replays exactly:
-        added here until it carries it."""
+        """What a replay needs to rebuild this pipeline and, from raw bytes, this link."""
         from companion.recorder import pipeline_meta
 
-        meta = pipeline_meta(self.pipeline)
-        meta["pipeline"]["options"]["ground_height_m"] = self.pipeline.options.ground_height_m
-        return {**meta, "link": asdict(self.cfg.link)}
+        return {**pipeline_meta(self.pipeline), "link": asdict(self.cfg.link)}
 
     def _recorder_event(self, kind: str, detail: str) -> None:
         """The recorder's writer thread: hand the event over to the loop."""

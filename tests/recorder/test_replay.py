@@ -31,7 +31,7 @@ def fly(data, params, cfg, diverged_sigma_m=1000.0, reboot_at_s=None, reposition
     pipeline = Pipeline(params, InitConfig(), PipelineOptions(
         record=True, diverged_sigma_m=diverged_sigma_m), events=recorder.event_sink())
     assert recorder.start(pipeline_meta(pipeline))
-    live = []
+    live, unblock_at_s = [], None
     for k, (imu, items) in enumerate(epochs(data)):
         if k % 10 == 0:
             pipeline.attitude(imu.t_s, data.traj.euler_rad[k])
@@ -49,7 +49,10 @@ def fly(data, params, cfg, diverged_sigma_m=1000.0, reboot_at_s=None, reposition
         if reposition_at_s is not None and imu.t_s >= reposition_at_s:  # service decisions
             pipeline.reposition(np.array([12.0, -7.5]), np.diag([9.0, 9.0]), "vision")
             pipeline.block_gnss("vision_disagrees")
-            reposition_at_s = None
+            unblock_at_s, reposition_at_s = imu.t_s + 5.0, None
+        if unblock_at_s is not None and imu.t_s >= unblock_at_s:
+            pipeline.unblock_gnss("vision_agrees")
+            unblock_at_s = None
         if reboot_at_s is not None and imu.t_s >= reboot_at_s:
             pipeline.reset("autopilot_reboot")
             reboot_at_s = None
@@ -102,7 +105,8 @@ def test_events_feed_the_pipelines_own_replay(recording, flight_data):
     params, _ = flight_data
     events = list(pipeline_events(session))
     kinds = {e.kind for e in events}
-    assert kinds == {"imu", "gnss", "attitude", "vision", "reset", "reposition", "block_gnss"}
+    assert kinds == {"imu", "gnss", "attitude", "vision", "reset", "reposition", "block_gnss",
+                     "unblock_gnss"}
     states = list(replay(events, Pipeline(params, InitConfig()), every_s=1.0))
     assert len(states) > 30
 
