@@ -66,7 +66,12 @@ def handler(args: argparse.Namespace) -> int:
         print(f"companion replay: {exc}", file=sys.stderr)
         return 2
     from companion.recorder import is_recording
+    from companion.recorder.storage import session_dirs
 
+    sessions = session_dirs(args.input)  # a --record folder: replay its newest session
+    if sessions:
+        args.input = sessions[-1]
+        print(f"companion replay: newest recording in the folder: {args.input}", file=sys.stderr)
     recording = args.format == "recording" or (args.format == "auto" and
                                                is_recording(args.input))
     if recording:
