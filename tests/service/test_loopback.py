@@ -63,9 +63,6 @@ def test_gnss_jump_rejected():
             assert run.truth.horizontal_error_m(t, v.lat_deg, v.lon_deg) < 20.0
 
 
-@pytest.mark.xfail(strict=False, reason="through GPS_RAW_INT (no vertical velocity) nav fuses no "
-                   "GNSS velocity, and the ramp is flagged after 15-20 s; passes with nav fusing "
-                   "the finite velocity rows (reported to the lead)")
 def test_slow_spoofing_ramp_flagged():
     plan = LoopbackPlan(duration_s=36.0, speedup=6.0, camera=False, denied=False, spoof=True,
                         spoof_start_s=20.0, seed=4)

@@ -133,8 +133,6 @@ def test_reset_counts_and_restarts(flight_data):
     assert p.status == "navigating"
 
 
-@pytest.mark.xfail(strict=False, reason="nav fuses GNSS velocity only when all 3 components are "
-                   "finite; GPS_RAW_INT has no vertical velocity (reported to the lead)")
 def test_gps_raw_int_velocity_without_vertical_is_fused(flight_data):
     """What the link delivers (vertical velocity NaN) must still aid the horizontal velocity."""
     params, data = flight_data
