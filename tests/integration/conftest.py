@@ -1,11 +1,12 @@
 """Fixtures for the integration tests: a real Mosquitto (the telemetry tests' ``Broker``) and a
-subscriber running in its own thread, since ``fly_loopback`` blocks the test's thread."""
+subscriber running in its own process, since ``fly_loopback`` blocks the test's thread."""
 
 from __future__ import annotations
 
 import asyncio
 import importlib.util
-import threading
+import multiprocessing
+import queue
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -34,47 +35,58 @@ def broker(tmp_path: Path) -> Iterator[Broker]:
     b.kill()
 
 
-class ThreadCollector:
-    """Subscribes to ``companion/#`` (reconnecting when the broker goes away) and keeps
-    ``(wall time, topic name, value, schema errors)`` of every message."""
+def _collect(host: str, port: int, out: multiprocessing.Queue, ready) -> None:
+    """Subscriber process body: forward every ``companion/#`` message, reconnecting."""
+
+    async def run() -> None:
+        while True:
+            try:
+                async with aiomqtt.Client(host, port) as client:
+                    await client.subscribe("companion/#", qos=1)
+                    ready.set()
+                    async for m in client.messages:
+                        name = str(m.topic).rsplit("/", 1)[-1]
+                        out.put((time.monotonic(), name, bytes(m.payload)))
+            except aiomqtt.MqttError:
+                await asyncio.sleep(0.1)
+
+    asyncio.run(run())
+
+
+class Collector:
+    """Subscribes to ``companion/#`` in a separate process (the service under test runs in
+    this one, and a ground-side client sharing its GIL would disturb its timing); ``messages``
+    gives ``(monotonic time, topic name, value, schema errors)`` of every message so far."""
 
     def __init__(self, url: str) -> None:
         self.url = parse_mqtt_url(url)
-        self.messages: list[tuple[float, str, object, list[str]]] = []
-        self._ready = threading.Event()
-        self._loop = asyncio.new_event_loop()
-        self._thread = threading.Thread(target=self._loop.run_until_complete,
-                                        args=(self._run(),), daemon=True)
-        self._task: asyncio.Task | None = None
+        ctx = multiprocessing.get_context("spawn")
+        self._queue = ctx.Queue()
+        self._ready = ctx.Event()
+        self._proc = ctx.Process(target=_collect, daemon=True,
+                                 args=(self.url.host, self.url.port, self._queue, self._ready))
+        self._raw: list[tuple[float, str, bytes]] = []
 
-    async def _run(self) -> None:
-        self._task = asyncio.current_task()
-        while True:
-            try:
-                async with aiomqtt.Client(self.url.host, self.url.port) as client:
-                    await client.subscribe("companion/#", qos=1)
-                    self._ready.set()
-                    async for m in client.messages:
-                        name = str(m.topic).rsplit("/", 1)[-1]
-                        value, errors = decode_message(name, bytes(m.payload))
-                        self.messages.append((time.monotonic(), name, value, errors))
-            except aiomqtt.MqttError:
-                await asyncio.sleep(0.1)
-            except asyncio.CancelledError:
-                return
-
-    def start(self) -> ThreadCollector:
-        self._thread.start()
-        assert self._ready.wait(5.0), "collector could not subscribe"
+    def start(self) -> Collector:
+        self._proc.start()
+        assert self._ready.wait(15.0), "collector could not subscribe"
         return self
 
     def stop(self) -> None:
-        if self._task is not None:
-            self._loop.call_soon_threadsafe(self._task.cancel)
-        self._thread.join(5.0)
+        self._proc.kill()
+        self._proc.join(5.0)
+
+    @property
+    def messages(self) -> list[tuple[float, str, object, list[str]]]:
+        while True:
+            try:
+                self._raw.append(self._queue.get_nowait())
+            except queue.Empty:
+                break
+        return [(t, name, *decode_message(name, payload)) for t, name, payload in self._raw]
 
     def of(self, name: str) -> list:
-        return [v for _, n, v, _ in list(self.messages) if n == name]
+        return [v for _, n, v, _ in self.messages if n == name]
 
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -86,7 +98,7 @@ class ThreadCollector:
 
 
 @pytest.fixture
-def collector(broker: Broker) -> Iterator[ThreadCollector]:
-    c = ThreadCollector(broker.url).start()
+def collector(broker: Broker) -> Iterator[Collector]:
+    c = Collector(broker.url).start()
     yield c
     c.stop()
