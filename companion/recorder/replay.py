@@ -69,18 +69,11 @@ def pipeline_from_meta(meta: dict[str, Any]) -> Pipeline:
 
 # ----- exact replay -----------------------------------------------------------------------------
 def apply_event(pipeline: Pipeline, ev: Event) -> None:
-    """Hand one recorded event to the pipeline method that recorded it.
-
-    ``Pipeline`` records each input under its method's name with the arguments as payload (a
-    tuple when there are several), so new kinds replay without a change here.
-    """
-    method = getattr(pipeline, ev.kind, None)
-    if method is None or ev.kind.startswith("_"):
-        raise FormatError(f"pipeline event {ev.kind!r}: Pipeline has no such input")
-    if isinstance(ev.payload, tuple):
-        method(*ev.payload)
-    else:
-        method(ev.payload)
+    """``Pipeline.apply``, with an unknown kind reported as a damaged recording."""
+    try:
+        pipeline.apply(ev)
+    except ValueError as exc:
+        raise FormatError(str(exc)) from exc
 
 
 def _replay(reader: RecordingReader, pipeline: Pipeline | None

@@ -41,6 +41,11 @@ class Event:
     payload: Any
 
 
+# the methods whose calls are recorded as events (and so may be replayed)
+INPUT_KINDS = frozenset({"imu", "gnss", "attitude", "vision", "reset", "reposition",
+                         "block_gnss", "unblock_gnss"})
+
+
 @dataclass
 class PipelineOptions:
     use_vision: bool = True
@@ -224,6 +229,18 @@ class Pipeline:
         self.initializer = Initializer(self.init_cfg)
         self.initializer.status = f"waiting for GNSS (reset: {reason})"
 
+    def apply(self, ev: Event) -> None:
+        """Hand one recorded input to the method that recorded it: each input is recorded
+        under its method's name with its arguments as payload (a tuple when there are several),
+        so a new kind replays without a change here."""
+        if ev.kind not in INPUT_KINDS:
+            raise ValueError(f"pipeline event {ev.kind!r}: Pipeline has no such input")
+        method = getattr(self, ev.kind)
+        if isinstance(ev.payload, tuple):
+            method(*ev.payload)
+        else:
+            method(ev.payload)
+
     def state(self) -> NavState | None:
         """The current estimate, or None while not navigating; a diverged filter is re-started."""
         if self.filter is None:
@@ -277,17 +294,5 @@ def replay(
                 if nav is not None:
                     next_t_s = ev.payload.t_s + every_s
                     yield nav
-        elif ev.kind == "gnss":
-            pipeline.gnss(ev.payload)
-        elif ev.kind == "attitude":
-            pipeline.attitude(*ev.payload)
-        elif ev.kind == "vision":
-            pipeline.vision(ev.payload)
-        elif ev.kind == "reset":
-            pipeline.reset(ev.payload)
-        elif ev.kind == "reposition":
-            pipeline.reposition(*ev.payload)
-        elif ev.kind == "block_gnss":
-            pipeline.block_gnss(ev.payload)
-        elif ev.kind == "unblock_gnss":
-            pipeline.unblock_gnss(ev.payload)
+        else:
+            pipeline.apply(ev)

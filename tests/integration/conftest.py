@@ -25,14 +25,7 @@ Broker = _telemetry.Broker
 MOSQUITTO = _telemetry.MOSQUITTO
 
 
-@pytest.fixture
-def broker(tmp_path: Path) -> Iterator[Broker]:
-    if not Path(MOSQUITTO).exists():
-        pytest.skip("mosquitto is not installed (apt-get install mosquitto)")
-    b = Broker(tmp_path)
-    b.start()
-    yield b
-    b.kill()
+broker = _telemetry.broker  # the same real-Mosquitto fixture
 
 
 def _collect(host: str, port: int, out: multiprocessing.Queue, ready) -> None:
