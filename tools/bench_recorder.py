@@ -32,7 +32,6 @@ import numpy as np
 from companion.mavlink._pymavlink import mavlink
 from companion.recorder import Recorder, RecorderConfig, RecordingReader
 from companion.recorder.format import OVERHEAD, FrameJpeg, RawMavlink, RecordType
-from companion.service.service import ServiceObserver
 from companion.types import Frame, GnssFix, ImuSample, NavState
 
 IMU_HZ = 200
@@ -224,31 +223,15 @@ def bench_replay(directory: Path) -> dict[str, float]:
             "records": n, "read_records_per_s": n / read_s}
 
 
-class _StateTap(ServiceObserver):
-    """The output hook of the wiring (ServiceObserver.output -> record_state)."""
-
-    def __init__(self, recorder: Recorder) -> None:
-        self.recorder = recorder
-
-    def output(self, state: NavState, sent: bool) -> None:
-        self.recorder.record_state(state)
-
-
 def bench_loopback(directory: Path, duration_s: float, speedup: float) -> dict[str, float]:
-    """A recorded SITL loopback with the camera (real matcher, vision worker thread), wired as
-    docs/recorder.md says; then the exact and the raw replay against the recorded states."""
+    """A SITL loopback with the camera (real matcher, vision worker thread) recorded by the
+    service's own recorder; then the exact and the raw replay against the recorded states."""
     import asyncio
-    from dataclasses import asdict
+    from dataclasses import replace
 
     from companion.nav.earth import radii_m
     from companion.nav.params import NavParams
-    from companion.recorder import (
-        RecordingFrameSource,
-        check_replay,
-        pipeline_meta,
-        recorded_states,
-        replay_raw,
-    )
+    from companion.recorder import check_replay, recorded_states, replay_raw
     from companion.recorder.format import same_state
     from companion.service.camera import ScheduledFrameSource
     from companion.service.service import Service
@@ -261,17 +244,12 @@ def bench_loopback(directory: Path, duration_s: float, speedup: float) -> dict[s
     truth = Truth(data.traj, plan.duration_s)
     clock = ScaledClock(plan.speedup)
     camera = lb.SimCamera(truth, plan.camera_fps, plan.seed, clock)  # forks: before threads
-    rec = Recorder(_cfg(directory, frame_every_s=1.0, state_rate_hz=10.0), clock=clock.now)
 
     async def fly() -> Service:
         port = lb.free_udp_port()
-        cfg = lb.service_config(plan, port)
-        frames = RecordingFrameSource(ScheduledFrameSource(camera, clock), rec)
-        service = Service(cfg, clock=clock, frame_source=frames, observer=_StateTap(rec))
-        service.pipeline.options.record = True
-        service.pipeline.events = rec.event_sink()
-        service.link.raw_tap = rec.record_raw
-        rec.start({**pipeline_meta(service.pipeline), "link": asdict(cfg.link)})
+        cfg = replace(lb.service_config(plan, port),
+                      recorder=_cfg(directory, frame_every_s=1.0, state_rate_hz=10.0))
+        service = Service(cfg, clock=clock, frame_source=ScheduledFrameSource(camera, clock))
         task = asyncio.create_task(service.run())
         await asyncio.sleep(0.2)
         autopilot = SimAutopilot(lb.FreshGnssSource(data, truth.end_s), plan.dialect,
@@ -287,10 +265,10 @@ def bench_loopback(directory: Path, duration_s: float, speedup: float) -> dict[s
             await task
             autopilot.stop()
             camera.close()
-            rec.stop(60.0)
         return service
 
     service = asyncio.run(fly())
+    rec = service.recorder
     check = check_replay(rec.session_dir)
     recorded = recorded_states(rec.session_dir)
     raw = replay_raw(rec.session_dir)

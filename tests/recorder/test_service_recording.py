@@ -1,16 +1,15 @@
 """The real service over UDP against the simulated autopilot, recorded and replayed.
 
-The recorder is wired into ``Service`` from outside, exactly as docs/recorder.md tells the
-service to wire it: pipeline events through ``Recorder.event_sink()``, the link's raw tap,
-output states from the output hook, frames through ``RecordingFrameSource``. A stand-in
-matcher in the vision thread makes fixes arrive at unpredictable places, as real ones do.
+The service records through its own wiring (``[recorder] enabled``): pipeline events, the
+link's raw bytes, output states and frames. A stand-in matcher in the vision thread makes
+fixes arrive at unpredictable places, as real ones do.
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
-from dataclasses import asdict, replace
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -18,11 +17,9 @@ import pytest
 from companion.recorder import (
     Recorder,
     RecorderConfig,
-    RecordingFrameSource,
     RecordingReader,
     check_replay,
     decode_raw,
-    pipeline_meta,
     recorded_states,
     replay_raw,
 )
@@ -46,13 +43,11 @@ def _matcher(frame, prior: NavState) -> VisionFix:
                      quality=1.0, inliers=50)
 
 
-class _RecordingObserver(ServiceObserver):
-    def __init__(self, recorder: Recorder) -> None:
-        self.recorder = recorder
+class _CountingObserver(ServiceObserver):
+    def __init__(self) -> None:
         self.outputs = 0
 
     def output(self, state, sent: bool) -> None:
-        self.recorder.record_state(state)
         self.outputs += 1
 
 
@@ -60,18 +55,15 @@ async def _fly(directory: str) -> tuple[Service, Recorder]:
     port = free_udp_port()
     base = ServiceConfig()
     cfg = replace(base, link=replace(base.link, connect=f"udpin:127.0.0.1:{port}"),
-                  logging=replace(base.logging, status_s=1e9))
+                  logging=replace(base.logging, status_s=1e9),
+                  recorder=RecorderConfig(enabled=True, directory=directory, segment_mb=4.0,
+                                          budget_mb=64.0, min_free_mb=0.0, state_rate_hz=20.0))
     clock = ScaledClock(speedup=2.0)
-    recorder = Recorder(RecorderConfig(directory=directory, segment_mb=4.0, budget_mb=64.0,
-                                       min_free_mb=0.0, state_rate_hz=20.0), clock=clock.now)
-    observer = _RecordingObserver(recorder)
+    observer = _CountingObserver()
     frames = [(1.0 + 0.2 * k, np.zeros((8, 8), np.uint8)) for k in range(200)]  # 5 fps
-    source = RecordingFrameSource(ScheduledFrameSource(frames, clock), recorder)
-    service = Service(cfg, clock=clock, observer=observer, frame_source=source, matcher=_matcher)
-    service.pipeline.options.record = True  # the wiring: see docs/recorder.md
-    service.pipeline.events = recorder.event_sink()
-    service.link.raw_tap = recorder.record_raw
-    assert recorder.start({**pipeline_meta(service.pipeline), "link": asdict(cfg.link)})
+    service = Service(cfg, clock=clock, observer=observer,
+                      frame_source=ScheduledFrameSource(frames, clock), matcher=_matcher)
+    recorder = service.recorder
     task = asyncio.create_task(service.run())
     await asyncio.sleep(0.2)
     autopilot = SimAutopilot(StationarySource(seed=5, imu_rate_hz=200.0), "ardupilot",
@@ -85,7 +77,6 @@ async def _fly(directory: str) -> tuple[Service, Recorder]:
         service.request_stop()
         await task
         autopilot.stop()
-        recorder.stop()
     return service, recorder
 
 
