@@ -61,6 +61,14 @@ class VisionFix:
     """A scene-matching result for one frame: a fix, or ``ok=False`` with ``reason``.
 
     ``cov_neh`` is the 3x3 covariance of (north m, east m, heading rad) of the camera.
+
+    The camera position is the ground point the frame's optical axis was matched to, minus the
+    line of sight computed with the *prior* attitude and height: ``los_ned_m`` is that line of
+    sight (camera to ground point, NED m; its down part is the height above ground used) and
+    ``los_body`` its unit direction in the body frame (the camera mount). With them and
+    ``ground_height_m`` (ellipsoidal height of the flat ground) the filter fuses the ground point
+    itself, which does not depend on the prior; NaN where unknown (then the camera position is
+    fused as it is).
     """
 
     t_s: float
@@ -75,6 +83,9 @@ class VisionFix:
     inliers: int = 0
     ms: float = 0.0
     reason: str = ""
+    los_ned_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    los_body: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    ground_height_m: float = float("nan")
 
 
 @dataclass(slots=True)

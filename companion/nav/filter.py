@@ -294,6 +294,11 @@ class NavFilter:
             return self._rejected("gnss", reason)
         return self._fuse("gnss", fix.t_s, fix)
 
+    def confirm_gnss(self) -> None:
+        """An independent check (vision against GNSS directly) finds GNSS consistent again; the
+        integrity monitor may re-admit it after a consistent run (``GnssIntegrity``)."""
+        self.integrity.confirm_independent()
+
     def update_vision(self, fix: VisionFix) -> UpdateResult:
         """Fuse a map-matching fix (north, east and heading when finite) at ``fix.t_s``."""
         if not self.initialized:

@@ -36,6 +36,12 @@ accepted between two fixes (attitude ``integrity_disturbance_att_rad``, velocity
   the episode (the INS had support: the GNSS is the odd one out); those cases fall back to
   the step rule.
 
+An independent *direct* comparison (the service's GNSS-vs-vision check, which does not involve
+the INS) that finds GNSS consistent again ends the step memory (``confirm_independent``): the
+memory exists because a coasting INS covariance can grow to hide a continuing spoof, and a test
+without the INS cannot be hidden that way. Without it GNSS would stay out for tens of minutes
+after a long spoof had ended (the clipped NIS of every spoofed epoch must first be diluted).
+
 A spoofer that drifts away slower than D0 allows is, by construction, indistinguishable from
 INS drift without an independent source; docs/filter.md states the trade-off.
 ``lost``: no usable fix for ``integrity_lost_s``; ``degraded``: a recent gate rejection or a
@@ -78,6 +84,7 @@ class GnssIntegrity:
         self._corr = 1.0
         self.flags = 0  # times spoof_suspected was raised
         self.readmissions = 0  # times GNSS was trusted again after a flag
+        self.confirmations = 0  # independent confirmations received while suspected
         self.inflation = 1.0  # P scale the caller applies when the last assess() re-admitted
         self.readmitted = False
         self.last_reason = ""
@@ -106,6 +113,14 @@ class GnssIntegrity:
         """An aiding source independent of GNSS (vision) was fused: the INS is supported."""
         if self._episode:
             self._independent_support = True
+
+    def confirm_independent(self) -> None:
+        """A source independent of the INS (vision, compared with GNSS directly) finds GNSS
+        consistent again: forget the NIS summed since the flag, so the next run of
+        ``integrity_recover_epochs`` consistent epochs re-admits it (see the module docstring)."""
+        if self._suspected:
+            self._since_flag = [0.0, 0]
+            self.confirmations += 1
 
     def _threshold(self, total_dof: int) -> float:
         """Chi-square quantile 1 - false alarm of a sum of ``total_dof`` NIS terms, scaled for

@@ -55,10 +55,11 @@ class RecordType(IntEnum):
     EV_REPOSITION = 15  # the service's vision cross-check moved the solution
     EV_BLOCK_GNSS = 16  # ... or stopped trusting GNSS
     EV_UNBLOCK_GNSS = 17  # ... or trusts it again
+    EV_VISION_LOS = 18  # a vision fix with its line of sight (replaces EV_VISION in new files)
 
 
 EVENT_TYPES = {"imu": RecordType.EV_IMU, "gnss": RecordType.EV_GNSS,
-               "attitude": RecordType.EV_ATTITUDE, "vision": RecordType.EV_VISION,
+               "attitude": RecordType.EV_ATTITUDE, "vision": RecordType.EV_VISION_LOS,
                "reset": RecordType.EV_RESET, "reposition": RecordType.EV_REPOSITION,
                "block_gnss": RecordType.EV_BLOCK_GNSS,
                "unblock_gnss": RecordType.EV_UNBLOCK_GNSS}
@@ -139,6 +140,7 @@ _IMU = struct.Struct("<8d")
 _GNSS = struct.Struct("<10d2i")
 _ATT = struct.Struct("<4d")
 _VISION = struct.Struct("<?17dI")
+_LOS = struct.Struct("<7d")
 _REPOSITION = struct.Struct("<6d")
 _FRAME_TIME = struct.Struct("<dII")
 _FRAME_JPEG = struct.Struct("<dB")
@@ -188,6 +190,20 @@ def decode_vision(b: bytes) -> VisionFix:
     v = _VISION.unpack_from(b)
     return VisionFix(v[1], v[0], v[2], v[3], v[4], v[5], v[6], np.array(v[7:16]).reshape(3, 3),
                      v[16], v[18], v[17], bytes(b[_VISION.size:]).decode())
+
+
+def encode_vision_los(x: VisionFix) -> bytes:
+    """EV_VISION's payload with the line of sight and ground height inserted after its struct."""
+    head = encode_vision(x)
+    return (head[:_VISION.size] + _LOS.pack(*_f(x.los_ned_m), *_f(x.los_body), x.ground_height_m)
+            + head[_VISION.size:])
+
+
+def decode_vision_los(b: bytes) -> VisionFix:
+    fix = decode_vision(bytes(b[:_VISION.size]) + bytes(b[_VISION.size + _LOS.size:]))
+    v = _LOS.unpack_from(b, _VISION.size)
+    fix.los_ned_m, fix.los_body, fix.ground_height_m = np.array(v[0:3]), np.array(v[3:6]), v[6]
+    return fix
 
 
 def encode_reposition(payload: tuple[Any, Any, str]) -> bytes:
@@ -257,6 +273,7 @@ PAYLOAD_ENCODERS: dict[int, Callable[[Any], bytes]] = {
     RecordType.EV_GNSS: encode_gnss,
     RecordType.EV_ATTITUDE: encode_attitude,
     RecordType.EV_VISION: encode_vision,
+    RecordType.EV_VISION_LOS: encode_vision_los,
     RecordType.EV_RESET: encode_text,
     RecordType.EV_REPOSITION: encode_reposition,
     RecordType.EV_BLOCK_GNSS: encode_text,
@@ -274,6 +291,8 @@ def decode_payload(rtype: int, t_rec_s: float, b: bytes) -> Any:
         return Event("attitude", decode_attitude(b))
     if rtype == RecordType.EV_VISION:
         return Event("vision", decode_vision(b))
+    if rtype == RecordType.EV_VISION_LOS:
+        return Event("vision", decode_vision_los(b))
     if rtype in (RecordType.EV_RESET, RecordType.EV_BLOCK_GNSS, RecordType.EV_UNBLOCK_GNSS):
         return Event(TEXT_EVENT_KINDS[rtype], bytes(b).decode())
     if rtype == RecordType.EV_REPOSITION:

@@ -203,7 +203,7 @@ class Recorder:
         self._put(RecordType.EV_ATTITUDE, self.clock(), (t_s, euler_rad))
 
     def record_vision(self, fix: VisionFix) -> None:
-        self._put(RecordType.EV_VISION, self.clock(), fix)
+        self._put(RecordType.EV_VISION_LOS, self.clock(), fix)
 
     def record_reset(self, reason: str) -> None:
         self._put(RecordType.EV_RESET, self.clock(), reason)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ from companion.service.config import InitConfig, section_from_dict
 from companion.service.pipeline import Event, Pipeline, PipelineOptions
 from companion.types import GnssFix, ImuSample, NavState
 
-PIPELINE_TYPES = tuple(EVENT_TYPES.values())
+PIPELINE_TYPES = (*EVENT_TYPES.values(), RecordType.EV_VISION)  # EV_VISION: older files
 
 
 # ----- configuration in META --------------------------------------------------------------------
@@ -61,7 +61,10 @@ def pipeline_from_meta(meta: dict[str, Any]) -> Pipeline:
         p = meta["pipeline"]
         params = NavParams.from_dict(p["nav"])
         init_cfg = section_from_dict("init", InitConfig, p["init"])
-        options = PipelineOptions(**p["options"], record=False)
+        known = {f.name for f in fields(PipelineOptions)} - {"record"}
+        # options a later version dropped (ground_height_m before 0.2) are ignored
+        options = PipelineOptions(**{k: v for k, v in p["options"].items() if k in known},
+                                  record=False)
     except (KeyError, TypeError, ValueError) as exc:
         raise FormatError(f"META record has no usable pipeline configuration ({exc})") from exc
     return Pipeline(params, init_cfg, options)

@@ -23,7 +23,6 @@ from companion.nav.filter import NavFilter
 from companion.nav.params import NavParams
 from companion.service.config import InitConfig
 from companion.service.initializer import Initializer
-from companion.service.los import prepare_vision_fix
 from companion.types import GnssFix, ImuSample, NavState, VisionFix
 
 GNSS_HOLD_MAX_S = 1.0  # a fix further than this ahead of the IMU is fused at once (clock trouble)
@@ -52,8 +51,6 @@ class PipelineOptions:
     use_gnss: bool = True
     diverged_sigma_m: float = 1000.0
     record: bool = False
-    # flat-ground height for the line-of-sight adapter (companion.service.los); NaN = off
-    ground_height_m: float = math.nan
 
 
 @dataclass
@@ -74,7 +71,6 @@ class Pipeline:
         self._pending_gnss: deque[GnssFix] = deque()
         self._last_imu_t_s = -math.inf
         self._last_fix_t_s = -math.inf
-        self._last_gyro_radps = np.zeros(3)
         self.started_how = ""
         self.gnss_blocked = ""  # why GNSS is not fused (vision disagreed), empty when trusted
         self._gnss_agree = 0
@@ -96,7 +92,6 @@ class Pipeline:
         """Propagate with one IMU sample; False if not navigating yet or the filter rejected it."""
         self._record("imu", sample)
         self._last_imu_t_s = max(self._last_imu_t_s, sample.t_s)
-        self._last_gyro_radps = sample.gyro_radps
         if self.filter is None:
             self.initializer.imu(sample)
             return False
@@ -137,9 +132,6 @@ class Pipeline:
         if not fix.ok:
             self.counters[f"vision_nofix_{fix.reason or 'unknown'}"] += 1
             return False
-        if math.isfinite(self.options.ground_height_m):
-            fix = prepare_vision_fix(self.filter, self.params, fix, self.options.ground_height_m,
-                                     self._last_gyro_radps, self._last_imu_t_s)
         result = self.filter.update_vision(fix)
         key = "vision_accepted" if result.accepted else f"vision_rejected_{result.reason}"
         self.counters[key] += 1
@@ -161,11 +153,15 @@ class Pipeline:
         self._pending_gnss.clear()
 
     def unblock_gnss(self, reason: str) -> None:
-        """Trust GNSS again (the service's GNSS-vs-vision check is consistent)."""
+        """Trust GNSS again: the service's GNSS-vs-vision check, which compares the two directly
+        without the INS, is consistent. The filter's integrity monitor is told as well, so a
+        spoofing flag raised before the block ends once GNSS agrees with the INS again."""
         self._record("unblock_gnss", reason)
         if self.gnss_blocked and self.options.use_vision:
             self.gnss_blocked = ""
             self.counters[f"gnss_unblock_{reason}"] += 1
+            if self.filter is not None:
+                self.filter.confirm_gnss()
 
     def _gnss_agrees(self, fix: GnssFix) -> bool:
         """While blocked: count fixes within the chi-square bound of the solution."""

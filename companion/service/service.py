@@ -146,8 +146,10 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
         if agl_m < min_agl_m:
             return VisionFix(t_s=frame.t_s, ok=False, reason="too_low")
         search_cov = np.array(prior.cov[:2, :2]) + np.eye(2) * floor_m2
-        return matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
-                             search_cov)
+        fix = matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
+                            search_cov)
+        fix.ground_height_m = ground_m  # the flat ground the line of sight ends on
+        return fix
 
     return match
 
@@ -159,7 +161,7 @@ def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float,
     The matcher orthorectifies with the INS attitude; a tilt error phi = (phi_N, phi_E) moves
     the ground point under a down-looking camera by agl * (phi_E, -phi_N) (small angles), an
     error the matcher's own covariance cannot see: at 750 m, 1 deg is 13 m. The filter models
-    it through its measurement matrix (``companion.service.los``); the service's consistency
+    it through its measurement matrix (``companion.nav.aiding.optical``); the service's consistency
     checks, which compare the fix with the prior or with GNSS directly, add it here as noise
     (J P_att J^T, tilt variances floored at ``floor_rad2``).
     """
@@ -217,8 +219,7 @@ class Service:
                        AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m))
         vision_on = cfg.vision.enabled and frame_source is not None
         self.pipeline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
-            use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record,
-            ground_height_m=ground_height_m(cfg)))
+            use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record))
         self.health = HealthMonitor(cfg.health, cfg.vision.stale_s, vision_on)
         self.history = StateHistory(HISTORY_S)
         self.crosscheck = VisionCrossCheck()

@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import cv2
 import numpy as np
 
-from companion.nav.rotations import wrap_pi
+from companion.nav.rotations import euler_to_dcm, wrap_pi
 from companion.types import Frame, VisionFix
 from companion.vision.camera import CameraModel, Undistorter
 from companion.vision.mapstore import MapStore, MapWindow
@@ -325,11 +325,15 @@ class SceneMatcher:
         att_m = h_m * math.radians(cfg.attitude_sigma_deg) / math.cos(tilt) ** 2
         cov[:2, :2] += (att_m**2 + cfg.map_sigma_m**2) * np.eye(2)
         quality = float(np.clip(best.score * (1.0 - ratio), 0.0, 1.0))
+        yaw_fix = wrap_pi(yaw + d_yaw_f)
+        axis_body = self.camera.c_bc[:, 2]  # the optical axis, body FRD
+        axis_ned = euler_to_dcm(roll, pitch, yaw_fix) @ axis_body
         return VisionFix(
             t_s=float(frame.t_s), ok=True, lat_deg=lat, lon_deg=lon,
             north_m=float(d_ne[0]), east_m=float(d_ne[1]),
-            heading_rad=wrap_pi(yaw + d_yaw_f), cov_neh=cov, quality=quality,
-            inliers=pf.edges, reason="",
+            heading_rad=yaw_fix, cov_neh=cov, quality=quality,
+            inliers=pf.edges, reason="", los_ned_m=axis_ned * (h_m / axis_ned[2]),
+            los_body=axis_body.copy(),
         )
 
     def _check_frame(self, frame: Frame) -> np.ndarray:

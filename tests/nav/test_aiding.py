@@ -69,3 +69,57 @@ def test_heading_model_wraps_and_rejects() -> None:
     assert optical.heading_model(ins, 0.1, 0.0) == "heading_bad_variance"
     assert baro.height_model(ins, 1e6, 1.0) == "baro_not_finite"
     assert baro.height_model(ins, 310.0, 1.0).innovation[0] == 10.0
+
+
+def _ground_fix(ins: Strapdown, params: NavParams, ground_h_m: float, axis_body: np.ndarray,
+                offset_ne_m: np.ndarray) -> VisionFix:
+    """A fix as a matcher reports it: ground point on the optical axis of ``ins`` (moved by
+    ``offset_ne_m``), minus the line of sight."""
+    c = ins.c_nb()
+    lever = c @ np.array(params.lever_arm_camera_body_m)
+    d = c @ axis_body
+    los = d * (ins.h - lever[2] - ground_h_m) / d[2]
+    cam = np.array([lever[0] + offset_ne_m[0], lever[1] + offset_ne_m[1], 0.0])
+    lat, lon, _ = _geodetic(cam)
+    return VisionFix(0.0, True, lat, lon, heading_rad=2.1, cov_neh=np.eye(3), los_ned_m=los,
+                     los_body=axis_body, ground_height_m=ground_h_m)
+
+
+def test_ground_point_model_matches_finite_differences() -> None:
+    """The ground point on the optical axis: zero innovation at the matcher's own state, and
+    the position, height and attitude columns of H against finite differences."""
+    params = NavParams(lever_arm_camera_body_m=LEVER)
+    axis = np.array([0.1, -0.05, 1.0]) / np.linalg.norm([0.1, -0.05, 1.0])
+    ins0 = _ins()
+    fix = _ground_fix(ins0, params, H - 250.0, axis, np.array([2.0, -1.0]))
+    m0 = optical.vision_model(ins0, fix, params)
+    assert np.allclose(m0.innovation[:2], [2.0, -1.0], atol=1e-6)
+    eps = 1e-6
+    for j in range(3):
+        phi = np.zeros(3)
+        phi[j] = eps
+        m1 = optical.vision_model(_ins(quat_mult(rotvec_to_quat(phi), Q)), fix, params)
+        assert np.allclose((m0.innovation - m1.innovation) / eps, m0.h[:, 6 + j], atol=1e-4)
+    # at 250 m above ground a tilt column is ~250 m/rad, far larger than a lever arm's
+    assert np.abs(m0.h[:2, 6:8]).max() > 200.0
+    up = _ins()
+    up.h += 1e-3  # estimate higher: dp_D (true minus estimate, down) grows by the same
+    m1 = optical.vision_model(up, fix, params)
+    assert np.allclose((m1.innovation - m0.innovation)[:2] / 1e-3, m0.h[:2, 2], atol=1e-4)
+    north = _ins()
+    north.lat += 1e-3 / (earth.radii_m(LAT)[0] + H)
+    m1 = optical.vision_model(north, fix, params)
+    assert np.allclose((m0.innovation - m1.innovation)[:2] / 1e-3, m0.h[:2, 0], atol=1e-4)
+
+
+def test_ground_point_model_rejects_impossible_geometry() -> None:
+    params = NavParams()
+    ins = _ins()
+    axis = np.array([0.0, 0.0, 1.0])
+    assert optical.vision_model(ins, _ground_fix(ins, params, H + 10.0, axis, np.zeros(2)),
+                                params) == "vision_camera_below_ground"
+    bad = _ground_fix(ins, params, H - 100.0, axis, np.zeros(2))
+    bad.los_body = np.array([0.0, 0.0, 2.0])
+    assert optical.vision_model(ins, bad, params) == "vision_bad_line_of_sight"
+    bad.los_body = np.array([1.0, 0.0, 0.0])
+    assert optical.vision_model(ins, bad, params) == "vision_axis_near_horizontal"

@@ -126,3 +126,29 @@ def test_correlated_gnss_errors_widen_the_windowed_test() -> None:
             mon.assess(float(k), [(12.0, 3), (1.0, 3)], 1.0, [(12.0, 3), (1.0, 3)])
         flags.append(mon.flags)
     assert flags == [1, 0]
+
+
+def test_independent_confirmation_ends_a_long_step_suspicion() -> None:
+    """After a long spoof the summed NIS remembers the step for tens of minutes; a direct
+    GNSS-vs-vision agreement lets a consistent run re-admit GNSS, and only while suspected."""
+    readmitted_at = []
+    for confirm in (False, True):
+        mon = GnssIntegrity(NavParams())
+        mon.confirm_independent()  # not suspected: nothing to confirm
+        assert mon.confirmations == 0
+        t = 0.0
+        for _ in range(300):  # a minute of step-spoofed epochs
+            t += 0.2
+            mon.assess(t, [(400.0, 3), (400.0, 3)], 1.0, [(300.0, 3), (300.0, 3)])
+        assert mon.suspected and mon.episode == "step"
+        if confirm:
+            mon.confirm_independent()
+        at = None
+        for k in range(600):  # two minutes of consistent epochs
+            t += 0.2
+            if mon.assess(t, [(2.0, 3), (3.0, 3)], 1.0, [(2.0, 3), (3.0, 3)]) and at is None:
+                at = k
+        readmitted_at.append(at)
+        assert mon.confirmations == int(confirm)
+    assert readmitted_at[0] is None  # memory alone: still out after two minutes
+    assert readmitted_at[1] == NavParams().integrity_recover_epochs - 1

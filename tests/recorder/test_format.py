@@ -11,11 +11,13 @@ from companion.recorder import Recorder, RecordingReader, is_recording
 from companion.recorder.format import (
     HEADER,
     MAGIC,
+    PAYLOAD_ENCODERS,
     FormatError,
     FrameJpeg,
     FrameTime,
     RawMavlink,
     RecordType,
+    decode_payload,
     frame_record,
     same_floats,
     same_state,
@@ -30,7 +32,8 @@ def _write_all(cfg, make_state) -> tuple[Recorder, dict]:
     gnss = GnssFix(1.25, 47.123456789012, -99.1, 1250.5, np.array([1.0, math.nan, -0.5]),
                    2.5, math.nan, 0.1, 4, 17)
     vision = VisionFix(0.9, True, 47.1, -99.0, 10.5, -3.25, 1.5, np.diag([4.0, 9.0, 1e-4]),
-                       0.75, 123, 42.5, "")
+                       0.75, 123, 42.5, "", los_ned_m=np.array([12.5, -3.0, 750.25]),
+                       los_body=np.array([0.0, 0.0, 1.0]), ground_height_m=500.125)
     nofix = VisionFix(1.1, False, reason="too_few_inliers")
     yy, xx = np.mgrid[0:48, 0:64]
     image = np.dstack([xx * 4, yy * 5, (xx + yy) * 2]).astype(np.uint8)  # smooth: JPEG-friendly
@@ -67,7 +70,7 @@ def test_every_record_type_round_trips(small_cfg, make_state):
     assert reader.damage.dropped_records == 1  # so a replay knows it is not exact
     types = [r.type for r in records]
     assert types == [RecordType.META, RecordType.EV_IMU, RecordType.EV_GNSS,
-                     RecordType.EV_ATTITUDE, RecordType.EV_VISION, RecordType.EV_VISION,
+                     RecordType.EV_ATTITUDE, RecordType.EV_VISION_LOS, RecordType.EV_VISION_LOS,
                      RecordType.EV_RESET, RecordType.EV_REPOSITION, RecordType.EV_BLOCK_GNSS,
                      RecordType.NAV_STATE, RecordType.FRAME_TIME,
                      RecordType.FRAME_JPEG, RecordType.MAV_RX, RecordType.MAV_TX,
@@ -89,7 +92,8 @@ def test_every_record_type_round_trips(small_cfg, make_state):
     for got, want in ((records[4].payload.payload, sent["vision"]),
                       (records[5].payload.payload, sent["nofix"])):
         for k in ("t_s", "ok", "lat_deg", "lon_deg", "north_m", "east_m", "heading_rad",
-                  "cov_neh", "quality", "inliers", "ms"):
+                  "cov_neh", "quality", "inliers", "ms", "los_ned_m", "los_body",
+                  "ground_height_m"):
             assert same_floats(getattr(got, k), getattr(want, k)), k
         assert got.reason == want.reason
     assert records[6].payload == Event("reset", "diverged")
@@ -168,3 +172,14 @@ def test_unreadable_segments_and_paths(small_cfg, make_state, tmp_path):
     r9 = RecordingReader(other)
     assert list(r9) == [] and r9.damage.bad_segments == 1
     assert "version 9" in r9.damage.issues[0]
+
+
+def test_vision_records_of_older_files_still_decode() -> None:
+    """EV_VISION (before the line of sight was recorded) reads, the line of sight unknown."""
+    fix = VisionFix(0.9, True, 47.1, -99.0, 10.5, -3.25, 1.5, np.diag([4.0, 9.0, 1e-4]),
+                    0.75, 123, 42.5, "edge")
+    old = decode_payload(RecordType.EV_VISION, 1.0,
+                         PAYLOAD_ENCODERS[RecordType.EV_VISION](fix))
+    assert old.kind == "vision" and same_floats(old.payload.cov_neh, fix.cov_neh)
+    assert old.payload.reason == "edge" and np.isnan(old.payload.los_ned_m).all()
+    assert math.isnan(old.payload.ground_height_m)

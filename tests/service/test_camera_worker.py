@@ -4,9 +4,11 @@ that fails; the cross-check raises only on consistent disagreement."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from companion.service.camera import (
     CaptureThread,
@@ -129,30 +131,43 @@ def test_fix_offset_in_metres():
     assert fix_offset(VisionFix(t_s=0.0, ok=False, reason="weak"), prior) is None
 
 
-def test_line_of_sight_adapter_sets_lever_and_moves_fix():
+def test_service_matcher_hands_the_filter_a_ground_point_it_agrees_with():
+    """``build_matcher`` on the shipped map and sim camera: the fix carries the flat ground's
+    height and the matcher's line of sight, and a filter at the true pose (banked 8 deg, so the
+    camera position and the ground point are 100 m apart) sees it with a small innovation."""
     import math
+    from dataclasses import replace
 
     from companion.nav.filter import NavFilter
     from companion.nav.params import NavParams
     from companion.nav.rotations import euler_to_quat
-    from companion.service.los import prepare_vision_fix
+    from companion.service.config import ServiceConfig
+    from companion.service.service import build_matcher
+    from companion.sim.camera import Photometric, render_view
+    from companion.vision.camera import load_calibration
+    from companion.vision.mapstore import MapStore
 
-    params = NavParams()
-    nav = NavFilter(params)
-    nav.initialize(10.0, math.radians(47.0), math.radians(-99.0), 1250.0, np.zeros(3),
-                   euler_to_quat(math.radians(10.0), 0.0, 0.0))
-    fix = VisionFix(t_s=10.0, ok=True, lat_deg=47.0, lon_deg=-99.0, cov_neh=np.eye(3) * 4.0)
-    out = prepare_vision_fix(nav, params, fix, 500.0, np.zeros(3), 10.0)
-    assert nav.params.lever_arm_camera_body_m == (0.0, 0.0, 750.0)
-    assert params.lever_arm_camera_body_m == (0.0, 0.0, 0.0)  # the base is not touched
-    moved_m = math.hypot((out.lat_deg - 47.0) * 111_200.0,
-                         (out.lon_deg + 99.0) * 111_200.0 * math.cos(math.radians(47.0)))
-    assert abs(moved_m - 750.0 * math.sin(math.radians(10.0))) < 1.0
-    # the filter, evaluating the same lever, sees the original fix: a zero innovation
-    result = nav.update_vision(out)
-    assert result.accepted and np.allclose(result.innovation[:2], 0.0, atol=0.05)
-    assert prepare_vision_fix(nav, params, VisionFix(t_s=10.0, ok=False), 500.0, np.zeros(3),
-                              10.0).ok is False
+    root = Path(__file__).resolve().parents[2]
+    cfg = ServiceConfig()
+    cfg = replace(cfg, vision=replace(cfg.vision, map=str(root / "maps" / "naip2020"),
+                                      ground_height_m=500.0),
+                  camera=replace(cfg.camera, calibration=str(root / "maps" /
+                                                              "sim_camera_640x480.yaml")))
+    match = build_matcher(cfg)
+    lat, lon = MapStore.open(cfg.vision.map).pixel_to_latlon(430.0, 330.0)
+    euler = np.radians([8.0, -1.0, 75.0])
+    image = render_view(MapStore.open(root / "maps" / "sim" / "naip2017"),
+                        load_calibration(cfg.camera.calibration), lat, lon, 800.0, *euler,
+                        Photometric(), np.random.default_rng(3))
+    nav = NavFilter(NavParams())
+    nav.initialize(20.0, math.radians(lat), math.radians(lon), 1300.0, np.zeros(3),
+                   euler_to_quat(*euler))
+    fix = match(Frame(20.0, image), nav.state())
+    assert fix.ok, fix.reason
+    assert fix.ground_height_m == 500.0 and fix.los_ned_m[2] == pytest.approx(800.0)
+    assert np.hypot(*fix.los_ned_m[:2]) > 100.0
+    result = nav.update_vision(fix)
+    assert result.accepted and np.hypot(*result.innovation[:2]) < 5.0
 
 
 def test_gnss_vision_check_flags_a_ramp_not_noise():

@@ -168,3 +168,28 @@ def test_height_sweep_recovers_a_wrong_height(naip2020, sim_camera, frame_2017, 
     fix = m.match(frame_2017, ATT, H_M * 1.15, *truth, np.eye(2) * 30.0**2)
     assert fix.ok, fix.reason
     assert np.hypot(*_err_ne(naip2020, fix, *truth)) < 10.0
+
+
+def test_line_of_sight_makes_the_ground_point_independent_of_a_tilt_error(
+        matcher, naip2020, sim_camera, frame_2017, truth):
+    """A prior roll/pitch error moves the reported camera position by about height x tilt; the
+    fix's line of sight moves the other way, so fix + line of sight (the ground point on the
+    optical axis, what the filter fuses) stays where the true axis meets the ground."""
+    from companion.nav.rotations import euler_to_dcm
+
+    axis_ned = euler_to_dcm(*ATT) @ sim_camera.c_bc[:, 2]
+    ground_true = axis_ned[:2] * H_M / axis_ned[2]  # from the true camera position
+    moved, ground_err = [], []
+    for d_roll, d_pitch in ((0.0, 0.0), (0.6, 0.0), (0.0, -0.6)):
+        att = (ATT[0] + math.radians(d_roll), ATT[1] + math.radians(d_pitch), ATT[2])
+        fix = matcher.match(frame_2017, att, H_M, *truth, np.eye(2) * 30.0**2)
+        assert fix.ok, fix.reason
+        np.testing.assert_allclose(fix.los_body, sim_camera.c_bc[:, 2])
+        assert fix.los_ned_m[2] == pytest.approx(H_M)
+        cam_err = _err_ne(naip2020, fix, *truth)
+        moved.append(float(np.hypot(*cam_err)))
+        ground_err.append(float(np.hypot(*(cam_err + fix.los_ned_m[:2] - ground_true))))
+    # 0.6 deg at 900 m is 9.4 m: the camera fix follows the tilt error...
+    assert min(moved[1:]) > 6.0
+    # ...the ground point does not
+    assert max(ground_err) < 4.0

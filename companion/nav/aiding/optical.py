@@ -1,6 +1,16 @@
-"""Optical (map-matching) aiding: camera horizontal position and heading (paper v7).
+"""Optical (map-matching) aiding: the matched ground point (or camera position) and heading
+(paper v7).
 
-The camera is assumed aligned with the body axes, so the fused heading is the body yaw.
+A matcher orthorectifies the frame with its prior attitude and height, so the camera position it
+reports moves by ``height x tilt error`` (13 m per degree at 750 m) with the prior. What it
+measured is the ground point G on the optical axis: G = camera + line of sight. Where the fix
+carries that line of sight (``VisionFix.los_ned_m``, ``los_body``, ``ground_height_m``), G itself
+is fused, predicted from the state by intersecting the optical axis with flat ground (the paper's
+sensitivity of a fix to position, height and attitude errors, section "Map-matching error
+sensitivity"): position, height and attitude columns in H. Otherwise the camera position is fused
+with the lever-arm columns only.
+
+The fused heading is the body yaw (the matcher reports the body's).
 Heading perturbation for C_true = (I + [phi x]) C_est, yaw = atan2(c10, c00):
 d(yaw) = phi_z - c20 (c00 phi_x + c10 phi_y) / (c00^2 + c10^2) (differentiating Groves
 eq. 2.23); it reduces to phi_z in level flight.
@@ -18,6 +28,8 @@ from companion.nav.params import NavParams
 from companion.nav.rotations import skew, wrap_pi
 from companion.nav.strapdown import Strapdown
 from companion.types import VisionFix
+
+MIN_AXIS_DOWN = 0.3  # optical axis within ~72 deg of the vertical: flat-ground geometry holds
 
 
 def heading_row(c_nb: np.ndarray) -> np.ndarray:
@@ -70,9 +82,44 @@ def vision_model(ins: Strapdown, fix: VisionFix, params: NavParams) -> Measureme
     h[0:2, ATT] = -skew(lever_ned)[0:2]
     innov = np.empty(n)
     innov[0:2] = (meas_ned - lever_ned)[0:2]
+    los = np.asarray(fix.los_ned_m, dtype=float)
+    if np.all(np.isfinite(los)) and math.isfinite(fix.ground_height_m):
+        ground = _ground_point(ins, fix, lever_ned)
+        if isinstance(ground, str):
+            return ground
+        g_pred, h_ground = ground
+        innov[0:2] = meas_ned[0:2] + los[0:2] - g_pred
+        h[0:2] = h_ground
     if use_heading:
         if c[0, 0] ** 2 + c[1, 0] ** 2 < 1e-6:
             return "heading_singular_pitch"
         innov[2] = wrap_pi(fix.heading_rad - math.atan2(c[1, 0], c[0, 0]))
         h[2:3] = heading_row(c)
     return Measurement("vision", innov, h, r)
+
+
+def _ground_point(ins: Strapdown, fix: VisionFix, lever_ned: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray] | str:
+    """Predicted ground point on the optical axis (north, east from the INS, m) and its 2x15 H.
+
+    G = lever + agl d_h / d_D, with d = C_nb los_body and agl = h - lever_D - h_ground. For the
+    error state (true minus estimate): d(agl) = -dp_D - d(lever_D), d(C v) = -[C v x] phi.
+    """
+    axis_body = np.asarray(fix.los_body, dtype=float)
+    if not (np.all(np.isfinite(axis_body)) and abs(np.linalg.norm(axis_body) - 1.0) < 1e-6):
+        return "vision_bad_line_of_sight"
+    d = ins.c_nb() @ axis_body
+    if d[2] < MIN_AXIS_DOWN:
+        return "vision_axis_near_horizontal"
+    agl = ins.h - lever_ned[2] - fix.ground_height_m
+    if agl <= 0.0:
+        return "vision_camera_below_ground"
+    slope = d[0:2] / d[2]
+    h = np.zeros((2, N_STATES))
+    h[:, POS] = np.eye(3)[0:2]
+    h[:, POS.start + 2] = -slope
+    d_lever = -skew(lever_ned)
+    d_axis = -skew(d)
+    h[:, ATT] = (d_lever[0:2] - np.outer(slope, d_lever[2])
+                 + agl * (d_axis[0:2] - np.outer(slope, d_axis[2])) / d[2])
+    return lever_ned[0:2] + agl * slope, h
