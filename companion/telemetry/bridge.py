@@ -25,16 +25,23 @@ _GNSS_GOOD = ("good", "degraded")
 
 
 def health_events(
-    old: Mapping[str, str] | None, new: Mapping[str, str]
+    old: Mapping[str, str] | None, new: Mapping[str, str], gnss_ever_good: bool = True
 ) -> list[tuple[str, str, str]]:
-    """The (kind, severity, message) events implied by a change of health verdicts."""
+    """The (kind, severity, message) events implied by a change of health verdicts.
+
+    ``gnss_ever_good``: GNSS was good or degraded at some verdict before this one. Until then
+    "lost" only means no fix yet (every start), so neither ``gnss_lost`` nor the first fix's
+    ``gnss_restored`` is an event.
+    """
     old = old or {}
     events: list[tuple[str, str, str]] = []
     was, now = old.get("gnss"), new.get("gnss")
-    if now != was and now in _GNSS_BAD:
+    waiting = not gnss_ever_good
+    if now != was and now in _GNSS_BAD and not (waiting and now == "lost"):
         kind, severity = _GNSS_BAD[now]
         events.append((kind, severity, f"gnss {was or 'unknown'} -> {now}"))
-    elif now != was and was in _GNSS_BAD and now in _GNSS_GOOD:
+    elif (now != was and was in _GNSS_BAD and now in _GNSS_GOOD
+          and not (waiting and was == "lost")):
         if was == "spoof_suspected":
             events.append(("spoofing_cleared", "info", f"gnss {was} -> {now}"))
         events.append(("gnss_restored", "info", f"gnss {was} -> {now}"))
@@ -55,6 +62,7 @@ class TelemetryObserver:
     def __init__(self, publisher: TelemetryPublisher) -> None:
         self.publisher = publisher
         self._components: dict[str, str] | None = None
+        self._gnss_ever_good = False
 
     def output(self, state: NavState, sent: bool) -> None:
         """Every output state: the publisher keeps 5 Hz of them and health once a second."""
@@ -65,8 +73,10 @@ class TelemetryObserver:
     def health(self, t_s: float, health: Any) -> None:
         """A changed verdict: events for the transitions, then the new retained health."""
         components = _as_words(health)
-        for kind, severity, message in health_events(self._components, components):
+        for kind, severity, message in health_events(self._components, components,
+                                                     self._gnss_ever_good):
             self.publisher.publish_event(kind, message, severity=severity, t_s=t_s)
+        self._gnss_ever_good |= components.get("gnss") in _GNSS_GOOD
         self._components = components
         self.publisher.publish_health(components, t_s)
 

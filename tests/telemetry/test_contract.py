@@ -137,7 +137,14 @@ def test_health_events_for_transitions():
     assert kinds(good, {**good, "vision": "stale"}) == ["vision_lost"]
     assert kinds({**good, "vision": "stale"}, good) == ["vision_restored"]
     assert kinds(good, {**good, "filter": "diverged"}) == ["filter_diverged"]
-    assert kinds(None, {"gnss": "lost", "vision": "off", "filter": "initialising"}) == ["gnss_lost"]
+    start = {"gnss": "lost", "vision": "off", "filter": "initialising"}
+    assert kinds(None, start) == ["gnss_lost"]  # GNSS had been good: a loss
+    # a start before the first fix is no loss, and the first fix no restoration
+    first = [k for k, _, _ in health_events(None, start, gnss_ever_good=False)]
+    first += [k for k, _, _ in health_events(start, {**start, "gnss": "good"}, False)]
+    assert first == []
+    assert [k for k, _, _ in health_events(start, {**start, "gnss": "spoof_suspected"},
+                                           False)] == ["spoofing_suspected"]
 
 
 @dataclass(frozen=True, slots=True)
