@@ -156,3 +156,35 @@ def test_gps_raw_int_velocity_without_vertical_is_fused(flight_data):
                 errs.append(truth.velocity_error_mps(s.t_s, s.vel_ned_mps))
         results[nan_vd] = float(np.sqrt(np.nanmean(np.square(errs))))
     assert results[True] < 2.0 * results[False] + 0.05, results
+
+
+def test_gnss_returns_after_a_long_spoof_once_vision_vouches_for_it():
+    """A 30 s step spoof: the integrity monitor's memory of the step keeps GNSS out long after
+    it ended, unless the service's direct GNSS-vs-vision check unblocks it (then a consistent
+    run of fixes re-admits it within seconds)."""
+    params = NavParams()
+    flight = Flight((Straight(80.0),), lat_deg=47.02, lon_deg=-99.15, height_m=1250.0,
+                    heading_deg=90.0, speed_mps=20.0)
+    jump = sensors.GnssJump(20.0, 50.0, (60.0, 0.0, 0.0))
+    gnss = sensors.GnssConfig.from_params(params, jumps=(jump,), report_sigmas=True)
+    data = simulate(Scenario(flight=flight, imu_rate_hz=100.0, gnss=gnss, optical=None), params,
+                    np.random.default_rng(8))
+    statuses = {}
+    for vouch in (False, True):
+        pipeline = Pipeline(params, InitConfig())
+        seen = []
+        for imu, items in epochs(data):
+            if vouch and imu.t_s == pytest.approx(21.0, abs=0.005):
+                pipeline.block_gnss("gnss_vs_vision")
+            if vouch and imu.t_s == pytest.approx(51.0, abs=0.005):
+                pipeline.unblock_gnss("gnss_vs_vision")
+            pipeline.imu(imu)
+            for item in items:
+                if isinstance(item, GnssFix):
+                    pipeline.gnss(item)
+            seen.append((imu.t_s, pipeline.gnss_status))
+        statuses[vouch] = seen
+        assert pipeline.filter.integrity.flags == 1
+    after = lambda seen, t0: {s for t, s in seen if t > t0}  # noqa: E731
+    assert after(statuses[False], 55.0) == {"spoof_suspected"}
+    assert after(statuses[True], 55.0) <= {"good", "degraded"}
