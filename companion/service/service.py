@@ -53,6 +53,7 @@ from companion.service.logsetup import event
 from companion.service.observers import FanOut
 from companion.service.pipeline import Pipeline, PipelineOptions
 from companion.service.vision_worker import Matcher, VisionWorker
+from companion.shipped import shipped
 from companion.telemetry.bridge import TelemetryObserver
 from companion.telemetry.config import MqttConfig
 from companion.telemetry.publisher import TelemetryPublisher
@@ -185,7 +186,7 @@ def ground_height_m(cfg: ServiceConfig) -> float:
 
 def default_calibration() -> Path:
     """The shipped sim camera calibration (``maps/sim_camera_640x480.yaml``)."""
-    return Path(__file__).resolve().parents[2] / "maps" / "sim_camera_640x480.yaml"
+    return shipped("maps", "sim_camera_640x480.yaml")
 
 
 class Service:

@@ -25,7 +25,6 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
@@ -36,6 +35,7 @@ from companion.service.config import ServiceConfig
 from companion.service.health import Health
 from companion.service.pipeline import Pipeline, PipelineOptions, replay
 from companion.service.service import Service, ServiceObserver
+from companion.shipped import shipped
 from companion.sim import sensors
 from companion.sim.autopilot import ScaledClock, SimAutopilot
 from companion.sim.run import Scenario, SensorData, simulate
@@ -45,12 +45,11 @@ from companion.sim.trajectory import Flight, Straight, Turn
 from companion.telemetry.config import MqttConfig
 from companion.types import GnssFix, NavState, VisionFix
 
-REPO = Path(__file__).resolve().parents[2]
-MAP_DIR = REPO / "maps" / "naip2020"
-SIM_IMAGE_DIR = REPO / "maps" / "sim" / "naip2017"
+MAP_DIR = shipped("maps", "naip2020")
+SIM_IMAGE_DIR = shipped("maps", "sim", "naip2017")
 # The shipped 640x480 sim calibration scaled by 0.5: a quarter of the rendering cost, still finer
 # (1.4-2.7 m/px at 750 m) than the 5 m/px map the matcher works at.
-SIM_CALIBRATION = REPO / "config" / "sim_camera_320x240.yaml"
+SIM_CALIBRATION = shipped("config", "sim_camera_320x240.yaml")
 # West-centre of the shipped NAIP quarter-quad (m_4709963_se, UTM 14N), heading east.
 START_LAT_DEG, START_LON_DEG = 47.0185, -99.1690
 GROUND_HEIGHT_M = 500.0  # flat ground, ellipsoidal (the area is ~520 m MSL; geoid ~-25 m)
