@@ -8,7 +8,11 @@ Data: ../shared/data/rtklib_drive (see docs/replay.md for how the installation w
 5. Our pipeline (companion.replay) and pyins' feedback filter run on exactly the same inputs with
    equivalent IMU/GNSS models; both scored against RTK-fixed truth.
 
-Prints a table; ``--json PATH`` writes ``ours``, ``pyins``, ``gnss`` and ``speed_x_realtime``.
+6. Both with the same ground-vehicle constraints (NHC and ZUPT at the same epochs, from one
+   rest detector, with the same sigmas) and, for comparison, without them.
+
+Prints a table; ``--json PATH`` writes ``ours``, ``pyins`` (constrained), ``ours_unconstrained``,
+``pyins_unconstrained``, ``gnss`` and ``speed_x_realtime`` (ours, constrained).
 Timings are wall-clock on a shared 2-core machine: noisy.
 """
 
@@ -19,7 +23,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +31,13 @@ from scipy.spatial.transform import Rotation
 
 from companion.logs.model import LogData, Reference, finalize_imu
 from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
+from companion.nav.aiding.vehicle import VehicleDecision
 from companion.nav.earth import OMEGA_IE_RADPS, gravity_mps2, radii_m
 from companion.nav.params import NavParams
 from companion.replay.calibrate import (
     allan_deviation,
     mount_rotation,
+    no_slip_offset_m,
     regular_sample_times,
     time_offset_s,
     vehicle_specific_force,
@@ -60,6 +66,15 @@ INIT_ACCEL_BIAS_SIGMA_MPS2 = 0.1
 INIT_LEVEL_SIGMA_DEG = 3.0  # the start assumes level: roads here slope a few percent
 INIT_HEADING_SIGMA_DEG = 5.0
 COV_INTERVAL_S = 0.1  # covariance propagation interval, the same for both filters
+# Ground-vehicle constraints (docs/replay.md, "Constraints"), the same for both filters: physics,
+# not fitted to the evaluation. A car's rear axle slips sideways and its body heaves by ~0.1 m/s
+# (1 sigma), correlated over ~1 s (a turn, a bump); at 10 Hz a white-noise filter needs the
+# equivalent white sigma. At rest the roof shakes by mm/s with the engine idling: 0.02 m/s.
+CONSTRAINT_INTERVAL_S = 0.1
+NHC_SIGMA_MPS = 0.1
+NHC_TAU_S = 1.0
+ZUPT_SIGMA_MPS = 0.02
+ROOF_HEIGHT_M = 0.65  # IMU above the axle (upstream's lever arm), for the roll-rate term
 G0 = 9.80665
 
 
@@ -126,6 +141,13 @@ def load_drive(folder: Path, rest_gyro_bias: bool = False) -> Drive:
         return float(np.sqrt(np.mean(allan_deviation(x[rest], dt, tau) ** 2)) * math.sqrt(tau))
 
     bias_rest = gyro_v[rest].mean(axis=0)
+    # no-slip point: slip of the IMU/antenna course against the yaw rate (0.25 s means)
+    yaw_rate_v = np.interp(pos.t_s - t0, t, np.convolve(gyro_v[:, 2] - bias_rest[2], box,
+                                                          mode="same"))
+    use_slip = (pos.q == 1) & (speed > 4.0)
+    lever_x, lever_x_sd = no_slip_offset_m(pos.t_s, course, speed, yaw_rate_v, use_slip)
+    roll_rate = np.convolve(gyro_v[:, 0] - bias_rest[0], box, mode="same")
+    moving_imu = np.interp(t, pos.t_s - t0, speed) > 1.0
     lat0 = math.radians(float(pos.lat_deg[0]))
     earth_down = np.array([0.0, 0.0, -OMEGA_IE_RADPS * math.sin(lat0)])  # level at rest
     if rest_gyro_bias:
@@ -148,6 +170,9 @@ def load_drive(folder: Path, rest_gyro_bias: bool = False) -> Drive:
         "gyro_noise_1s_dps_rthz": math.degrees(density(gyro_v, 1.0)),
         "accel_noise_1s_mps2_rthz": density(accel_v, 1.0),
         "imu_rows_skipped": imu.skipped_rows,
+        "nhc_lever_x_m": lever_x, "nhc_lever_x_sigma_m": lever_x_sd,
+        "nhc_roll_lever_rms_mps": float(ROOF_HEIGHT_M * np.sqrt(np.mean(
+            roll_rate[moving_imu] ** 2))),
     }
     return Drive(t0, pos, t, accel_v, gyro_v, calib)
 
@@ -187,12 +212,29 @@ def nav_params(calib: dict, noise_at: str = "sample") -> NavParams:
     )
 
 
-def effective_sigma_ned_m() -> np.ndarray:
+def white_equivalent(sigma: float | np.ndarray, interval_s: float, tau_s: float
+                     ) -> float | np.ndarray:
     """1-sigma a filter that assumes white noise should use for Gauss-Markov errors sampled at
-    the fix interval: the white variance with the same low-frequency power, sigma^2 (1 + phi) /
+    ``interval_s``: the white variance with the same low-frequency power, sigma^2 (1 + phi) /
     (1 - phi), phi = exp(-T / tau) (Brown & Hwang 2012, eq. 2.9.x spectrum of a sampled GM)."""
-    phi = math.exp(-1.0 / (GNSS_RATE_HZ * GNSS_TAU_S))
-    return np.array(GNSS_SIGMA_NED_M) * math.sqrt((1.0 + phi) / (1.0 - phi))
+    phi = math.exp(-interval_s / tau_s)
+    return sigma * math.sqrt((1.0 + phi) / (1.0 - phi))
+
+
+def effective_sigma_ned_m() -> np.ndarray:
+    """The degraded fixes' white-equivalent sigmas (per axis)."""
+    return white_equivalent(np.array(GNSS_SIGMA_NED_M), 1.0 / GNSS_RATE_HZ, GNSS_TAU_S)
+
+
+def constrained(params: NavParams) -> NavParams:
+    """The same model with NHC and ZUPT (no ZARU: pyins cannot take a gyro-bias measurement).
+    The IMU is already in the vehicle frame (mount rotation identity) and the no-slip point is
+    the IMU itself (the fitted offset is 0.00 +- 0.02 m; docs/replay.md)."""
+    nhc = white_equivalent(NHC_SIGMA_MPS, CONSTRAINT_INTERVAL_S, NHC_TAU_S)
+    return replace(params, vehicle_nhc=True, vehicle_zupt=True,
+                   vehicle_update_interval_s=CONSTRAINT_INTERVAL_S,
+                   vehicle_nhc_lateral_sigma_mps=nhc, vehicle_nhc_vertical_sigma_mps=nhc,
+                   vehicle_zupt_sigma_mps=ZUPT_SIGMA_MPS)
 
 
 def truth_mask(pos: PosSolution) -> np.ndarray:
@@ -257,8 +299,12 @@ def truth_reference(drive: Drive) -> Reference:
                      pos.height_m[ok], vel, euler)
 
 
-def run_pyins(data: LogData, params: NavParams, start: np.ndarray) -> Estimates:
-    """pyins' loosely coupled feedback EKF with the equivalent models, from our start state."""
+def run_pyins(data: LogData, params: NavParams, start: np.ndarray,
+              constraints: list[VehicleDecision] = ()) -> Estimates:
+    """pyins' loosely coupled feedback EKF with the equivalent models, from our start state;
+    ``constraints``: our filter's constraint epochs and rest decisions, given to pyins as its
+    own ``BodyVelocity`` measurements (ZUPT: all three axes zero; NHC: the lateral and vertical
+    rows of it, as ours), with the same sigmas."""
     import pandas as pd
     from pyins import filters, inertial_sensor, measurements, strapdown
 
@@ -289,10 +335,26 @@ def run_pyins(data: LogData, params: NavParams, start: np.ndarray) -> Estimates:
     pos_meas.R = np.diag(params.gnss_pos_var_ned_m2)  # per-axis variances, as ours
     vel_meas = measurements.NedVelocity(vel_df, math.sqrt(params.gnss_vel_var_m2ps2),
                                         imu_to_antenna_b=lever)
+    meas = [pos_meas, vel_meas]
+    # the choice NavFilter.update_vehicle makes: ZUPT at rest if enabled, else NHC if enabled
+    zupt = [params.vehicle_zupt and d.stationary for d in constraints if d.t_s > t[k0]]
+    times = np.array([d.t_s for d in constraints if d.t_s > t[k0]])
+    for rest in (True, False):
+        use = np.array(zupt, dtype=bool) == rest
+        if not use.any() or not (rest or params.vehicle_nhc):
+            continue
+        zero = pd.DataFrame(0.0, index=times[use], columns=["VX", "VY", "VZ"])
+        if rest:
+            meas.append(measurements.BodyVelocity(zero, params.vehicle_zupt_sigma_mps))
+        else:
+            nhc = _lateral_vertical_class()(zero, 1.0)
+            nhc.R = np.diag([params.vehicle_nhc_lateral_sigma_mps**2,
+                             params.vehicle_nhc_vertical_sigma_mps**2])
+            meas.append(nhc)
     result = filters.run_feedback_filter(
         pva, params.init_pos_sigma_ned_m[0], params.init_vel_sigma_mps,
         math.degrees(params.init_level_sigma_rad), math.degrees(params.init_heading_sigma_rad),
-        increments, gyro_model, accel_model, [pos_meas, vel_meas], time_step=COV_INTERVAL_S)
+        increments, gyro_model, accel_model, meas, time_step=COV_INTERVAL_S)
     traj = result.trajectory
     table = np.full((len(traj), len(COLUMNS)), np.nan)
     table[:, 0] = traj.index.to_numpy()
@@ -300,6 +362,22 @@ def run_pyins(data: LogData, params: NavParams, start: np.ndarray) -> Estimates:
                            "heading"]].to_numpy()
     table[:, 9] %= 360.0
     return Estimates(table)
+
+
+def _lateral_vertical_class() -> type:
+    """pyins' ``BodyVelocity`` restricted to its lateral and vertical rows (its own z and H);
+    a class factory so that pyins stays an optional import."""
+    from pyins import measurements
+
+    class LateralVerticalVelocity(measurements.BodyVelocity):
+        def compute_matrices(self, time, pva, error_model):  # pyins' signature
+            ret = super().compute_matrices(time, pva, error_model)
+            if ret is None:
+                return None
+            z, h, _ = ret
+            return np.asarray(z, dtype=float)[1:], h[1:], self.R
+
+    return LateralVerticalVelocity
 
 
 def score(est: Estimates, truth: Reference, t_from: float) -> dict:
@@ -325,6 +403,8 @@ def score(est: Estimates, truth: Reference, t_from: float) -> dict:
         end = (c.t_s >= b - 1.0) & (c.t_s < b)
         out[f"outage{k + 1}_{int(b - a)}s_end_h_m"] = float(np.mean(h[end])) if end.any() \
             else math.nan
+        out[f"outage{k + 1}_{int(b - a)}s_h_rms_m"] = summarize(
+            c, after & (c.t_s >= a) & (c.t_s < b))["h_rms_m"]
     return out
 
 
@@ -348,60 +428,91 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="seed of the GNSS degradation")
     ap.add_argument("--json", type=Path, help="write the results as JSON here")
     ap.add_argument("--no-pyins", action="store_true", help="skip pyins (it is slow)")
+    ap.add_argument("--no-unconstrained", action="store_true",
+                    help="skip the runs without ground-vehicle constraints")
     ap.add_argument("--rest-gyro-bias", action="store_true",
                     help="remove the at-rest gyro mean from the IMU (both filters)")
     ap.add_argument("--imu-noise", choices=("sample", "1s"), default="sample",
                     help="white noise from the Allan deviation at the sample interval "
                          "(default) or at 1 s (a robustness check: too optimistic here)")
     ap.add_argument("--report", type=Path, metavar="DIR",
-                    help="plots and summary of our run against RTK truth (as companion replay)")
+                    help="plots and summary of our constrained run against RTK truth")
     ap.add_argument("--estimates", type=Path, metavar="DIR",
-                    help="write ours.csv, pyins.csv and gnss.csv (estimates CSV format) here")
+                    help="write ours.csv, pyins.csv (and *_unconstrained.csv) here")
     args = ap.parse_args(argv)
     if not (args.data / "imu_1934.csv").exists():
         print(f"data absent: {args.data}", file=sys.stderr)
         return 2
     drive = load_drive(args.data, args.rest_gyro_bias)
-    params = nav_params(drive.calib, args.imu_noise)
+    base = nav_params(drive.calib, args.imu_noise)
     fixes = degraded_gnss(drive, args.seed)
     data = imu_log(drive, fixes)
     truth = truth_reference(drive)
-    result = run_replay(data, params, InitConfig(mode="gnss"), every_s=0.05)
-    if len(result.estimates) == 0:
-        print(f"our filter never started: {result.status}", file=sys.stderr)
-        return 1
-    span = data.imu[-1].t_s - result.start_t_s
-    speed = span / result.wall_s
-    if args.estimates:
-        args.estimates.mkdir(parents=True, exist_ok=True)
-        result.estimates.write_csv(args.estimates / "ours.csv")
-    t_from = result.start_t_s
-    ours = score(result.estimates, truth, t_from)
-    if args.report:
-        from companion.replay.report import write_report
-
-        data.reference = truth
-        write_report(args.report, data, result, compare(result.estimates, truth, 0.2), "gnss")
-    gnss = score_gnss(fixes, truth, t_from)
-    report = {"ours": ours, "gnss": gnss, "speed_x_realtime": speed,
-              "speed_x_realtime_cpu": span / result.cpu_s, "ours_wall_s": result.wall_s,
-              "ours_cpu_s": result.cpu_s, "replayed_s": span, "start_t_s": t_from,
-              "started_how": result.started_how, "counters": result.counters,
-              "calibration": drive.calib, "upstream": UPSTREAM,
-              "settings": _settings(params), "seed": args.seed}
-    if not args.no_pyins:
-        start = result.estimates.table[0, :10]
-        wall0 = time.perf_counter()
-        est_py = run_pyins(data, params, start)
-        report["pyins_wall_s"] = time.perf_counter() - wall0
-        report["pyins"] = score(est_py, truth, t_from)
+    report: dict = {"seed": args.seed, "calibration": drive.calib, "upstream": UPSTREAM}
+    variants = [("", constrained(base))]
+    if not args.no_unconstrained:
+        variants.append(("_unconstrained", base))
+    for suffix, params in variants:
+        result = run_replay(data, params, InitConfig(mode="gnss"), every_s=0.05)
+        if len(result.estimates) == 0:
+            print(f"our filter never started: {result.status}", file=sys.stderr)
+            return 1
+        t_from = result.start_t_s  # the same start for every variant (the first fix >= 3 m/s)
+        span = data.imu[-1].t_s - t_from
+        report[f"ours{suffix}"] = score(result.estimates, truth, t_from)
+        report[f"ours{suffix}"].update(
+            speed_x_realtime=span / result.wall_s, speed_x_realtime_cpu=span / result.cpu_s,
+            wall_s=result.wall_s, cpu_s=result.cpu_s, counters=result.counters,
+            filter_counters=result.filter_counters)
         if args.estimates:
-            est_py.write_csv(args.estimates / "pyins.csv")
-        report["pyins_speed_x_realtime"] = span / report["pyins_wall_s"]
+            args.estimates.mkdir(parents=True, exist_ok=True)
+            result.estimates.write_csv(args.estimates / f"ours{suffix}.csv")
+        if not suffix:
+            report.update(speed_x_realtime=span / result.wall_s,
+                          speed_x_realtime_cpu=span / result.cpu_s, replayed_s=span,
+                          start_t_s=t_from, started_how=result.started_how,
+                          rest_detector=detector_stats(result.constraints, drive),
+                          settings=_settings(params))
+            if args.report:
+                from companion.replay.report import write_report
+
+                data.reference = truth
+                write_report(args.report, data, result, compare(result.estimates, truth, 0.2),
+                             "gnss")
+                data.reference = None
+        if args.no_pyins:
+            continue
+        wall0 = time.perf_counter()
+        est_py = run_pyins(data, params, result.estimates.table[0, :10], result.constraints)
+        wall = time.perf_counter() - wall0
+        report[f"pyins{suffix}"] = score(est_py, truth, t_from)
+        report[f"pyins{suffix}"].update(speed_x_realtime=span / wall, wall_s=wall)
+        if args.estimates:
+            est_py.write_csv(args.estimates / f"pyins{suffix}.csv")
+    report["gnss"] = score_gnss(fixes, truth, report["start_t_s"])
     _print_table(report)
     if args.json:
         args.json.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
     return 0
+
+
+def detector_stats(decisions: list[VehicleDecision], drive: Drive) -> dict:
+    """The rest decisions against the RTK speed over each decision's window: how often the
+    detector called rest while the car moved (> 0.3 m/s) and how much true rest it found."""
+    if not decisions:
+        return {"epochs": 0}
+    t = np.array([d.t_s for d in decisions])
+    rest = np.array([d.stationary for d in decisions])
+    ok = truth_mask(drive.pos)
+    speed = np.hypot(drive.pos.vel_ned_mps[ok, 0], drive.pos.vel_ned_mps[ok, 1])
+    t_ref = drive.pos.t_s[ok] - drive.t0
+    window = NavParams().vehicle_rest_window_s
+    fast = np.array([speed[(t_ref > x - window) & (t_ref <= x)].max(initial=0.0) for x in t])
+    still = np.interp(t, t_ref, speed) < 0.02
+    return {"epochs": len(t), "rest_epochs": int(rest.sum()),
+            "rest_while_moving_gt_0p3mps": int((rest & (fast > 0.3)).sum()),
+            "true_rest_epochs": int(still.sum()),
+            "true_rest_detected": int((rest & still).sum())}
 
 
 def _settings(params: NavParams) -> dict:
@@ -423,22 +534,32 @@ def _fmt(v: object) -> str:
 
 
 def _print_table(r: dict) -> None:
-    names = [n for n in ("ours", "pyins", "gnss") if n in r]
+    names = [n for n in ("ours", "pyins", "ours_unconstrained", "pyins_unconstrained", "gnss")
+             if n in r]
     rows = ["h_rms_m", "v_rms_m", "h_rms_outside_outages_m", "outage_h_rms_m", "outage_h_max_m",
-            "outage1_30s_end_h_m", "outage2_60s_end_h_m", "vel_rms_mps", "pitch_rms_deg",
-            "yaw_rms_deg", "epochs"]
-    print(f"{'metric':<26}" + "".join(f"{n[:12]:>13}" for n in names))
+            "outage1_30s_h_rms_m", "outage2_60s_h_rms_m", "outage1_30s_end_h_m",
+            "outage2_60s_end_h_m", "vel_rms_mps", "pitch_rms_deg", "yaw_rms_deg", "epochs",
+            "speed_x_realtime"]
+    print("ours, pyins: NHC + ZUPT (the same epochs, rest decisions and sigmas for both); "
+          "*_unconstrained: GNSS only")
+    print(f"{'metric':<26}" + "".join(f"{n.replace('_unconstrained', '_unc'):>13}"
+                                      for n in names))
     for row in rows:
         print(f"{row:<26}" + "".join(f"{_fmt(r[n].get(row)):>13}" for n in names))
     print(f"speed_x_realtime: ours {r['speed_x_realtime']:.1f} wall, "
-          f"{r['speed_x_realtime_cpu']:.1f} CPU time"
-          + (f", pyins {r['pyins_speed_x_realtime']:.1f}" if "pyins" in r else "")
-          + " (wall clock, shared 2-core machine: noisy)")
+          f"{r['speed_x_realtime_cpu']:.1f} CPU time (wall clock, shared 2-core machine: noisy)")
+    d = r["rest_detector"]
+    if d["epochs"]:
+        print(f"rest detector: {d['rest_epochs']} of {d['epochs']} epochs at rest, "
+              f"{d['rest_while_moving_gt_0p3mps']} while moving > 0.3 m/s, "
+              f"{d['true_rest_detected']} of {d['true_rest_epochs']} RTK-still epochs found")
     c = r["calibration"]
     print(f"calibration: time offset {c['time_offset_s']:+.3f} s (r={c['time_offset_corr']:.3f}),"
           f" mount rpy {', '.join(f'{v:.2f}' for v in c['mount_rpy_deg'])} deg, clock "
           f"{c['clock_rate_ppm']:+.1f} ppm, noise gyro {c['gyro_noise_dps_rthz']:.4f} deg/s/rtHz"
-          f" accel {c['accel_noise_mps2_rthz']:.4f} m/s^2/rtHz")
+          f" accel {c['accel_noise_mps2_rthz']:.4f} m/s^2/rtHz; IMU ahead of the no-slip point "
+          f"by {c['nhc_lever_x_m']:+.3f} +- {c['nhc_lever_x_sigma_m']:.3f} m, roll rate x "
+          f"{ROOF_HEIGHT_M} m {c['nhc_roll_lever_rms_mps']:.3f} m/s RMS")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from companion.nav import earth
-from companion.nav.aiding import Measurement, baro, gnss, optical
+from companion.nav.aiding import Measurement, baro, gnss, optical, vehicle
 from companion.nav.errormodel import (
     ATT,
     N_STATES,
@@ -74,6 +74,7 @@ class NavFilter:
         self._replaying = False
         self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
         self._dist0 = disturbance_covariance(self.params)  # D0 of the integrity monitor
+        self._c_vb = vehicle.mount_dcm(self.params)  # IMU body -> vehicle frame
 
     # ------------------------------------------------------------------ set-up
     def initialize(
@@ -319,6 +320,38 @@ class NavFilter:
             return self._rejected("baro", "not_initialized")
         return self._fuse("baro", t_s, (height_m, var_m2))
 
+    def update_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
+        """Apply the enabled ground-vehicle constraints for one epoch (``vehicle`` module): at
+        rest ZUPT (else NHC, valid at rest too) and ZARU; moving, NHC. Each constraint is
+        gated and counted on its own (``nhc_accepted``, ``zupt_gate``, ...). Nothing enabled
+        applies: not accepted, reason ``vehicle_none``, not counted."""
+        if not self.initialized:
+            return self._rejected("vehicle", "not_initialized")
+        return self._fuse("vehicle", decision.t_s, decision)
+
+    def _vehicle_parts(self, decision: vehicle.VehicleDecision) -> list[Measurement]:
+        p = self.params
+        parts = []
+        if decision.stationary and p.vehicle_zupt:
+            parts.append(vehicle.zupt_model(self.ins, p))
+        elif p.vehicle_nhc:
+            parts.append(vehicle.nhc_model(self.ins, self._c_vb, p))
+        if decision.stationary and p.vehicle_zaru:
+            parts.append(vehicle.zaru_model(self.ins, np.asarray(decision.gyro_mean_body_radps),
+                                            self.bg, p))
+        return parts
+
+    def _apply_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
+        """Each constraint fused in turn (independent measurements: the same as one batch)."""
+        results = [self._gated_update(m.kind, [m]) for m in self._vehicle_parts(decision)]
+        if not results:
+            return UpdateResult(False, math.nan, 0, "vehicle_none")
+        return UpdateResult(any(r.accepted for r in results), sum(r.nis for r in results),
+                            sum(r.dof for r in results),
+                            ",".join(r.reason for r in results if r.reason),
+                            np.concatenate([r.innovation for r in results]),
+                            tuple(p for r in results for p in r.parts))
+
     def _rejected(self, kind: str, reason: str, innov: np.ndarray | None = None,
                   nis: float = math.nan, dof: int = 0) -> UpdateResult:
         self._count(reason if reason.startswith(kind) else f"{kind}_{reason}")
@@ -367,6 +400,8 @@ class NavFilter:
         self._propagate_p()
         if kind == "gnss":
             result, allowed = self._apply_gnss(payload, allowed)
+        elif kind == "vehicle":
+            result = self._apply_vehicle(payload)
         else:
             model = {
                 "vision": lambda: optical.vision_model(self.ins, payload, self.params),

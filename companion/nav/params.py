@@ -20,6 +20,8 @@ from typing import Any
 DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
 DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
 _NON_NEGATIVE = ("cov_interval_s", "gnss_error_tau_s")
+_SIGNED = ("vehicle_imu_mount_rpy_rad",)  # any finite value (lever arms too, by prefix)
+_SWITCHES = ("vehicle_nhc", "vehicle_zupt", "vehicle_zaru")
 
 
 @dataclass
@@ -77,6 +79,26 @@ class NavParams:
     # correlation time of the GNSS position error (0: white, Table 1); the integrity sums then
     # use the scaled chi-square of correlated terms (docs/filter.md)
     gnss_error_tau_s: float = 0.0
+    # ground-vehicle constraints (companion.nav.aiding.vehicle, docs/filter.md): wheeled
+    # ground handling and drive tests only, never in flight; all off by default
+    vehicle_nhc: bool = False  # zero lateral and vertical velocity of the constrained point
+    vehicle_zupt: bool = False  # zero velocity when the IMU says the vehicle is at rest
+    vehicle_zaru: bool = False  # zero angular rate (gyro bias) at rest
+    vehicle_update_interval_s: float = 0.1  # constraint rate, and the IMU averaging interval
+    # white-equivalent 1-sigma at that rate: ~0.1 m/s of slip/suspension motion correlated over
+    # ~1 s is sigma sqrt((1 + phi) / (1 - phi)) = 0.44 m/s at 10 Hz, phi = exp(-0.1 / 1)
+    vehicle_nhc_lateral_sigma_mps: float = 0.5
+    vehicle_nhc_vertical_sigma_mps: float = 0.5
+    vehicle_zupt_sigma_mps: float = 0.02  # body shake of a vehicle at rest with its engine on
+    vehicle_zaru_sigma_radps: float = 0.01  # gyro noise of a 0.1 s mean at rest (vibration)
+    # IMU mounting angles relative to the vehicle (ZYX roll, pitch, yaw; C_vb) and the lever arm
+    # from the IMU to the point without side-slip (rear-axle centre), body FRD
+    vehicle_imu_mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lever_arm_nhc_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # stationarity: spread of the interval means over the window below both thresholds
+    vehicle_rest_window_s: float = 1.0
+    vehicle_rest_accel_std_mps2: float = 0.04
+    vehicle_rest_gyro_std_radps: float = math.radians(0.25)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -89,6 +111,10 @@ class NavParams:
                 if value not in DISCRETIZATIONS:
                     raise ValueError(f"{f.name}: {value!r} is not one of {DISCRETIZATIONS}")
                 continue
+            if f.name in _SWITCHES:
+                if not isinstance(value, bool):
+                    raise ValueError(f"{f.name}: {value!r} must be true or false")
+                continue
             values = value if isinstance(value, tuple) else (value,)
             if isinstance(value, tuple) and len(value) != 3:
                 raise ValueError(f"{f.name}: needs 3 values, got {len(value)}")
@@ -97,7 +123,7 @@ class NavParams:
                     raise ValueError(f"{f.name}: {v!r} is not a number")
                 if not math.isfinite(v):
                     raise ValueError(f"{f.name}: {v!r} is not finite")
-                if f.name.startswith("lever_arm") or f.name in _NON_NEGATIVE:
+                if f.name.startswith("lever_arm") or f.name in _SIGNED + _NON_NEGATIVE:
                     if f.name in _NON_NEGATIVE and v < 0.0:
                         raise ValueError(f"{f.name}: {v!r} must be >= 0")
                     continue
@@ -108,6 +134,11 @@ class NavParams:
         if not 0.0 < self.integrity_false_alarm < 0.5:
             raise ValueError(
                 f"integrity_false_alarm: {self.integrity_false_alarm!r} must be in (0, 0.5)"
+            )
+        if self.vehicle_rest_window_s < 2.0 * self.vehicle_update_interval_s:
+            raise ValueError(
+                f"vehicle_rest_window_s: {self.vehicle_rest_window_s!r} must span at least two "
+                f"constraint intervals ({self.vehicle_update_interval_s!r} s)"
             )
         for name in ("integrity_window", "integrity_reject_limit", "integrity_recover_epochs"):
             if not isinstance(getattr(self, name), int):

@@ -3,7 +3,7 @@ reference by cross-correlation, and the mounting rotation by a Wahba fit.
 
 These answer, from a recording, what a data sheet or an integrator's notes may get wrong: how
 noisy the IMU really is where it sits, how late its time stamps are, and how it is turned
-relative to the vehicle.
+relative to the vehicle; and where its no-slip point is (for a non-holonomic constraint).
 """
 
 from __future__ import annotations
@@ -85,3 +85,28 @@ def regular_sample_times(t_s: np.ndarray, gap_factor: float = 1.5) -> np.ndarray
         slope, offset = np.polyfit(seg - seg[0], t[seg], 1)
         out[seg] = offset + slope * (seg - seg[0])
     return out
+
+
+def no_slip_offset_m(t_s: np.ndarray, course_rad: np.ndarray, speed_mps: np.ndarray,
+                     yaw_rate_radps: np.ndarray, use: np.ndarray) -> tuple[float, float]:
+    """Distance d (m) of the sensor ahead of the vehicle's no-slip point (rear-axle centre),
+    and its 1-sigma, from a reference course and a yaw rate at the same epochs.
+
+    A point d ahead of a non-slipping axle moves sideways at d w: its course is the heading
+    plus the slip beta = d w / v, so course rate - yaw rate = d (w' / v - w v' / v^2) (the
+    kinematic bicycle model, Rajamani 2012 section 2.2). Least squares with a constant (a
+    residual gyro bias) over the epochs ``use`` (well above zero speed, reference good); the
+    derivatives are taken over the whole series. The yaw rate must be time-aligned with the
+    course and centred (a lag of dt biases d by v dt).
+    """
+    rate = np.gradient(np.unwrap(course_rad), t_s)[use]
+    w = yaw_rate_radps[use]
+    dw = np.gradient(yaw_rate_radps, t_s)[use]
+    v = speed_mps[use]
+    dv = np.gradient(speed_mps, t_s)[use]
+    x = np.column_stack([np.ones_like(v), dw / v - w * dv / v**2])
+    y = rate - w
+    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+    resid = y - x @ coef
+    cov = np.linalg.inv(x.T @ x) * resid.var(ddof=2)
+    return float(coef[1]), float(math.sqrt(cov[1, 1]))

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from companion.logs.model import LogData
+from companion.nav.aiding.vehicle import VehicleDecision
+from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
 from companion.replay.estimates import Estimates
 from companion.service.config import InitConfig
@@ -39,7 +41,8 @@ class Innovation:
 
 
 class RecordingPipeline(Pipeline):
-    """The service pipeline, keeping each GNSS update's innovation for the report.
+    """The service pipeline, keeping each GNSS update's innovation for the report and each
+    ground-vehicle constraint epoch (so a comparison filter can be given the same decisions).
 
     Adapter: ``Pipeline`` drops the ``UpdateResult``; this keeps it and counts as it does.
     """
@@ -47,6 +50,10 @@ class RecordingPipeline(Pipeline):
     def __post_init__(self) -> None:
         super().__post_init__()
         self.innovations: list[Innovation] = []
+        self.constraints: list[VehicleDecision] = []
+
+    def on_constraint(self, decision: VehicleDecision, result: UpdateResult) -> None:
+        self.constraints.append(decision)
 
     def _fuse_gnss(self, fix: GnssFix) -> None:
         assert self.filter is not None
@@ -71,6 +78,7 @@ class ReplayResult:
     log_span_s: float
     cpu_s: float = math.nan  # process CPU time: steadier than wall time on a shared machine
     filter_counters: dict[str, int] = field(default_factory=dict)
+    constraints: list[VehicleDecision] = field(default_factory=list)  # epochs applied
 
     @property
     def speed_x_realtime(self) -> float:
@@ -178,6 +186,7 @@ def run_replay(data: LogData, params: NavParams | None = None,
         log_span_s=data.duration_s,
         cpu_s=cpu,
         filter_counters=pipe.filter.counters if pipe.filter is not None else {},
+        constraints=pipe.constraints,
     )
 
 

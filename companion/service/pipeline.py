@@ -19,7 +19,9 @@ import numpy as np
 from scipy.stats import chi2
 
 from companion.nav import earth
+from companion.nav.aiding.vehicle import ConstraintScheduler, VehicleDecision
 from companion.nav.filter import NavFilter
+from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
 from companion.service.config import InitConfig
 from companion.service.initializer import Initializer
@@ -74,6 +76,9 @@ class Pipeline:
         self.started_how = ""
         self.gnss_blocked = ""  # why GNSS is not fused (vision disagreed), empty when trusted
         self._gnss_agree = 0
+        p = self.params
+        self._constraints = ConstraintScheduler(p) if (p.vehicle_nhc or p.vehicle_zupt
+                                                       or p.vehicle_zaru) else None
 
     @property
     def status(self) -> str:
@@ -100,7 +105,23 @@ class Pipeline:
             self.counters["imu_rejected"] += 1
         while self._pending_gnss and self._pending_gnss[0].t_s <= sample.t_s:
             self._fuse_gnss(self._pending_gnss.popleft())
+        if ok and self._constraints is not None:
+            self._apply_constraints(sample)
         return ok
+
+    def _apply_constraints(self, sample: ImuSample) -> None:
+        """Ground-vehicle constraints (``NavParams.vehicle_*``) at their own rate, from the IMU
+        alone, so a replay repeats them; the decision is kept for comparisons (bench_real)."""
+        decision = self._constraints.push(sample)
+        if decision is None:
+            return
+        result = self.filter.update_vehicle(decision)
+        if result.reason != "vehicle_none":
+            self.counters["vehicle_stationary" if decision.stationary else "vehicle_moving"] += 1
+            self.on_constraint(decision, result)
+
+    def on_constraint(self, decision: VehicleDecision, result: UpdateResult) -> None:
+        """Hook called after each applied constraint epoch (a replay keeps them)."""
 
     def attitude(self, t_s: float, euler_rad: np.ndarray) -> None:
         """The autopilot's ATTITUDE: used only to start the filter."""
@@ -259,6 +280,8 @@ class Pipeline:
             return
         self.filter = nav
         self.started_how = how
+        if self._constraints is not None:
+            self._constraints.reset()  # no window across the time without a filter
         self.counters[f"start_{how}"] += 1
 
     def _fuse_gnss(self, fix: GnssFix) -> None:

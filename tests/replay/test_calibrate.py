@@ -7,11 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.integrate import cumulative_trapezoid
 from scipy.spatial.transform import Rotation
 
 from companion.replay.calibrate import (
     allan_deviation,
     mount_rotation,
+    no_slip_offset_m,
     regular_sample_times,
     time_offset_s,
     vehicle_specific_force,
@@ -111,3 +113,25 @@ def test_degraded_gnss_is_seeded_with_outages_and_stated_errors(bench, drive) ->
     idx = np.searchsorted(truth.t_s, t - 1e-6)
     d_north = np.radians(np.array([f.lat_deg for f in fixes]) - truth.lat_deg[idx]) * 6.37e6
     assert 1.5 < float(np.std(d_north)) < 3.5  # Gauss-Markov sigma 2.5 m
+
+
+def test_no_slip_offset_of_a_bicycle_model() -> None:
+    """A point 1.3 m ahead of a non-slipping rear axle: course = heading + atan(d w / v); the
+    fit recovers d from the course and a noisy, biased yaw rate."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 300.0, 0.25)
+    w = 0.3 * np.sin(2 * np.pi * t / 17.0) * np.sin(2 * np.pi * t / 5.0)
+    v = 9.0 + 4.0 * np.sin(2 * np.pi * t / 41.0)
+    heading = cumulative_trapezoid(w, t, initial=0.0)  # centred, as the fit's gradients
+    course = heading + np.arctan(1.3 * w / v)
+    d, sd = no_slip_offset_m(t, course, v, w + 0.002 + rng.normal(0, 0.005, len(t)),
+                             np.ones(len(t), dtype=bool))
+    assert d == pytest.approx(1.3, abs=3 * sd) and sd < 0.1
+
+
+def test_drive_imu_sits_over_its_no_slip_point(drive) -> None:
+    """The real drive: the IMU/antenna course follows the yaw rate without a slip term, so its
+    point is the no-slip point to a few cm (the NHC lever arm of bench_real is zero)."""
+    c = drive.calib
+    assert abs(c["nhc_lever_x_m"]) < 3 * c["nhc_lever_x_sigma_m"] + 0.05
+    assert c["nhc_lever_x_sigma_m"] < 0.05 and c["nhc_roll_lever_rms_mps"] < 0.05

@@ -216,3 +216,35 @@ def test_recording_replays_exactly_through_the_cli(tmp_path: Path,
     assert rc == 0, err
     assert "horizontal RMS 0.000 m" in err  # identical to the recorded estimates
     assert len(Estimates.read_csv(out)) > 30
+
+
+def test_vehicle_constraints_from_the_config_reach_the_replay(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """``[nav] vehicle_nhc/vehicle_zupt`` in the config: the replay applies them through the
+    pipeline at 10 Hz. This drive is so smooth (constant velocity, white IMU noise) that the
+    rest detector cannot tell it from rest: the ZUPT's gate refuses those epochs (counted), and
+    the solution still follows the 5 m/s track."""
+    imu, gnss = _moving_csv(tmp_path, seconds=10.0)
+    cfg = tmp_path / "car.toml"
+    cfg.write_text("[nav]\nvehicle_nhc = true\nvehicle_zupt = true\n")
+    out, rep = tmp_path / "est.csv", tmp_path / "rep"
+    rc = main(["replay", str(imu), "--gnss", str(gnss), "--config", str(cfg), "--out", str(out),
+               "--report", str(rep)])
+    assert rc == 0, capsys.readouterr().err
+    summary = json.loads((rep / "summary.json").read_text())
+    pipe, filt = summary["counters"], summary["filter_counters"]
+    assert pipe["vehicle_stationary"] + pipe.get("vehicle_moving", 0) > 80
+    assert filt["zupt_gate"] == pipe["vehicle_stationary"] and "zupt_accepted" not in filt
+    assert filt.get("nhc_accepted", 0) == pipe.get("vehicle_moving", 0)
+    est = Estimates.read_csv(out)
+    assert np.all(np.abs(est.col("vn_mps")[-20:] - 5.0) < 0.2)
+
+
+def test_replay_with_constraints_is_deterministic(tmp_path: Path) -> None:
+    from companion.nav.params import NavParams
+
+    imu, gnss = _moving_csv(tmp_path, seconds=8.0)
+    params = NavParams(vehicle_nhc=True, vehicle_zupt=True, vehicle_zaru=True)
+    runs = [run_replay(read_log(imu, gnss_csv=gnss), params, every_s=0.1) for _ in range(2)]
+    assert np.array_equal(runs[0].estimates.table, runs[1].estimates.table)
+    assert runs[0].constraints == runs[1].constraints and len(runs[0].constraints) > 50
