@@ -26,26 +26,11 @@ from companion.logs.model import (
 )
 from companion.mavlink._pymavlink import mavutil
 from companion.mavlink.decode import AutopilotAttitude
-from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.link import LinkEvent, LinkOptions
+from companion.mavlink.offline import OfflineLink
 from companion.types import GnssFix, ImuSample
 
 MAX_LISTED_BAD = 5
-
-
-class _LogLink(MavlinkLink):
-    """A MavlinkLink with no connection whose items are collected instead of queued."""
-
-    def __init__(self, options: LinkOptions) -> None:
-        self.now_s = 0.0
-        super().__init__(options, clock=lambda: self.now_s)
-        self.items: list[LinkItem] = []
-
-    def _emit(self, item: LinkItem) -> None:
-        self.items.append(item)
-
-    def feed(self, msg: object, arrival_s: float) -> None:
-        self.now_s = arrival_s
-        self._handle(msg, arrival_s)
 
 
 def read_tlog(path: str | Path, undulation_m: float = 0.0,
@@ -55,7 +40,7 @@ def read_tlog(path: str | Path, undulation_m: float = 0.0,
     if size < 8:
         raise LogError(f"{path}: too short for a tlog ({size} bytes)")
     conn = mavutil.mavlink_connection(str(path), robust_parsing=True, notimestamps=False)
-    link = _LogLink(LinkOptions(geoid_undulation_m=undulation_m))
+    link = OfflineLink(LinkOptions(geoid_undulation_m=undulation_m))
     data = LogData(format="tlog", path=str(path))
     ref_rows: list[tuple[float, ...]] = []
     bad = 0
@@ -77,7 +62,7 @@ def read_tlog(path: str | Path, undulation_m: float = 0.0,
                                               "damaged packet skipped"))
             continue
         arrival_s = float(getattr(msg, "_timestamp", 0.0))
-        link.feed(msg, arrival_s)
+        link.receive(msg, arrival_s)
         if msg.get_type() == "GLOBAL_POSITION_INT" and link.connected:
             t = link.mapper.to_companion(msg.time_boot_ms * 1e-3, arrival_s)
             ref_rows.append((t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3 + undulation_m,
@@ -99,10 +84,10 @@ def read_tlog(path: str | Path, undulation_m: float = 0.0,
     return data
 
 
-def _collect(link: _LogLink, data: LogData) -> None:
+def _collect(link: OfflineLink, data: LogData) -> None:
     imu: list[ImuSample] = []
     gnss: list[GnssFix] = []
-    for item in link.items:
+    for _, item in link.items:
         if isinstance(item, ImuSample):
             imu.append(item)
         elif isinstance(item, GnssFix):

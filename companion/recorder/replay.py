@@ -30,7 +30,8 @@ from typing import Any
 
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude
-from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions
+from companion.mavlink.offline import OfflineLink
 from companion.nav.params import NavParams
 from companion.recorder.format import (
     EVENT_TYPES,
@@ -153,40 +154,6 @@ def pipeline_events(path: str | Path) -> Iterator[Event]:
 
 
 # ----- raw MAVLink path -------------------------------------------------------------------------
-class _ReplayLink(MavlinkLink):
-    """A ``MavlinkLink`` with no connection, clocked by recorded times; items are collected.
-
-    It sends nothing; our recorded TIMESYNC requests are remembered when their MAV_TX record
-    comes (instead of when its own housekeeping would make one).
-    """
-
-    def __init__(self, options: LinkOptions) -> None:
-        self.now_s = 0.0
-        super().__init__(options, clock=lambda: self.now_s)
-        self.items: list[tuple[float, LinkItem]] = []
-        self._parser = mavlink.MAVLink(None)
-        self._parser.robust_parsing = True
-
-    def _emit(self, item: LinkItem) -> None:
-        self.items.append((self.now_s, item))
-
-    def send(self, msg: object) -> None:
-        self.counters["replay_not_sent"] += 1
-
-    def _remember_sync(self, ts1_ns: int) -> None:
-        """Own requests are not real in a replay: only recorded ones count (``feed``)."""
-
-    def feed(self, raw: RawMavlink) -> None:
-        self.now_s = raw.t_s
-        for msg in self._parser.parse_buffer(raw.data) or ():
-            if not raw.rx:
-                if msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
-                    MavlinkLink._remember_sync(self, msg.ts1)
-                continue
-            self._housekeeping(raw.t_s)  # link-loss timeouts at the live times (see module)
-            self._handle(msg, raw.t_s)
-
-
 def link_options_from_meta(meta: dict[str, Any]) -> LinkOptions:
     """The link settings recorded in META (``"link"``: the ``[link]`` section), else defaults."""
     try:
@@ -203,9 +170,24 @@ def decode_raw(path: str | Path, options: LinkOptions | None = None
     and time-sync settings change what is decoded).
     """
     reader = RecordingReader(path)
-    link = _ReplayLink(options or link_options_from_meta(reader.meta()))
-    for rec in reader.records((RecordType.MAV_RX, RecordType.MAV_TX)):
-        link.feed(rec.payload)
+    return decode_raw_records((rec.payload for rec in reader.records(
+        (RecordType.MAV_RX, RecordType.MAV_TX))), options or link_options_from_meta(reader.meta()))
+
+
+def decode_raw_records(raws: Iterable[RawMavlink], options: LinkOptions
+                       ) -> list[tuple[float, LinkItem]]:
+    """The link's items from recorded MAVLink bytes in recorded order: received messages are
+    decoded at their receive times (with the link's timers run in between, for link-loss
+    timeouts at the live times), our own sent TIMESYNC requests make their replies believable."""
+    link = OfflineLink(options, housekeeping=True)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    for raw in raws:
+        for msg in parser.parse_buffer(raw.data) or ():
+            if raw.rx:
+                link.receive(msg, raw.t_s)
+            elif msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+                link.sent_timesync(msg.ts1)
     return link.items
 
 

@@ -24,7 +24,7 @@ from companion.recorder import (
     replay_raw,
 )
 from companion.recorder.format import RecordType, same_floats, same_state
-from companion.recorder.replay import _ReplayLink
+from companion.recorder.replay import decode_raw_records
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
 from companion.service.service import Service, ServiceObserver, link_options
@@ -120,10 +120,9 @@ def test_raw_path_needs_our_recorded_timesync_requests(flown):
     the time mapping falls back to arrival times and the IMU stamps differ."""
     service, recorder = flown
     assert service.link.mapper.timesync.latest() is not None  # the live link used TIMESYNC
-    link = _ReplayLink(link_options(service.cfg))
-    for rec in RecordingReader(recorder.session_dir).records((RecordType.MAV_RX,)):
-        link.feed(rec.payload)
-    rx_only = [item.t_s for _, item in link.items if isinstance(item, ImuSample)]
+    items = decode_raw_records((rec.payload for rec in RecordingReader(
+        recorder.session_dir).records((RecordType.MAV_RX,))), link_options(service.cfg))
+    rx_only = [item.t_s for _, item in items if isinstance(item, ImuSample)]
     recorded = [r.payload.payload.t_s for r in RecordingReader(recorder.session_dir).records(
         (RecordType.EV_IMU,))]
     assert rx_only[:len(recorded)] != recorded
