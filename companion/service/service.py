@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import bisect
 import contextlib
+import gc
 import logging
 import math
 import signal
@@ -279,6 +280,11 @@ class Service:
             await asyncio.to_thread(self.recorder.start, self._recording_meta())
         await self.link.start()
         self._start_vision(loop)
+        # Everything alive now (modules, pymavlink's message tables, numpy, OpenCV, the map) lives
+        # as long as the process: out of the collector's sight, a full collection no longer walks
+        # it, which stalled the loop by 20-40 ms (measured) and grows with what is imported.
+        gc.collect()
+        gc.freeze()
         sdnotify.ready(f"link {self.cfg.link.connect} open, waiting for the autopilot")
         tasks = [asyncio.create_task(coro, name=name) for name, coro in (
             ("link", self._consume_link()), ("health", self._health_loop()),

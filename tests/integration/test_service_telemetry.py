@@ -78,9 +78,10 @@ def test_broker_outage_does_not_touch_navigation(broker, collector):
     gaps = np.diff(vpe_t)
     worst = int(gaps.argmax())
     # A connect that blocked the loop would stall the output for the connect timeout (seconds of
-    # wall time). Under pytest a ~0.1 s wall (0.4 sim s at x4) hiccup shows near the restart in
-    # about half the runs (not outside pytest; cause not yet found), hence 20 periods, not 6.
-    assert len(vpe_t) > 300 and gaps.max() < 20 * OUTPUT_PERIOD_S, (
+    # wall time). The ~0.1 s wall hiccups this test used to see under pytest were full garbage
+    # collections walking pytest's many live objects; the service now freezes what exists at its
+    # start (gc.freeze), and the bound keeps a margin for a loaded CI machine.
+    assert len(vpe_t) > 300 and gaps.max() < 10 * OUTPUT_PERIOD_S, (
         f"VPE gap {gaps[worst]:.3f} s at sim t={vpe_t[worst] - vpe_t[0]:.2f} s; outage {outage}")
     # output decimated on IMU time: one state per period over the whole flight, outage or not
     t = np.array([s.t_s for s in run.recorder.states])
