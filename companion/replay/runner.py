@@ -44,7 +44,8 @@ class RecordingPipeline(Pipeline):
     """The service pipeline, keeping each GNSS update's innovation for the report and each
     ground-vehicle constraint epoch (so a comparison filter can be given the same decisions).
 
-    Adapter: ``Pipeline`` drops the ``UpdateResult``; this keeps it and counts as it does.
+    It uses the pipeline's hooks (``on_gnss``, ``on_constraint``): the pipeline itself keeps no
+    update results.
     """
 
     def __post_init__(self) -> None:
@@ -55,10 +56,7 @@ class RecordingPipeline(Pipeline):
     def on_constraint(self, decision: VehicleDecision, result: UpdateResult) -> None:
         self.constraints.append(decision)
 
-    def _fuse_gnss(self, fix: GnssFix) -> None:
-        assert self.filter is not None
-        result = self.filter.update_gnss(fix)
-        self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
+    def on_gnss(self, fix: GnssFix, result: UpdateResult) -> None:
         pos = result.part("gnss_pos")
         self.innovations.append(Innovation(fix.t_s, bool(result.accepted),
                                            np.asarray(result.innovation, dtype=float).copy(),

@@ -288,6 +288,10 @@ class Pipeline:
         assert self.filter is not None
         result = self.filter.update_gnss(fix)
         self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
+        self.on_gnss(fix, result)
+
+    def on_gnss(self, fix: GnssFix, result: UpdateResult) -> None:
+        """Hook called after each GNSS update (a replay report keeps the innovations)."""
 
     @property
     def gnss_status(self) -> str:
