@@ -217,7 +217,9 @@ class OpticalConfig:
     """Scene-matching fixes: heading (Table 1 variance) and optionally horizontal position.
 
     ``pos_sigma_m=None`` gives the paper's heading-only fixes. Each fix is stamped at capture
-    and delivered ``latency_s`` later.
+    and delivered ``latency_s`` later. With ``ground_height_m`` (flat ground, ellipsoidal) a fix
+    carries its line of sight along ``axis_body`` to that ground, as the scene matcher's do, so
+    the filter fuses the ground point; the noise is then that of the ground point.
     """
 
     rate_hz: float = 1.0
@@ -226,6 +228,8 @@ class OpticalConfig:
     latency_s: float = 0.15
     outages: tuple[tuple[float, float], ...] = ()
     lever_arm_body_m: Vec3 = (0.0, 0.0, 0.0)  # IMU to camera centre, body FRD
+    ground_height_m: float | None = None
+    axis_body: Vec3 = (0.0, 0.0, 1.0)  # the camera's optical axis, body FRD (unit)
 
     @classmethod
     def from_params(cls, p: NavParams, **overrides) -> OpticalConfig:
@@ -255,8 +259,13 @@ def simulate_optical(traj: Trajectory, cfg: OpticalConfig,
         cov = np.zeros((3, 3))
         cov[2, 2] = cfg.heading_var_rad2
         lat = lon = math.nan
+        los = np.full(3, np.nan)
         if cfg.pos_sigma_m is not None:
-            d = quat_to_dcm(traj.q_nb[k]) @ lever
+            c_nb = quat_to_dcm(traj.q_nb[k])
+            d = c_nb @ lever
+            if cfg.ground_height_m is not None:
+                axis_ned = c_nb @ np.asarray(cfg.axis_body, float)
+                los = axis_ned * (traj.height_m[k] - d[2] - cfg.ground_height_m) / axis_ned[2]
             d[:2] += rng.standard_normal(2) * cfg.pos_sigma_m
             lat_r, lon_r, _ = offset_geodetic(traj.lat_rad[k], traj.lon_rad[k],
                                               traj.height_m[k], d)
@@ -266,6 +275,9 @@ def simulate_optical(traj: Trajectory, cfg: OpticalConfig,
             cov[0, 0] = cov[1, 1] = math.inf
         fix = VisionFix(t_s=t, ok=True, lat_deg=lat, lon_deg=lon, heading_rad=hdg, cov_neh=cov,
                         quality=1.0, inliers=100)
+        if cfg.ground_height_m is not None and cfg.pos_sigma_m is not None:
+            fix.los_ned_m, fix.ground_height_m = los, float(cfg.ground_height_m)
+            fix.los_body = np.asarray(cfg.axis_body, float)
         out.append(OpticalFix(t + cfg.latency_s, fix, cfg.pos_sigma_m is not None))
     return out
 

@@ -160,3 +160,32 @@ def test_ground_start_and_takeoff() -> None:
     assert 5.0 < r.nees_pva[late].mean() < 13.0  # dof 9; measured 7.8
     assert np.abs(r.err[late, :3]).max() < 3.0
     assert not any(k.startswith("imu_") for k in r.counters)
+
+
+def test_ground_point_fixes_keep_the_filter_consistent_without_gnss() -> None:
+    """Vision alone after the first 20 s: fixes of the ground point on the optical axis from 750 m
+    (a tilt error moves the predicted point by 13 m per degree) keep NEES and NIS inside their
+    chi-square bounds over a Monte Carlo, through climbs and 30 deg-bank turns."""
+    flight = tr.Flight(tr.short_flight().segments, height_m=1250.0, speed_mps=20.0)
+    sc = Scenario(flight=flight, imu_rate_hz=IMU_HZ,
+                  gnss=sensors.GnssConfig(rate_hz=5.0, outages=((20.0, 1e9),)),
+                  optical=sensors.OpticalConfig(rate_hz=2.0, pos_sigma_m=1.0,
+                                                ground_height_m=500.0),
+                  record_hz=2.0)
+    traj = tr.generate(flight, IMU_HZ)
+    runs = [run(sc, seed=seed, traj=traj) for seed in range(8)]
+    n, dof = len(runs), 15
+    late = runs[0].t_s > 30.0
+    per_epoch = np.mean([r.nees[late] for r in runs], axis=0)
+    lo, hi = scipy.stats.chi2.ppf([0.025, 0.975], n * dof) / n
+    assert lo <= per_epoch.mean() <= hi, per_epoch.mean()
+    assert np.mean((per_epoch >= lo) & (per_epoch <= hi)) > 0.85
+    nis = np.concatenate([r.updates["vision"].nis for r in runs])
+    vdof = np.concatenate([r.updates["vision"].dof for r in runs])
+    ok = np.isfinite(nis)
+    assert ok.mean() > 0.99
+    lo, hi = scipy.stats.chi2.ppf([0.025, 0.975], vdof[ok].sum())
+    assert lo <= nis[ok].sum() <= hi
+    # and the fixes do their job: horizontal error stays at metres, not the INS's drift
+    horiz = np.hypot(*np.array([r.err[late, :2] for r in runs]).transpose(2, 0, 1))
+    assert np.sqrt(np.mean(horiz**2)) < 5.0
