@@ -153,3 +153,14 @@ def test_recording_as_log_data_for_the_replay_cli(recording):
     states = replay_recording(session)
     s = summarize(compare(Estimates.from_states(states), data.reference))
     assert s["epochs"] == len(states) and s["h_rms_m"] == 0.0 and s["vel_rms_mps"] == 0.0
+
+
+def test_meta_of_an_older_version_still_builds_a_pipeline(recording):
+    """Recordings made with the line-of-sight adapter carry ``ground_height_m`` in their
+    pipeline options; it is ignored, the rest still configures the pipeline."""
+    session, _, _ = recording
+    meta = RecordingReader(session).meta()
+    meta["pipeline"]["options"] = {**meta["pipeline"]["options"], "ground_height_m": 500.0}
+    pipeline = pipeline_from_meta(meta)
+    assert pipeline.options.use_vision is True and not hasattr(pipeline.options,
+                                                               "ground_height_m")
