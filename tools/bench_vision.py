@@ -26,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from companion.nav.rotations import euler_to_dcm
 from companion.sim.camera import Photometric, render_view
 from companion.types import Frame
 from companion.vision.camera import CameraModel, load_calibration
@@ -74,6 +75,7 @@ def bench_synthetic(frames_per_year: int, negatives: int, seed: int) -> dict:
     photo = Photometric()
     rng = np.random.default_rng(seed)
     per_year, all_err, all_ok, all_ms, nees, hdg_err, cpu = {}, [], [], [], [], [], []
+    ground_err: list[float] = []
     neg_accepted, neg_ms = 0, []
     for year in YEARS:
         source = MapStore.open(SHARED / "naip" / NAIP.format(year))
@@ -113,6 +115,11 @@ def bench_synthetic(frames_per_year: int, negatives: int, seed: int) -> dict:
                 if err < 30:
                     nees.append(float(e3[:2] @ np.linalg.solve(fix.cov_neh[:2, :2], e3[:2])))
                     hdg_err.append(abs(math.degrees(e3[2])))
+                    # the ground point on the optical axis (what the filter fuses) against the
+                    # true one: free of the INS attitude and height errors fed to the matcher
+                    axis = euler_to_dcm(roll, pitch, yaw) @ camera.c_bc[:, 2]
+                    ground_err.append(float(np.hypot(*(ne + fix.los_ned_m[:2]
+                                                       - axis[:2] * h / axis[2]))))
             errs.append(err)
             oks.append(fix.ok)
             mss.append(fix.ms)
@@ -129,6 +136,9 @@ def bench_synthetic(frames_per_year: int, negatives: int, seed: int) -> dict:
     out["heading_err_deg_median"] = float(np.median(hdg_err)) if hdg_err else math.nan
     out["heading_err_deg_p95"] = float(np.percentile(hdg_err, 95)) if hdg_err else math.nan
     out["position_nees_mean"] = float(np.mean(nees)) if nees else math.nan  # 2.0 if consistent
+    out["ground_point_median_err_m"] = float(np.median(ground_err)) if ground_err else math.nan
+    out["ground_point_p95_err_m"] = (float(np.percentile(ground_err, 95)) if ground_err
+                                     else math.nan)
     n_neg = (negatives // len(YEARS)) * len(YEARS)
     out["negatives"] = n_neg
     out["negative_false_fix_rate"] = neg_accepted / n_neg if n_neg else math.nan
@@ -205,6 +215,10 @@ def _print_table(res: dict) -> None:
               f"p95 {s['heading_err_deg_p95']:.2f} deg; position NEES mean "
               f"{s['position_nees_mean']:.2f} (2 = consistent); negatives {s['negatives']}, "
               f"false-fix rate {s['negative_false_fix_rate']:.3f}; rejections {s['rejections']}")
+        print(f"ground point on the optical axis (fix + line of sight, what the filter fuses): "
+              f"median error {s['ground_point_median_err_m']:.2f} m, "
+              f"p95 {s['ground_point_p95_err_m']:.2f} m (the camera fix's includes the INS "
+              "attitude and height errors fed to the matcher)")
     if "real" in res:
         for f in res["real"]["frames_detail"]:
             print(f"  {f['file']}: ok={f['ok']} err={f['err_m']:.2f} m heading err "
