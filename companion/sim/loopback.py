@@ -17,6 +17,7 @@ the same ``Pipeline`` with vision off.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import multiprocessing
 import queue
@@ -384,8 +385,15 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
     # inputs: the offline pass judges divergence itself
     inputs = (e for e in service.pipeline.events
               if not (e.kind == "reset" and e.payload == "diverged"))
-    no_vis = [(s.t_s - t0_s, truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg))
-              for s in replay(inputs, offline, every_s=1.0 / cfg.output.rate_hz)]
+    # its integrity warnings would read as the flight's own, after the flight: kept quiet
+    integrity_log = logging.getLogger("companion.nav.integrity")
+    level = integrity_log.level
+    integrity_log.setLevel(logging.ERROR)
+    try:
+        no_vis = [(s.t_s - t0_s, truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg))
+                  for s in replay(inputs, offline, every_s=1.0 / cfg.output.rate_hz)]
+    finally:
+        integrity_log.setLevel(level)
     t_nv = np.array([t for t, _ in no_vis])
     e_nv = np.array([e for _, e in no_vis])
     spoof_delay = math.nan
