@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter, deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,7 @@ from companion.nav.aiding import Measurement, baro, gnss, optical, vehicle
 from companion.nav.errormodel import (
     ATT,
     N_STATES,
+    POS,
     VEL,
     continuous_model,
     discretize_q,
@@ -329,21 +331,24 @@ class NavFilter:
             return self._rejected("vehicle", "not_initialized")
         return self._fuse("vehicle", decision.t_s, decision)
 
-    def _vehicle_parts(self, decision: vehicle.VehicleDecision) -> list[Measurement]:
+    def _vehicle_parts(self, decision: vehicle.VehicleDecision
+                       ) -> list[Callable[[], Measurement]]:
         p = self.params
-        parts = []
+        parts: list[Callable[[], Measurement]] = []
         if decision.stationary and p.vehicle_zupt:
-            parts.append(vehicle.zupt_model(self.ins, p))
+            parts.append(lambda: vehicle.zupt_model(self.ins, p))
         elif p.vehicle_nhc:
-            parts.append(vehicle.nhc_model(self.ins, self._c_vb, p))
+            parts.append(lambda: vehicle.nhc_model(self.ins, self._c_vb, p))
         if decision.stationary and p.vehicle_zaru:
-            parts.append(vehicle.zaru_model(self.ins, np.asarray(decision.gyro_mean_body_radps),
-                                            self.bg, p))
+            parts.append(lambda: vehicle.zaru_model(
+                self.ins, np.asarray(decision.gyro_mean_body_radps), self.bg, p))
         return parts
 
     def _apply_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
-        """Each constraint fused in turn (independent measurements: the same as one batch)."""
-        results = [self._gated_update(m.kind, [m]) for m in self._vehicle_parts(decision)]
+        """Each constraint fused in turn, built from the state the previous one corrected
+        (independent measurements: sequential updates equal one batch)."""
+        results = [self._gated_update(m.kind, [m])
+                   for m in (build() for build in self._vehicle_parts(decision))]
         if not results:
             return UpdateResult(False, math.nan, 0, "vehicle_none")
         return UpdateResult(any(r.accepted for r in results), sum(r.nis for r in results),
@@ -456,23 +461,28 @@ class NavFilter:
 
         A measurement is fused at the IMU sample at or before its stamp (or the latest one),
         up to one IMU interval off: at 20 m/s and 100 Hz that is 0.2 m of along-track bias,
-        so the innovation takes the INS position at t_m, p + v (t_m - t), and velocity
-        v + a (t_m - t), a = f + g from the last covariance interval (first order).
+        so the innovation takes the INS position at t_m, p + v (t_m - t), velocity
+        v + a (t_m - t), a = f + g from the last covariance interval, and for vision also the
+        attitude turned by the body rate over t_m - t (first order).
         """
         lead = t_m - self.t
         if lead == 0.0 or abs(lead) > self.params.max_imu_gap_s:
             return
         v = np.array(self.ins.v)
         for m in parts:
-            if m.kind == "gnss_vel":
+            if m.kind == "vision":
+                # the INS at the stamp: moved by v lead and turned by the body rate (NED) times
+                # lead; h(x at t_m) ~ h(x) + H_pos v lead + H_att w lead, so the ground point's
+                # attitude columns (agl x rate: 2 m at 750 m, 0.3 rad/s, 10 ms) are included
+                w_ned = self.ins.c_nb() @ np.asarray(self.ins.w_body, dtype=float)
+                m.innovation = m.innovation - (m.h[:, POS] @ v + m.h[:, ATT] @ w_ned) * lead
+            elif m.kind == "gnss_vel":
                 acc = self._f_ned + np.array([0.0, 0.0, earth.gravity_mps2(self.ins.lat,
                                                                            self.ins.h)])
                 rows = len(m.innovation)
                 m.innovation = m.innovation - acc[:rows] * lead
-            else:  # gnss_pos (N, E, D) or vision (N, E[, heading])
-                k = min(len(m.innovation), 3 if m.kind == "gnss_pos" else 2)
-                m.innovation = m.innovation.copy()
-                m.innovation[:k] -= v[:k] * lead
+            else:  # gnss_pos (N, E, D)
+                m.innovation = m.innovation - v[:len(m.innovation)] * lead
 
     def _gated_update(self, kind: str, parts: list[Measurement],
                       part_stats: list | None = None) -> UpdateResult:

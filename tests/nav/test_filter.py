@@ -337,3 +337,32 @@ def test_gnss_status_lost_without_fixes(flight_120s) -> None:
     fly(f, flight_120s, 1000, 1300, np.random.default_rng(3), gnss=False)  # 3 s without
     assert f.integrity.status == "lost"
     assert f.state().health["gnss"] == "lost"
+
+
+def test_ground_point_fix_between_imu_samples_is_predicted_at_its_stamp() -> None:
+    """Rolling at 0.3 rad/s 750 m above ground, a fix stamped 8 ms after the last IMU sample sees
+    the optical axis 1.8 m further along: the innovation accounts for the turn and the motion."""
+    from companion.nav import earth
+    from companion.nav.rotations import quat_mult, quat_to_dcm, rotvec_to_quat
+    from companion.nav.strapdown import Strapdown
+
+    f = NavFilter(NavParams())
+    f.initialize(0.0, math.radians(47.0), math.radians(-99.0), 1250.0, np.array([20.0, 0, 0]),
+                 np.array([1.0, 0.0, 0.0, 0.0]))
+    g = 9.80665
+    assert f.predict(ImuSample(0.01, np.array([0.0, 0.0, -g]), np.array([0.3, 0.0, 0.0]), 0.01))
+    ins, lead = f.ins, 0.008
+    w_ned = quat_to_dcm(np.array(ins.q)) @ np.array(ins.w_body)
+    at_stamp = Strapdown(ins.lat, ins.lon, ins.h, list(ins.v),
+                         quat_mult(rotvec_to_quat(w_ned * lead), np.array(ins.q)))
+    axis = quat_to_dcm(np.array(at_stamp.q)) @ np.array([0.0, 0.0, 1.0])
+    los = axis * (ins.h - ins.v[2] * lead - 500.0) / axis[2]
+    cam = np.array(ins.v) * lead
+    lat_deg = math.degrees(ins.lat + cam[0] / (earth.radii_m(ins.lat)[0] + ins.h))
+    fix = VisionFix(0.01 + lead, True, lat_deg, math.degrees(ins.lon), heading_rad=math.nan,
+                    cov_neh=np.eye(3), los_ned_m=los, los_body=np.array([0.0, 0.0, 1.0]),
+                    ground_height_m=500.0)
+    assert np.hypot(*los[:2]) > 2.0  # banked: the ground point is well off the nadir
+    result = f.update_vision(fix)
+    assert result.accepted
+    assert np.abs(result.innovation[:2]).max() < 0.05  # 1.8 m without the rotation term
