@@ -98,8 +98,12 @@ class GnssVisionCheck:
     """
 
     def __init__(self, window: int = 10, probability: float = 0.9999, max_dt_s: float = 0.3,
-                 default_sigma_m: float = 5.0) -> None:
+                 default_sigma_m: float = 5.0, max_sigma_m: float = 10.0) -> None:
         self.window = window
+        # the receiver's own sigma, at most this: the device under test must not size its own
+        # tolerance (a spoofer may claim 50 m and pass 60 m off; the verdict also ends the
+        # filter's spoofing suspicion)
+        self.max_sigma_m = max_sigma_m
         self.threshold = float(chi2.ppf(probability, 2))
         self.max_dt_s = max_dt_s
         self.default_sigma_m = default_sigma_m
@@ -123,7 +127,8 @@ class GnssVisionCheck:
         d = np.array([math.radians(fix.lat_deg - near.lat_deg) * (r_n + near.height_m),
                       math.radians(fix.lon_deg - near.lon_deg) * (r_e + near.height_m)
                       * math.cos(lat)]) - vel * (fix.t_s - near.t_s)
-        sigma = near.sigma_h_m if math.isfinite(near.sigma_h_m) else self.default_sigma_m
+        sigma = min(near.sigma_h_m if math.isfinite(near.sigma_h_m) else self.default_sigma_m,
+                    self.max_sigma_m)
         return d, np.eye(2) * sigma**2 + np.asarray(fix.cov_neh[:2, :2], dtype=float)
 
     def add_vision(self, fix: VisionFix) -> bool | None:

@@ -226,7 +226,7 @@ class Service:
         self.history = StateHistory(HISTORY_S)
         self.crosscheck = VisionCrossCheck()
         self._tilt_floor_rad2 = math.radians(cfg.vision.min_tilt_sigma_deg) ** 2
-        self.gnss_check = GnssVisionCheck()
+        self.gnss_check = GnssVisionCheck(max_sigma_m=cfg.nav.integrity_max_sigma_h_m)
         self.counters: Counter[str] = Counter()
         self.stop_event = asyncio.Event()
         self._period_s = 1.0 / cfg.output.rate_hz
@@ -302,6 +302,7 @@ class Service:
                 t.cancel()
             await asyncio.gather(stopper, *tasks, return_exceptions=True)
             await self._shutdown()
+            gc.unfreeze()  # a later service in this process freezes its own start
             if install_signals:
                 for sig in (signal.SIGTERM, signal.SIGINT):
                     loop.remove_signal_handler(sig)

@@ -25,18 +25,18 @@ _GNSS_GOOD = ("good", "degraded")
 
 
 def health_events(
-    old: Mapping[str, str] | None, new: Mapping[str, str], gnss_ever_good: bool = True
+    old: Mapping[str, str] | None, new: Mapping[str, str], gnss_seen: bool = True
 ) -> list[tuple[str, str, str]]:
     """The (kind, severity, message) events implied by a change of health verdicts.
 
-    ``gnss_ever_good``: GNSS was good or degraded at some verdict before this one. Until then
-    "lost" only means no fix yet (every start), so neither ``gnss_lost`` nor the first fix's
+    ``gnss_seen``: GNSS had a verdict other than "lost" before this one. Until then "lost" only
+    means no fix yet (every start), so neither ``gnss_lost`` nor the first fix's
     ``gnss_restored`` is an event.
     """
     old = old or {}
     events: list[tuple[str, str, str]] = []
     was, now = old.get("gnss"), new.get("gnss")
-    waiting = not gnss_ever_good
+    waiting = not gnss_seen
     if now != was and now in _GNSS_BAD and not (waiting and now == "lost"):
         kind, severity = _GNSS_BAD[now]
         events.append((kind, severity, f"gnss {was or 'unknown'} -> {now}"))
@@ -62,7 +62,7 @@ class TelemetryObserver:
     def __init__(self, publisher: TelemetryPublisher) -> None:
         self.publisher = publisher
         self._components: dict[str, str] | None = None
-        self._gnss_ever_good = False
+        self._gnss_seen = False
 
     def output(self, state: NavState, sent: bool) -> None:
         """Every output state: the publisher keeps 5 Hz of them and health once a second."""
@@ -74,9 +74,9 @@ class TelemetryObserver:
         """A changed verdict: events for the transitions, then the new retained health."""
         components = _as_words(health)
         for kind, severity, message in health_events(self._components, components,
-                                                     self._gnss_ever_good):
+                                                     self._gnss_seen):
             self.publisher.publish_event(kind, message, severity=severity, t_s=t_s)
-        self._gnss_ever_good |= components.get("gnss") in _GNSS_GOOD
+        self._gnss_seen |= components.get("gnss", "lost") != "lost"
         self._components = components
         self.publisher.publish_health(components, t_s)
 

@@ -110,6 +110,10 @@ def test_ground_point_model_matches_finite_differences() -> None:
     north.lat += 1e-3 / (earth.radii_m(LAT)[0] + H)
     m1 = optical.vision_model(north, fix, params)
     assert np.allclose((m0.innovation - m1.innovation)[:2] / 1e-3, m0.h[:2, 0], atol=1e-4)
+    east = _ins()
+    east.lon += 1e-3 / ((earth.radii_m(LAT)[1] + H) * math.cos(LAT))
+    m1 = optical.vision_model(east, fix, params)
+    assert np.allclose((m0.innovation - m1.innovation)[:2] / 1e-3, m0.h[:2, 1], atol=1e-4)
 
 
 def test_ground_point_model_rejects_impossible_geometry() -> None:

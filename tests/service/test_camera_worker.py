@@ -196,3 +196,23 @@ def test_gnss_vision_check_flags_a_ramp_not_noise():
     ramp = run(1.0)
     first = next(i for i, v in enumerate(ramp) if v)
     assert first * 0.5 <= 15.0  # 1 m/s seen within 15 s by GNSS-vs-map alone
+
+
+def test_gnss_vision_check_does_not_take_the_receivers_word_for_its_sigma():
+    """60 m off with a claimed 50 m sigma: judged with at most ``max_sigma_m`` (10 m), so it
+    stays inconsistent (trusting the claim gave d2 = 14 < 18.4, a pass)."""
+    from companion.service.crosscheck import GnssVisionCheck
+    from companion.types import GnssFix
+
+    m_per_deg = 111_200.0
+    verdicts = {}
+    for cap in (10.0, 1e9):
+        check = GnssVisionCheck(window=10, max_sigma_m=cap)
+        for k in range(10):
+            t = k * 0.5
+            check.add_gnss(GnssFix(t, 47.0 + 60.0 / m_per_deg, -99.0, 1250.0,
+                                   np.array([0.0, 0.0, np.nan]), sigma_h_m=50.0))
+            verdict = check.add_vision(VisionFix(t_s=t + 0.05, ok=True, lat_deg=47.0,
+                                                 lon_deg=-99.0, cov_neh=np.diag([9.0, 9.0, 1e-4])))
+        verdicts[cap] = verdict
+    assert verdicts == {10.0: True, 1e9: False}

@@ -140,11 +140,26 @@ def test_health_events_for_transitions():
     start = {"gnss": "lost", "vision": "off", "filter": "initialising"}
     assert kinds(None, start) == ["gnss_lost"]  # GNSS had been good: a loss
     # a start before the first fix is no loss, and the first fix no restoration
-    first = [k for k, _, _ in health_events(None, start, gnss_ever_good=False)]
+    first = [k for k, _, _ in health_events(None, start, gnss_seen=False)]
     first += [k for k, _, _ in health_events(start, {**start, "gnss": "good"}, False)]
     assert first == []
     assert [k for k, _, _ in health_events(start, {**start, "gnss": "spoof_suspected"},
                                            False)] == ["spoofing_suspected"]
+
+    # an observer that saw a spoofing verdict first reports the loss and the recovery after it
+    events = []
+
+    class _Pub:
+        def publish_event(self, kind, message, severity, t_s):
+            events.append(kind)
+
+        def publish_health(self, components, t_s):
+            pass
+
+    obs = TelemetryObserver(_Pub())
+    for gnss in ("lost", "spoof_suspected", "lost", "good"):
+        obs.health(0.0, {**start, "gnss": gnss})
+    assert events == ["spoofing_suspected", "gnss_lost", "gnss_restored"]
 
 
 @dataclass(frozen=True, slots=True)
