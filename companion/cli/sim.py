@@ -22,6 +22,7 @@ ROWS = (
     ("vision_fixes_rejected", "vision fixes refused by the gate", "{}"),
     ("vision_no_fix", "frames without a fix", "{}"),
     ("vision_fix_median_err_m", "vision fix median error (m)", "{:.1f}"),
+    ("vision_ground_point_median_err_m", "  its ground point (what is fused) (m)", "{:.1f}"),
     ("pos_rms_m", "horizontal position RMS (m)", "{:.2f}"),
     ("pos_max_m", "horizontal position max (m)", "{:.2f}"),
     ("denied_pos_rms_m", "GNSS denied: position RMS (m)", "{:.2f}"),

@@ -408,6 +408,8 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         false_spoof += 1
     fix_err = [truth.horizontal_error_m(f.t_s - t0_s, f.lat_deg, f.lon_deg)
                for f, _ in recorder.fixes if f.ok]
+    ground_err = [e for f, _ in recorder.fixes if f.ok
+                  and math.isfinite(e := truth.ground_point_error_m(f, f.t_s - t0_s))]
     summary = service.summary()
     imu_rx = sum(v for k, v in service.link.counters.items()
                  if k in ("rx_RAW_IMU", "rx_HIGHRES_IMU", "rx_SCALED_IMU"))
@@ -427,6 +429,8 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         "frames_dropped": summary.get("frames_dropped_stale", 0),
         "frames_not_rendered": camera_skipped,
         "vision_fix_median_err_m": float(np.median(fix_err)) if fix_err else math.nan,
+        "vision_ground_point_median_err_m": (float(np.median(ground_err)) if ground_err
+                                             else math.nan),
         "pos_rms_m": _rms(e_vpe),
         "pos_max_m": float(e_vpe.max()) if len(e_vpe) else math.nan,
         "denied_pos_rms_m": _rms(e_vpe[denied]),

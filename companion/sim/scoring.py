@@ -8,7 +8,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from companion.nav import earth
+from companion.nav.rotations import quat_to_dcm
 from companion.sim.trajectory import Trajectory
+from companion.types import VisionFix
 
 
 class Truth:
@@ -50,16 +52,33 @@ class Truth:
         euler = self.traj.euler_rad[k] if w < 0.5 else self.traj.euler_rad[k + 1]
         return math.degrees(lat), math.degrees(lon), h, np.asarray(euler, dtype=float)
 
-    def horizontal_error_m(self, t_s: float, lat_deg: float, lon_deg: float) -> float:
-        """Horizontal distance (m, local curvilinear) of an estimate from truth; NaN outside."""
+    def _offset_ne_m(self, t_s: float, lat_deg: float, lon_deg: float) -> np.ndarray | None:
+        """(north, east) m of an estimate from truth on the local curvilinear grid."""
         pos = self.position_at(t_s)
         if pos is None or not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
-            return math.nan
+            return None
         lat, lon, h = pos
         r_n, r_e = earth.radii_m(lat)
-        dn = (math.radians(lat_deg) - lat) * (r_n + h)
-        de = (math.radians(lon_deg) - lon) * (r_e + h) * math.cos(lat)
-        return math.hypot(dn, de)
+        return np.array([(math.radians(lat_deg) - lat) * (r_n + h),
+                         (math.radians(lon_deg) - lon) * (r_e + h) * math.cos(lat)])
+
+    def horizontal_error_m(self, t_s: float, lat_deg: float, lon_deg: float) -> float:
+        """Horizontal distance (m, local curvilinear) of an estimate from truth; NaN outside."""
+        d = self._offset_ne_m(t_s, lat_deg, lon_deg)
+        return math.nan if d is None else float(math.hypot(*d))
+
+    def ground_point_error_m(self, fix: VisionFix, t_s: float) -> float:
+        """Horizontal distance of a fix's ground point (camera + its line of sight: what the
+        filter fuses) from where the true optical axis meets the fix's flat ground; NaN outside
+        the flight or for a fix without a line of sight."""
+        d = self._offset_ne_m(t_s, fix.lat_deg, fix.lon_deg)
+        los = np.asarray(fix.los_ned_m, dtype=float)
+        if d is None or not (np.all(np.isfinite(los)) and math.isfinite(fix.ground_height_m)):
+            return math.nan
+        k, w = self._index(t_s)
+        axis = quat_to_dcm(self.traj.q_nb[k if w < 0.5 else k + 1]) @ np.asarray(fix.los_body)
+        true_los = axis * (self.position_at(t_s)[2] - fix.ground_height_m) / axis[2]
+        return float(math.hypot(*(d + los[:2] - true_los[:2])))
 
     def velocity_error_mps(self, t_s: float, vel_ned_mps: np.ndarray) -> float:
         kw = self._index(t_s)

@@ -48,6 +48,10 @@ def test_short_flight_with_camera():
     # a fix is stamped at capture: its time lies in the flight, before its delivery
     for fix, _ in run.recorder.fixes:
         assert 0.0 < fix.t_s - run.t0_s < plan.duration_s
+    # the ground point the filter fuses is metres from where the true optical axis meets the
+    # ground (the camera fix itself carries the prior's tilt error besides)
+    assert worker.counters["matched"] > 5
+    assert run.result["vision_ground_point_median_err_m"] < 5.0
 
 
 def test_gnss_jump_rejected():
