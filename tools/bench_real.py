@@ -11,6 +11,10 @@ Data: ../shared/data/rtklib_drive (see docs/replay.md for how the installation w
 6. Both with the same ground-vehicle constraints (NHC and ZUPT at the same epochs, from one
    rest detector, with the same sigmas) and, for comparison, without them.
 
+7. ``--gnss-error-states``: ours models the Gauss-Markov GNSS error as 3 filter states with the
+   degradation's sigma and tau (known by construction) and fuses the fixes with their white
+   part only; pyins, which has no such states, keeps the white-equivalent R.
+
 Prints a table; ``--json PATH`` writes ``ours``, ``pyins`` (constrained), ``ours_unconstrained``,
 ``pyins_unconstrained``, ``gnss`` and ``speed_x_realtime`` (ours, constrained).
 Timings are wall-clock on a shared 2-core machine: noisy.
@@ -57,6 +61,10 @@ GNSS_RATE_HZ = 1.0
 GNSS_SIGMA_NED_M = (2.5, 2.5, 4.0)
 GNSS_TAU_S = 5.0
 GNSS_VEL_SIGMA_MPS = 0.1
+# white part of the degraded fixes with --gnss-error-states: the degradation adds none to the
+# RTK-fixed positions (cm); R must stay > 0, and 0.1 m is far below the GNSS error states'
+# per-fix process noise (2.5 m x sqrt(1 - e^(-2/5)) = 1.4 m), so its value barely matters
+GNSS_WHITE_SIGMA_M = 0.1
 OUTAGES_S = ((120.0, 150.0), (300.0, 360.0))
 # IMU error model (docs/replay.md): white noise from the data, bias walk from the data sheet
 IMU_SPEC = {"gyro_noise_dps_rthz": 0.0038, "accel_noise_ug_rthz": 70.0,
@@ -177,11 +185,14 @@ def load_drive(folder: Path, rest_gyro_bias: bool = False) -> Drive:
     return Drive(t0, pos, t, accel_v, gyro_v, calib)
 
 
-def nav_params(calib: dict, noise_at: str = "sample") -> NavParams:
+def nav_params(calib: dict, noise_at: str = "sample", gnss_error_states: bool = False
+               ) -> NavParams:
     """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see run_pyins).
 
     ``noise_at`` = "1s" takes the white noise from the Allan deviation at 1 s instead of at
     the sample interval (3-5x lower: the setting that exposed the GNSS re-admission problem).
+    ``gnss_error_states``: the GNSS error as filter states (the degradation's sigma and tau)
+    and R of the white part only (``fixes_sigma_ned_m``).
     """
     suffix = "_1s" if noise_at == "1s" else ""
     gyro_walk = math.radians(IMU_SPEC["gyro_bias_walk_dps_rthz"])
@@ -197,9 +208,11 @@ def nav_params(calib: dict, noise_at: str = "sample") -> NavParams:
         accel_bias_tau_s=2.0 * accel_var / accel_walk**2,
         gyro_bias_var_rad2ps2=gyro_var,
         gyro_bias_tau_s=2.0 * gyro_var / gyro_walk**2,
-        gnss_pos_var_ned_m2=tuple(float(s) ** 2 for s in effective_sigma_ned_m()),
+        gnss_pos_var_ned_m2=tuple(float(s) ** 2 for s in fixes_sigma_ned_m(gnss_error_states)),
         gnss_vel_var_m2ps2=GNSS_VEL_SIGMA_MPS**2,
-        gnss_error_tau_s=GNSS_TAU_S,  # the degradation's correlation time, for the integrity sums
+        gnss_error_tau_s=GNSS_TAU_S,  # the degradation's correlation time (integrity sums, states)
+        gnss_error_states=gnss_error_states,
+        gnss_error_sigma_ned_m=GNSS_SIGMA_NED_M,
         lever_arm_gnss_body_m=UPSTREAM["lever_arm_imu_to_antenna_m"],
         init_pos_sigma_ned_m=GNSS_SIGMA_NED_M,
         init_vel_sigma_mps=GNSS_VEL_SIGMA_MPS,
@@ -226,6 +239,18 @@ def effective_sigma_ned_m() -> np.ndarray:
     return white_equivalent(np.array(GNSS_SIGMA_NED_M), 1.0 / GNSS_RATE_HZ, GNSS_TAU_S)
 
 
+def fixes_sigma_ned_m(gnss_error_states: bool) -> np.ndarray:
+    """The sigmas the degraded fixes report: their white part when the filter models the
+    correlated part as states, else the white equivalent of the whole error."""
+    return np.full(3, GNSS_WHITE_SIGMA_M) if gnss_error_states else effective_sigma_ned_m()
+
+
+def white_model(params: NavParams) -> NavParams:
+    """``params`` for a filter without GNSS error states (pyins): white-equivalent R."""
+    return replace(params, gnss_error_states=False, gnss_pos_var_ned_m2=tuple(
+        float(s) ** 2 for s in effective_sigma_ned_m()))
+
+
 def constrained(params: NavParams) -> NavParams:
     """The same model with NHC and ZUPT (no ZARU: pyins cannot take a gyro-bias measurement).
     The IMU is already in the vehicle frame (mount rotation identity) and the no-slip point is
@@ -241,9 +266,10 @@ def truth_mask(pos: PosSolution) -> np.ndarray:
     return pos.q == 1
 
 
-def degraded_gnss(drive: Drive, seed: int) -> list[GnssFix]:
+def degraded_gnss(drive: Drive, seed: int, gnss_error_states: bool = False) -> list[GnssFix]:
     """1 Hz fixes from RTK-fixed epochs with Gauss-Markov position errors and white velocity
-    noise; none inside the outages."""
+    noise; none inside the outages. The errors depend on ``seed`` only; the reported sigmas
+    on ``gnss_error_states`` (``fixes_sigma_ned_m``)."""
     rng = np.random.default_rng(seed)
     pos = drive.pos
     t = pos.t_s - drive.t0
@@ -258,7 +284,7 @@ def degraded_gnss(drive: Drive, seed: int) -> list[GnssFix]:
         ph = phi**gap
         err[k] = ph * err[k - 1] + rng.normal(0.0, sigma * math.sqrt(1.0 - ph * ph))
     vel_err = rng.normal(0.0, GNSS_VEL_SIGMA_MPS, (len(idx), 3))
-    sigma_eff = effective_sigma_ned_m()
+    sigma_eff = fixes_sigma_ned_m(gnss_error_states)
     fixes = []
     for k, i in enumerate(idx):
         if any(a <= t[i] < b for a, b in OUTAGES_S):
@@ -435,6 +461,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--imu-noise", choices=("sample", "1s"), default="sample",
                     help="white noise from the Allan deviation at the sample interval "
                          "(default) or at 1 s (a robustness check: too optimistic here)")
+    ap.add_argument("--gnss-error-states", action="store_true",
+                    help="ours: the GNSS error as 3 Gauss-Markov filter states (the "
+                         "degradation's sigma and tau), fixes fused with their white part only")
     ap.add_argument("--report", type=Path, metavar="DIR",
                     help="plots and summary of our constrained run against RTK truth")
     ap.add_argument("--estimates", type=Path, metavar="DIR",
@@ -444,8 +473,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"data absent: {args.data}", file=sys.stderr)
         return 2
     drive = load_drive(args.data, args.rest_gyro_bias)
-    base = nav_params(drive.calib, args.imu_noise)
-    fixes = degraded_gnss(drive, args.seed)
+    base = nav_params(drive.calib, args.imu_noise, args.gnss_error_states)
+    fixes = degraded_gnss(drive, args.seed, args.gnss_error_states)
     data = imu_log(drive, fixes)
     truth = truth_reference(drive)
     report: dict = {"seed": args.seed, "calibration": drive.calib, "upstream": UPSTREAM}
@@ -483,7 +512,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.no_pyins:
             continue
         wall0 = time.perf_counter()
-        est_py = run_pyins(data, params, result.estimates.table[0, :10], result.constraints)
+        est_py = run_pyins(data, white_model(params), result.estimates.table[0, :10],
+                           result.constraints)
         wall = time.perf_counter() - wall0
         report[f"pyins{suffix}"] = score(est_py, truth, t_from)
         report[f"pyins{suffix}"].update(speed_x_realtime=span / wall, wall_s=wall)

@@ -75,5 +75,6 @@ def align_from_gnss(f: NavFilter, fix: GnssFix, heading_rad: float | None = None
     if math.isfinite(fix.sigma_v_m) and fix.sigma_v_m > 0.0:
         p0[2, 2] = fix.sigma_v_m**2
     f.initialize(fix.t_s, math.radians(fix.lat_deg), math.radians(fix.lon_deg), fix.height_m,
-                 vel, euler_to_quat(roll_rad, pitch_rad, heading_rad), p0=p0)
+                 vel, euler_to_quat(roll_rad, pitch_rad, heading_rad), p0=p0,
+                 pos_from_gnss=True)
     return True

@@ -14,6 +14,15 @@ its stamp, re-runs the recorded IMU samples up to the stamp, fuses it there and 
 the rest (IMU samples and the updates fused meanwhile, re-gated against the new state).
 That is the filter the measurement would have had on time, to within one IMU interval of
 the stamp; the cost is one re-run of at most ``max_delay_s`` of IMU data per late fix.
+
+Correlated GNSS error (opt-in, ``params.gnss_error_states``): P grows to 18x18 with the GNSS
+position error b (NED) as first-order Gauss-Markov states, b' = -b / tau + w (state
+augmentation for coloured measurement noise: Brown & Hwang 2012; Groves 2013 ch. 14):
+Phi = blkdiag(Phi15, e^(-dt/tau) I), Qd = blkdiag(Qd15, sigma^2 (1 - e^(-2 dt/tau)) I).
+The GNSS position model becomes z = p + b + white, so its H gets +I on b and its innovation
+subtracts the estimate of b; every other model keeps its 15 columns (zero on b). The estimate
+of b is a nominal state, propagated by e^(-dt/tau) and corrected (closed loop) like the
+others; ``state().cov`` stays the 15x15 INS block.
 """
 
 from __future__ import annotations
@@ -54,6 +63,7 @@ __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
 log = logging.getLogger(__name__)
 _EPS_T = 1e-6
+GNSS_ERR = slice(N_STATES, N_STATES + 3)  # the GNSS error states of the augmented P
 
 
 class NavFilter:
@@ -64,8 +74,10 @@ class NavFilter:
         self.integrity = GnssIntegrity(self.params)
         self._counters: Counter[str] = Counter()
         self._q = state_noise_psd(self.params)
+        self._n = N_STATES + 3 if self.params.gnss_error_states else N_STATES
         self.ins: Strapdown | None = None
-        self.p = np.zeros((N_STATES, N_STATES))
+        self.p = np.zeros((self._n, self._n))
+        self.gnss_err_ned_m = np.zeros(3)  # correlated GNSS error estimate (augmented only)
         self.ba = (0.0, 0.0, 0.0)
         self.bg = (0.0, 0.0, 0.0)
         self.t = math.nan
@@ -75,7 +87,7 @@ class NavFilter:
         self._diverged = False
         self._replaying = False
         self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
-        self._dist0 = disturbance_covariance(self.params)  # D0 of the integrity monitor
+        self._dist0 = _embed(disturbance_covariance(self.params), self._n)  # integrity D0
         self._c_vb = vehicle.mount_dcm(self.params)  # IMU body -> vehicle frame
 
     # ------------------------------------------------------------------ set-up
@@ -88,8 +100,14 @@ class NavFilter:
         vel_ned_mps: np.ndarray,
         q_nb: np.ndarray,
         p0: np.ndarray | None = None,
+        pos_from_gnss: bool = False,
     ) -> None:
-        """Start the INS at a known state; P0 from params unless ``p0`` is given."""
+        """Start the INS at a known state; P0 from params unless ``p0`` (15x15) is given.
+
+        With GNSS error states their estimate starts at 0 with the steady-state variance S;
+        ``pos_from_gnss``: the start position is a GNSS fix, so its error holds -b: the
+        position block gets + S and the position/GNSS-error cross-covariance -S (without it a
+        start error of b would be taken for GNSS error and kept)."""
         vals = [t_s, lat_rad, lon_rad, height_m, *np.asarray(vel_ned_mps, dtype=float),
                 *np.asarray(q_nb, dtype=float)]
         if len(vals) != 11 or not all(math.isfinite(v) for v in vals):
@@ -99,9 +117,17 @@ class NavFilter:
         if np.linalg.norm(q_nb) < 1e-6:
             raise ValueError("initialize: q_nb has zero norm")
         self.ins = Strapdown(lat_rad, lon_rad, height_m, vel_ned_mps, q_nb)
-        self.p = initial_covariance(self.params) if p0 is None else np.array(p0, dtype=float)
-        if self.p.shape != (N_STATES, N_STATES) or not np.isfinite(self.p).all():
+        p_ins = initial_covariance(self.params) if p0 is None else np.array(p0, dtype=float)
+        if p_ins.shape != (N_STATES, N_STATES) or not np.isfinite(p_ins).all():
             raise ValueError("initialize: p0 must be a finite 15x15 matrix")
+        self.p = _embed(p_ins, self._n)
+        self.gnss_err_ned_m = np.zeros(3)
+        if self._n > N_STATES:
+            s_b = np.diag(np.square(self.params.gnss_error_sigma_ned_m))
+            self.p[GNSS_ERR, GNSS_ERR] = s_b
+            if pos_from_gnss:
+                self.p[POS, POS] += s_b
+                self.p[POS, GNSS_ERR] = self.p[GNSS_ERR, POS] = -s_b
         self.ba = (0.0, 0.0, 0.0)
         self.bg = (0.0, 0.0, 0.0)
         self.t = float(t_s)
@@ -241,12 +267,21 @@ class NavFilter:
         self.integrity.set_time(self.t)  # so that "lost" shows without a state() call
 
     def _transition(self, dt: float, f_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Phi and Qd of the 15 INS error states over ``dt``."""
         ins = self.ins
         f, _ = continuous_model(ins.lat, ins.h, ins.v, ins.c_nb(), f_ned, self.params)
         return discretize_q(f, self._q, dt, self.params.discretization)
 
     def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
         phi, qd = self._transition(dt, f_ned)
+        if self._n > N_STATES:  # blkdiag(Phi15, a I), blkdiag(Qd15, S (1 - a^2)), a = e^(-dt/tau)
+            a = math.exp(-dt / self.params.gnss_error_tau_s)
+            phi = _embed(phi, self._n)
+            phi[GNSS_ERR, GNSS_ERR] = np.eye(3) * a
+            qd = _embed(qd, self._n)
+            qd[GNSS_ERR, GNSS_ERR] = np.diag(
+                np.square(self.params.gnss_error_sigma_ned_m) * (1.0 - a * a))
+            self.gnss_err_ned_m = self.gnss_err_ned_m * a
         p = phi @ self.p @ phi.T + qd
         self.p = 0.5 * (p + p.T)
         self._check_health()
@@ -263,7 +298,7 @@ class NavFilter:
     # ------------------------------------------------------------------ history
     def _new_epoch(self) -> None:
         snap = (self.t, self.ins.snapshot(), self.ba, self.bg, self.p.copy(), self._last_p_t,
-                self._f_ned)
+                self._f_ned, self.gnss_err_ned_m)
         self._epochs.append([self.t, snap, []])
         horizon = self.t - self.params.max_delay_s
         while len(self._epochs) > 1 and self._epochs[1][0] < horizon:
@@ -273,7 +308,7 @@ class NavFilter:
         self._epochs[-1][2].append(event)
 
     def _restore(self, snap: tuple) -> None:
-        self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned = snap
+        self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned, self.gnss_err_ned_m = snap
         self.ins.restore(ins)
         self.p = p.copy()
         self._acc = [0.0, 0.0, 0.0]
@@ -428,11 +463,12 @@ class NavFilter:
 
         ``decision`` = (fix allowed, P scale of a re-admission: 0 when not re-admitted).
         """
-        parts = [gnss.position_model(self.ins, fix, self.params)]
+        parts = [self._with_gnss_error(gnss.position_model(self.ins, fix, self.params))]
         vel = gnss.velocity_model(self.ins, fix, self.params)
         if vel is not None:
             parts.append(vel)
         self._align_to_stamp(parts, fix.t_s)
+        self._pad(parts)
         stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
         if decision is None:
             nis = [(s[2] if s is not None else math.nan, len(m.innovation))
@@ -455,6 +491,20 @@ class NavFilter:
             innov = np.concatenate([m.innovation for m in parts])
             return self._rejected("gnss", "integrity", innov), decision
         return self._gated_update("gnss", parts, stats), decision
+
+    def _with_gnss_error(self, m: Measurement) -> Measurement:
+        """GNSS position as p + b + white: the innovation less the estimate of b, H + I on b."""
+        if self._n == N_STATES:
+            return m
+        h = _embed(m.h, self._n, rows=False)
+        h[:, GNSS_ERR] = np.eye(3)
+        return Measurement(m.kind, m.innovation - self.gnss_err_ned_m, h, m.r)
+
+    def _pad(self, parts: list[Measurement]) -> None:
+        """Zero columns on the GNSS error states for models written for the 15 INS states."""
+        for m in parts:
+            if m.h.shape[1] < self._n:
+                m.h = _embed(m.h, self._n, rows=False)
 
     def _align_to_stamp(self, parts: list[Measurement], t_m: float) -> None:
         """Predict position (and velocity) rows at the measurement's own stamp.
@@ -491,6 +541,7 @@ class NavFilter:
         A GNSS velocity upset (a bump the error model does not cover) then leaves the position
         fused, and a position glitch leaves the velocity.
         """
+        self._pad(parts)
         innov_all = np.concatenate([m.innovation for m in parts])
         if part_stats is None:
             part_stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
@@ -549,15 +600,25 @@ class NavFilter:
         ins.q = [float(v) for v in q]
         self.ba = tuple(self.ba[i] + float(dx[9 + i]) for i in range(3))
         self.bg = tuple(self.bg[i] + float(dx[12 + i]) for i in range(3))
+        if self._n > N_STATES:
+            self.gnss_err_ned_m = self.gnss_err_ned_m + dx[GNSS_ERR]
 
     # ------------------------------------------------------------------ output
     def covariance(self) -> np.ndarray:
-        """P at the current time (pending interval propagated on a copy, schedule unchanged)."""
+        """15x15 INS P at the current time (pending interval propagated on a copy, schedule
+        unchanged); the GNSS error states are block-diagonal in Phi, so this is their block."""
+        p_ins = self.p[:N_STATES, :N_STATES]
         if self._acc_dt <= 0.0:
-            return self.p.copy()
+            return p_ins.copy()
         phi, qd = self._transition(self._acc_dt, np.array(self._acc) / self._acc_dt)
-        p = phi @ self.p @ phi.T + qd
+        p = phi @ p_ins @ phi.T + qd
         return 0.5 * (p + p.T)
+
+    def gnss_error_covariance(self) -> np.ndarray:
+        """3x3 covariance of ``gnss_err_ned_m`` at the last covariance epoch (augmented only)."""
+        if self._n == N_STATES:
+            raise RuntimeError("gnss_error_covariance: params.gnss_error_states is off")
+        return self.p[GNSS_ERR, GNSS_ERR].copy()
 
     def state(self) -> NavState:
         if self.ins is None:
@@ -596,6 +657,16 @@ def disturbance_covariance(params: NavParams) -> np.ndarray:
     d[ATT, ATT] = np.eye(3) * params.integrity_disturbance_att_rad**2
     d[VEL, VEL] = np.eye(3) * params.integrity_disturbance_vel_mps**2
     return d
+
+
+def _embed(m: np.ndarray, n: int, rows: bool = True) -> np.ndarray:
+    """``m`` in the top-left corner of zeros with ``n`` columns (and ``n`` rows if ``rows``);
+    ``m`` itself when it already has ``n`` columns."""
+    if m.shape[1] == n:
+        return m
+    out = np.zeros((n if rows else m.shape[0], n))
+    out[:m.shape[0], :m.shape[1]] = m
+    return out
 
 
 def _floats3(v: Any) -> list[float]:

@@ -15,7 +15,8 @@ fix is fused (so a fix that is not fused still counts):
   correlated; the sum is then approximated by a scaled chi-square c chi2(dof / c) with the
   same mean and variance (Satterthwaite 1946), c = (1 + phi^2) / (1 - phi^2) for an AR(1)
   error of lag-one correlation phi = exp(-T / tau) (the NIS, quadratic in the error, has
-  correlation ~phi^2).
+  correlation ~phi^2). With the error as filter states (``gnss_error_states``) the innovations
+  are white again and the plain quantile applies.
 
 Re-admission depends on how the inconsistency began. At the first inconsistent epoch of a
 run the filter also gives each part's NIS against P + D0, D0 the largest unmodelled INS upset
@@ -133,7 +134,7 @@ class GnssIntegrity:
     def _update_correlation(self, t_s: float) -> None:
         tau = self.params.gnss_error_tau_s
         gap = t_s - self._last_fix_t
-        if tau > 0.0 and math.isfinite(gap) and gap > 0.0:
+        if tau > 0.0 and not self.params.gnss_error_states and math.isfinite(gap) and gap > 0.0:
             phi2 = math.exp(-2.0 * gap / tau)
             self._corr = (1.0 + phi2) / (1.0 - phi2)
 

@@ -21,7 +21,7 @@ DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
 DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
 _NON_NEGATIVE = ("cov_interval_s", "gnss_error_tau_s")
 _SIGNED = ("vehicle_imu_mount_rpy_rad",)  # any finite value (lever arms too, by prefix)
-_SWITCHES = ("vehicle_nhc", "vehicle_zupt", "vehicle_zaru")
+_SWITCHES = ("vehicle_nhc", "vehicle_zupt", "vehicle_zaru", "gnss_error_states")
 
 
 @dataclass
@@ -79,6 +79,11 @@ class NavParams:
     # correlation time of the GNSS position error (0: white, Table 1); the integrity sums then
     # use the scaled chi-square of correlated terms (docs/filter.md)
     gnss_error_tau_s: float = 0.0
+    # opt-in: the correlated GNSS position error as 3 first-order Gauss-Markov states (NED) of
+    # steady-state sigma below and correlation time gnss_error_tau_s (> 0), fused with the
+    # receiver's white noise only (fix sigmas or gnss_pos_var_ned_m2); docs/filter.md
+    gnss_error_states: bool = False
+    gnss_error_sigma_ned_m: tuple[float, float, float] = (2.0, 2.0, 4.0)
     # ground-vehicle constraints (companion.nav.aiding.vehicle, docs/filter.md): wheeled
     # ground handling and drive tests only, never in flight; all off by default
     vehicle_nhc: bool = False  # zero lateral and vertical velocity of the constrained point
@@ -139,6 +144,10 @@ class NavParams:
             raise ValueError(
                 f"vehicle_rest_window_s: {self.vehicle_rest_window_s!r} must span at least two "
                 f"constraint intervals ({self.vehicle_update_interval_s!r} s)"
+            )
+        if self.gnss_error_states and self.gnss_error_tau_s <= 0.0:
+            raise ValueError(
+                f"gnss_error_tau_s: {self.gnss_error_tau_s!r} must be > 0 with gnss_error_states"
             )
         for name in ("integrity_window", "integrity_reject_limit", "integrity_recover_epochs"):
             if not isinstance(getattr(self, name), int):
