@@ -48,11 +48,13 @@ def heading_from_course(vel_ned_mps: np.ndarray, min_speed_mps: float = MIN_COUR
 
 
 def align_static(f: NavFilter, t_s: float, lat_rad: float, lon_rad: float, height_m: float,
-                 accel_body_mps2: np.ndarray, heading_rad: float) -> None:
-    """Static coarse alignment: level from averaged accelerometers, heading given."""
+                 accel_body_mps2: np.ndarray, heading_rad: float,
+                 pos_from_gnss: bool = False) -> None:
+    """Static coarse alignment: level from averaged accelerometers, heading given;
+    ``pos_from_gnss``: the position is a GNSS fix's (see ``NavFilter.initialize``)."""
     roll, pitch = level_from_accel(accel_body_mps2)
     f.initialize(t_s, lat_rad, lon_rad, height_m, np.zeros(3),
-                 euler_to_quat(roll, pitch, heading_rad))
+                 euler_to_quat(roll, pitch, heading_rad), pos_from_gnss=pos_from_gnss)
 
 
 def align_from_gnss(f: NavFilter, fix: GnssFix, heading_rad: float | None = None,

@@ -100,7 +100,8 @@ class Initializer:
             else:
                 self.status = "waiting: static alignment needs init.heading_deg or ATTITUDE"
                 return None
-            align_static(nav, fix.t_s, lat, lon, fix.height_m, rest_accel, yaw)
+            align_static(nav, fix.t_s, lat, lon, fix.height_m, rest_accel, yaw,
+                         pos_from_gnss=True)
             return "static"
         vel = np.asarray(fix.vel_ned_mps, dtype=float).copy()
         if not np.all(np.isfinite(vel[:2])):

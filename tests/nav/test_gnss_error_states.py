@@ -208,6 +208,12 @@ def test_start_from_gnss_correlates_position_and_gnss_error() -> None:
     assert np.allclose(f.p[:3, GNSS_ERR], -s_b)
     assert np.allclose(f.state().cov[:3, :3], 1e-2 * np.eye(3) + s_b)
     assert np.all(np.linalg.eigvalsh(f.p) > 0.0)
+    # a static alignment at a fix's position (the service's initializer) does the same
+    from companion.nav.align import align_static
+
+    g = NavFilter(params)
+    align_static(g, 0.0, 0.9, 0.5, 100.0, np.array([0.0, 0.0, -9.8]), 0.3, pos_from_gnss=True)
+    assert np.allclose(g.p[:3, GNSS_ERR], -s_b)
 
 
 def test_late_gnss_fix_equals_on_time_fusion(flight_120s) -> None:
