@@ -190,11 +190,10 @@ def bench_replay(directory: Path) -> dict[str, float]:
     from companion.service.pipeline import Pipeline, PipelineOptions
     from companion.sim import sensors
     from companion.sim.run import Scenario, epochs, simulate
-    from companion.sim.trajectory import Flight, Straight, Turn, generate
+    from companion.sim.trajectory import generate, turn_flight
 
     params = NavParams()
-    flight = Flight((Straight(10.0), Turn(90.0, 20.0), Straight(10.0)), lat_deg=47.02,
-                    lon_deg=-99.15, height_m=1250.0, heading_deg=90.0, speed_mps=20.0)
+    flight = turn_flight()
     traj = generate(flight, float(IMU_HZ))
     data = simulate(Scenario(flight=flight, imu_rate_hz=float(IMU_HZ), gnss=sensors.GnssConfig
                              .from_params(params, report_sigmas=True), optical=None),

@@ -114,6 +114,12 @@ def paper_flight(legs: int = 4, leg_s: float = 40.0) -> Flight:
     return Flight(tuple(segs), height_m=600.0, speed_mps=20.0)
 
 
+def turn_flight() -> Flight:
+    """A ~40 s flight over the shipped map's area for pipeline tests: leg, 90 deg turn, leg."""
+    return Flight((Straight(10.0), Turn(90.0, 20.0), Straight(10.0)), lat_deg=47.02,
+                  lon_deg=-99.15, height_m=1250.0, heading_deg=90.0, speed_mps=20.0)
+
+
 def short_flight() -> Flight:
     """A ~100 s flight for tests: leg, climb, coordinated turns both ways, leg."""
     return Flight(

@@ -11,7 +11,7 @@ from companion.nav.params import NavParams
 from companion.recorder import RecorderConfig
 from companion.sim import sensors
 from companion.sim.run import Scenario, simulate
-from companion.sim.trajectory import Flight, Straight, Turn, generate
+from companion.sim.trajectory import generate, turn_flight
 from companion.types import NavState
 
 
@@ -19,8 +19,7 @@ from companion.types import NavState
 def flight_data():
     """40 s at 100 Hz with GNSS and position-carrying optical fixes (seeded)."""
     params = NavParams()
-    flight = Flight((Straight(10.0), Turn(90.0, 20.0), Straight(10.0)), lat_deg=47.02,
-                    lon_deg=-99.15, height_m=1250.0, heading_deg=90.0, speed_mps=20.0)
+    flight = turn_flight()
     traj = generate(flight, 100.0)
     scenario = Scenario(flight=flight, imu_rate_hz=100.0,
                         gnss=sensors.GnssConfig.from_params(params, report_sigmas=True),

@@ -14,15 +14,14 @@ from companion.service.pipeline import Pipeline, PipelineOptions, replay
 from companion.sim import sensors
 from companion.sim.run import Scenario, epochs, simulate
 from companion.sim.scoring import Truth
-from companion.sim.trajectory import Flight, Straight, Turn, generate
+from companion.sim.trajectory import Flight, Straight, generate, turn_flight
 from companion.types import GnssFix, ImuSample
 
 
 @pytest.fixture(scope="module")
 def flight_data():
     params = NavParams()
-    flight = Flight((Straight(10.0), Turn(90.0, 20.0), Straight(10.0)), lat_deg=47.02,
-                    lon_deg=-99.15, height_m=1250.0, heading_deg=90.0, speed_mps=20.0)
+    flight = turn_flight()
     traj = generate(flight, 100.0)
     gnss = sensors.GnssConfig.from_params(params, report_sigmas=True)
     data = simulate(Scenario(flight=flight, imu_rate_hz=100.0, gnss=gnss, optical=None), params,
