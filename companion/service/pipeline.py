@@ -163,12 +163,15 @@ class Pipeline:
     def block_gnss(self, reason: str) -> None:
         """Stop fusing GNSS (the service's vision checks disagree with it). Blocked for
         ``vision_disagrees`` it comes back by itself after ``GNSS_UNBLOCK_FIXES`` consecutive
-        fixes agree with the solution; any other reason waits for ``unblock_gnss``."""
+        fixes agree with the solution; any other reason waits for ``unblock_gnss``. Blocking
+        again for the same reason changes nothing and is not recorded (the service repeats it
+        with every disagreeing vision fix)."""
+        if self.gnss_blocked == reason:
+            return
         self._record("block_gnss", reason)
         if not self.options.use_vision:
             return
-        if self.gnss_blocked != reason:
-            self.counters[f"gnss_block_{reason}"] += 1
+        self.counters[f"gnss_block_{reason}"] += 1
         self.gnss_blocked = reason
         self._gnss_agree = 0
         self._pending_gnss.clear()
