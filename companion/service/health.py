@@ -66,19 +66,20 @@ class HealthMonitor:
         self.current = Health("lost", "off" if not vision_configured else "stale", "initialising")
         self.source_set = cfg.ekf_source_set_gnss
         self._gnss_good_since_s = math.nan
-        self.diverged_events = 0
 
     def assess(
         self, t_s: float, gnss_status: str, nav: NavState | None, last_vision_ok_t_s: float,
         diverged: bool = False,
     ) -> Health | None:
-        """Update the verdicts at time ``t_s``; return the new Health if it changed, else None."""
+        """Update the verdicts at time ``t_s``; return the new Health if it changed, else None.
+
+        ``diverged``: the pipeline dropped a diverged filter and has not re-started it (the
+        pipeline itself tests the covariance against ``diverged_sigma_m``, so every ``nav``
+        handed here has passed that test)."""
         if diverged:
             filt = "diverged"
         elif nav is None:
             filt = "initialising"
-        elif horizontal_sigma_m(nav) > self.cfg.diverged_sigma_m:
-            filt = "diverged"
         else:
             filt = "ok"
         if not self.vision_configured:

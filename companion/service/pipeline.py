@@ -74,6 +74,7 @@ class Pipeline:
         self._last_imu_t_s = -math.inf
         self._last_fix_t_s = -math.inf
         self.started_how = ""
+        self.reset_reason = ""  # why the filter was dropped, until it starts again
         self.gnss_blocked = ""  # why GNSS is not fused (vision disagreed), empty when trusted
         self._gnss_agree = 0
         p = self.params
@@ -244,6 +245,7 @@ class Pipeline:
             self.reset_counter += 1
         self.counters[f"reset_{reason}"] += 1
         self.filter = None
+        self.reset_reason = reason
         self._pending_gnss.clear()
         self.gnss_blocked = ""
         self.initializer = Initializer(self.init_cfg)
@@ -283,6 +285,7 @@ class Pipeline:
             return
         self.filter = nav
         self.started_how = how
+        self.reset_reason = ""
         if self._constraints is not None:
             self._constraints.reset()  # no window across the time without a filter
         self.counters[f"start_{how}"] += 1

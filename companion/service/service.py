@@ -497,7 +497,8 @@ class Service:
         t_s = self.pipeline.t_s
         nav = self.last_state if self.pipeline.filter is not None else None
         changed = self.health.assess(t_s, self.pipeline.gnss_status, nav,
-                                     self.pipeline.last_vision_ok_t_s)
+                                     self.pipeline.last_vision_ok_t_s,
+                                     diverged=self.pipeline.reset_reason == "diverged")
         h = self.health.current
         self.link.set_health(h.mav_state)
         if changed is not None:

@@ -187,3 +187,24 @@ def test_gnss_returns_after_a_long_spoof_once_vision_vouches_for_it():
     after = lambda seen, t0: {s for t, s in seen if t > t0}  # noqa: E731
     assert after(statuses[False], 55.0) == {"spoof_suspected"}
     assert after(statuses[True], 55.0) <= {"good", "degraded"}
+
+
+def test_a_diverged_filter_is_reported_until_it_restarts(flight_data):
+    """The pipeline drops a filter whose sigma exceeds the bound; health says "diverged" (not
+    "initialising") until the filter has started again."""
+    from companion.service.config import HealthConfig
+    from companion.service.health import HealthMonitor
+
+    params, data = flight_data
+    p = Pipeline(params, InitConfig(), PipelineOptions(diverged_sigma_m=1e-3))
+    feed(p, data)  # every state() call finds sigma above 1 mm and drops the filter
+    assert p.counters["reset_diverged"] > 0
+    health = HealthMonitor(HealthConfig(), 10.0, False)
+    verdict = lambda: health.assess(0.0, "good", p.state(), -math.inf,  # noqa: E731
+                                    diverged=p.reset_reason == "diverged")
+    assert p.filter is None and p.reset_reason == "diverged"
+    assert verdict().filter == "diverged"
+    p.options = replace(p.options, diverged_sigma_m=1000.0)
+    feed(p, data)
+    assert p.status == "navigating" and p.reset_reason == ""
+    assert verdict().filter == "ok"
