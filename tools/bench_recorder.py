@@ -228,10 +228,10 @@ def bench_loopback(directory: Path, duration_s: float, speedup: float) -> dict[s
     import asyncio
     from dataclasses import replace
 
-    from companion.nav.earth import radii_m
     from companion.nav.params import NavParams
     from companion.recorder import check_replay, recorded_states, replay_raw
     from companion.recorder.format import same_state
+    from companion.recorder.replay import horizontal_diff_m
     from companion.service.camera import ScheduledFrameSource
     from companion.service.service import Service
     from companion.sim import loopback as lb
@@ -278,10 +278,7 @@ def bench_loopback(directory: Path, duration_s: float, speedup: float) -> dict[s
         if r is None:
             continue
         same += same_state(s, r)
-        r_n, r_e = radii_m(np.radians(s.lat_deg))
-        diffs.append(np.hypot(np.radians(r.lat_deg - s.lat_deg) * r_n,
-                              np.radians(r.lon_deg - s.lon_deg) * r_e * np.cos(
-                                  np.radians(s.lat_deg))))
+        diffs.append(horizontal_diff_m(r, s))
     p = service.pipeline
     return {"flight_s": duration_s, "states": check.states, "exact": check.exact,
             "vision_accepted": p.counters["vision_accepted"],

@@ -28,10 +28,13 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude
 from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions
 from companion.mavlink.offline import OfflineLink
+from companion.nav.aiding import offset_ne_m
 from companion.nav.params import NavParams
 from companion.recorder.format import (
     EVENT_TYPES,
@@ -120,8 +123,6 @@ class ReplayCheck:
 
 def check_replay(path: str | Path) -> ReplayCheck:
     """Replay with the recorded configuration and compare every recorded state."""
-    from companion.nav.earth import radii_m
-
     reader = RecordingReader(path)
     out = ReplayCheck(damage=reader.damage)
     for recorded, replayed in _replay(reader, None):
@@ -134,12 +135,15 @@ def check_replay(path: str | Path) -> ReplayCheck:
         if replayed is None:
             out.max_horizontal_diff_m = math.inf
             continue
-        r_n, r_e = radii_m(math.radians(recorded.lat_deg))
-        dn = math.radians(replayed.lat_deg - recorded.lat_deg) * r_n
-        de = math.radians(replayed.lon_deg - recorded.lon_deg) * r_e \
-            * math.cos(math.radians(recorded.lat_deg))
-        out.max_horizontal_diff_m = max(out.max_horizontal_diff_m, math.hypot(dn, de))
+        out.max_horizontal_diff_m = max(out.max_horizontal_diff_m,
+                                        horizontal_diff_m(replayed, recorded))
     return out
+
+
+def horizontal_diff_m(a: NavState, b: NavState) -> float:
+    """Horizontal distance between two states' positions (m)."""
+    return float(np.hypot(*offset_ne_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg,
+                                       b.height_m)))
 
 
 def recorded_states(path: str | Path) -> list[NavState]:

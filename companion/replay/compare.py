@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.logs.model import Reference
-from companion.nav.earth import radii_m
+from companion.nav.aiding import offset_ne_m
 from companion.replay.estimates import Estimates
 
 
@@ -63,12 +63,9 @@ def compare(est: Estimates, ref: Reference, max_gap_s: float = 0.5) -> Compariso
     for i in range(len(t)):
         if not math.isfinite(lat_r[i]):
             continue
-        r_n, r_e = radii_m(math.radians(lat_r[i]))
         h = h_r[i] if math.isfinite(h_r[i]) else 0.0
         back = vel[i] * dt[i] if np.all(np.isfinite(vel[i])) else np.zeros(3)
-        d_ned[i, 0] = math.radians(table[i, 1] - lat_r[i]) * (r_n + h) - back[0]
-        d_ned[i, 1] = math.radians(table[i, 2] - lon_r[i]) * (r_e + h) * math.cos(
-            math.radians(lat_r[i])) - back[1]
+        d_ned[i, :2] = offset_ne_m(table[i, 1], table[i, 2], lat_r[i], lon_r[i], h) - back[:2]
         d_ned[i, 2] = -(table[i, 3] - h_r[i]) - back[2]
     d_vel = vel - ref.vel_ned_mps[sel]
     d_euler = wrap_deg(table[:, 7:10] - ref.euler_deg[sel])

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from companion.nav import earth
+from companion.nav.aiding import offset_ne_m
 from companion.types import GnssFix, NavState, VisionFix
 
 
@@ -40,12 +40,7 @@ def fix_offset(fix: VisionFix, prior: NavState) -> Disagreement | None:
     """Offset and normalised distance of an ok fix from the state it was matched against."""
     if not fix.ok or not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
         return None
-    lat = math.radians(prior.lat_deg)
-    r_n, r_e = earth.radii_m(lat)
-    offset = np.array([
-        math.radians(fix.lat_deg - prior.lat_deg) * (r_n + prior.height_m),
-        math.radians(fix.lon_deg - prior.lon_deg) * (r_e + prior.height_m) * math.cos(lat),
-    ])
+    offset = offset_ne_m(fix.lat_deg, fix.lon_deg, prior.lat_deg, prior.lon_deg, prior.height_m)
     cov = np.asarray(fix.cov_neh[:2, :2], dtype=float)
     s = np.asarray(prior.cov[:2, :2], dtype=float) + cov
     if not (np.all(np.isfinite(s)) and np.linalg.det(s) > 0):
@@ -122,11 +117,8 @@ class GnssVisionCheck:
         vel = np.asarray(near.vel_ned_mps[:2], dtype=float)
         if not np.all(np.isfinite(vel)):
             return None
-        lat = math.radians(near.lat_deg)
-        r_n, r_e = earth.radii_m(lat)
-        d = np.array([math.radians(fix.lat_deg - near.lat_deg) * (r_n + near.height_m),
-                      math.radians(fix.lon_deg - near.lon_deg) * (r_e + near.height_m)
-                      * math.cos(lat)]) - vel * (fix.t_s - near.t_s)
+        d = (offset_ne_m(fix.lat_deg, fix.lon_deg, near.lat_deg, near.lon_deg, near.height_m)
+             - vel * (fix.t_s - near.t_s))
         sigma = min(near.sigma_h_m if math.isfinite(near.sigma_h_m) else self.default_sigma_m,
                     self.max_sigma_m)
         return d, np.eye(2) * sigma**2 + np.asarray(fix.cov_neh[:2, :2], dtype=float)

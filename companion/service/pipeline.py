@@ -19,6 +19,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from companion.nav import earth
+from companion.nav.aiding import offset_ne_m
 from companion.nav.aiding.vehicle import ConstraintScheduler, VehicleDecision
 from companion.nav.filter import NavFilter
 from companion.nav.kalman import UpdateResult
@@ -193,11 +194,7 @@ class Pipeline:
         nav = self.filter.state() if self.filter is not None else None
         if nav is None or not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
             return False
-        lat = math.radians(nav.lat_deg)
-        r_n, r_e = earth.radii_m(lat)
-        d = np.array([math.radians(fix.lat_deg - nav.lat_deg) * (r_n + nav.height_m),
-                      math.radians(fix.lon_deg - nav.lon_deg) * (r_e + nav.height_m)
-                      * math.cos(lat)])
+        d = offset_ne_m(fix.lat_deg, fix.lon_deg, nav.lat_deg, nav.lon_deg, nav.height_m)
         var = (fix.sigma_h_m**2 if math.isfinite(fix.sigma_h_m)
                else self.params.gnss_pos_var_ned_m2[0])
         s = nav.cov[:2, :2] + np.eye(2) * var

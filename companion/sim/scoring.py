@@ -7,7 +7,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from companion.nav import earth
+from companion.nav.aiding import offset_ne_m
 from companion.nav.rotations import quat_to_dcm
 from companion.sim.trajectory import Trajectory
 from companion.types import VisionFix
@@ -58,9 +58,7 @@ class Truth:
         if pos is None or not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
             return None
         lat, lon, h = pos
-        r_n, r_e = earth.radii_m(lat)
-        return np.array([(math.radians(lat_deg) - lat) * (r_n + h),
-                         (math.radians(lon_deg) - lon) * (r_e + h) * math.cos(lat)])
+        return offset_ne_m(lat_deg, lon_deg, math.degrees(lat), math.degrees(lon), h)
 
     def horizontal_error_m(self, t_s: float, lat_deg: float, lon_deg: float) -> float:
         """Horizontal distance (m, local curvilinear) of an estimate from truth; NaN outside."""

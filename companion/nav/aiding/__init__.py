@@ -40,5 +40,14 @@ def geodetic_offset_ned_m(
     )
 
 
+def offset_ne_m(lat_deg: float, lon_deg: float, ref_lat_deg: float, ref_lon_deg: float,
+                ref_height_m: float) -> np.ndarray:
+    """(north, east) m of a point from a reference, both in degrees: the horizontal part of
+    ``geodetic_offset_ned_m`` at the reference's height."""
+    return geodetic_offset_ned_m(
+        math.radians(lat_deg), math.radians(lon_deg), ref_height_m,
+        (math.radians(ref_lat_deg), math.radians(ref_lon_deg), ref_height_m))[:2]
+
+
 def valid_variance(v: float) -> bool:
     return math.isfinite(v) and v > 0.0
