@@ -156,16 +156,8 @@ def run_replay(data: LogData, params: NavParams | None = None,
                 if nav is not None:
                     states.append(nav)
                     next_t_s = t_s + every_s
-        elif ev.kind == "gnss":
-            pipe.gnss(ev.payload)
-        elif ev.kind == "attitude":
-            pipe.attitude(*ev.payload)
-        else:  # vision, reset, ...: the pipeline input of that name (as recordings hold them)
-            method = getattr(pipe, ev.kind)
-            if isinstance(ev.payload, tuple):
-                method(*ev.payload)
-            else:
-                method(ev.payload)
+        else:
+            pipe.apply(ev)
         if progress is not None and i % step == 0:
             progress(i / n)
     wall = time.perf_counter() - wall0
