@@ -10,7 +10,9 @@ import argparse
 import sys
 from pathlib import Path
 
-DEFAULT_MAP = Path("maps/naip2020")
+from companion.shipped import shipped
+
+DEFAULT_MAP = shipped("maps", "naip2020")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -100,10 +100,12 @@ class CameraConfig:
 @dataclass(frozen=True)
 class VisionConfig:
     enabled: bool = _opt(True, "run map matching when a camera is configured")
-    map: str = _opt("maps/naip2020", "map tiles folder or GeoTIFF")
+    map: str = _opt("", "map tiles folder or GeoTIFF; empty = the shipped sample map "
+                        "(maps/naip2020)")
     ground_height_m: float = _opt(
         float("nan"),
-        "ground ellipsoidal height (flat-ground model); nan = from the map's metadata or 0",
+        "ground ellipsoidal height (flat-ground model); nan = 0 (heights then count as "
+        "above the ground)",
     )
     max_frame_age_s: float = _opt(0.5, "frames older than this when the matcher is free are "
                                         "dropped (counted): a slow match never queues up", gt=0)

@@ -137,7 +137,7 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
     if any(cfg.camera.mount_rpy_deg):  # a rotation of the camera in the body frame
         mount = euler_to_dcm(*(math.radians(a) for a in cfg.camera.mount_rpy_deg)) @ C_BC_DOWN
     camera = load_calibration(calibration, mount)
-    matcher = SceneMatcher(MapStore.open(cfg.vision.map), camera,
+    matcher = SceneMatcher(MapStore.open(cfg.vision.map or shipped("maps", "naip2020")), camera,
                            MatcherConfig.from_dict(cfg.vision.matcher))
     ground_m = ground_height_m(cfg)
     min_agl_m = cfg.vision.min_height_agl_m
