@@ -112,10 +112,6 @@ def continuous_model(
     return f, g
 
 
-def _skew3(x: float, y: float, z: float) -> np.ndarray:
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
 _F_TEMPLATE = np.zeros((N_STATES, N_STATES))
 _F_TEMPLATE[POS, VEL] = np.eye(3)
 _G_TEMPLATE = np.zeros((N_STATES, N_NOISE))

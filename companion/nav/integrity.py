@@ -88,7 +88,6 @@ class GnssIntegrity:
         self.confirmations = 0  # independent confirmations received while suspected
         self.inflation = 1.0  # P scale the caller applies when the last assess() re-admitted
         self.readmitted = False
-        self.last_reason = ""
         self.episode = ""  # class of the last flag: "step" or "drift"
 
     def set_time(self, t_s: float) -> None:
@@ -205,7 +204,6 @@ class GnssIntegrity:
             self._since_flag = [sum(c for c, _, _ in self._window),
                                 sum(n for _, n, _ in self._window)]
             self.flags += 1
-            self.last_reason = reason
             self.episode = self._episode
             return False
         return True

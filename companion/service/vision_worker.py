@@ -42,7 +42,6 @@ class VisionWorker:
         self.clock = clock
         self.max_frame_age_s = max_frame_age_s
         self.counters: Counter[str] = Counter()
-        self.last_ms = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="vision", daemon=True)
 
@@ -80,7 +79,6 @@ class VisionWorker:
         except Exception as exc:  # a matcher bug on one frame is a counted no-fix, not a crash
             log.exception("vision matcher failed on the frame captured at t=%.3f", frame.t_s)
             fix = VisionFix(t_s=frame.t_s, ok=False, reason=f"error:{type(exc).__name__}")
-        self.last_ms = fix.ms
         self.counters["matched" if fix.ok else "no_fix"] += 1
         self.deliver(fix)
         return fix

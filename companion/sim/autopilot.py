@@ -230,13 +230,6 @@ class SimAutopilot:
             self.origin = None
             self._hb.next_s = self._sync.next_s = 0.0
 
-    def set_stream(self, msg_id: int, interval_s: float) -> None:
-        with self._lock:
-            if interval_s < 0:
-                self._streams.pop(msg_id, None)
-            else:
-                self._streams[msg_id] = _Schedule(interval_s, self.time_boot_s())
-
     def time_boot_s(self) -> float:
         return self._source_now() - self._boot_src_s
 

@@ -144,7 +144,6 @@ class RunResult:
     integrity_t_s: np.ndarray
     integrity_status: list[str]
     counters: dict[str, int]
-    cov_final: np.ndarray
 
 
 def state_error(traj: Trajectory, k: int, truth_ba: np.ndarray, truth_bg: np.ndarray,
@@ -219,7 +218,7 @@ def run(scenario: Scenario, params: NavParams | None = None, seed: int = 0,
     return RunResult(
         t_rec[:i_rec], err[:i_rec], sig[:i_rec], nees[:i_rec], nees_pva[:i_rec],
         g.pos_err_ned_m if g else np.zeros((0, 3)), g.vel_err_ned_mps if g else np.zeros((0, 3)),
-        updates, np.array(integ_t), integ, dict(f.counters), f.state().cov)
+        updates, np.array(integ_t), integ, dict(f.counters))
 
 
 def _apply(f: NavFilter, item: Event, updates: dict[str, UpdateLog], integ_t: list[float],

@@ -61,10 +61,6 @@ class ImuErrors:
         return cls(p.accel_noise_psd, p.gyro_noise_psd, p.accel_bias_var_m2ps4,
                    p.accel_bias_tau_s, p.gyro_bias_var_rad2ps2, p.gyro_bias_tau_s, **overrides)
 
-    @classmethod
-    def perfect(cls) -> ImuErrors:
-        return cls(0.0, 0.0, 0.0, 1.0, 0.0, 1.0)
-
 
 @dataclass
 class ImuMeasurements:

@@ -20,7 +20,6 @@ by composite Simpson over the sub-steps, as a real IMU integrates its sensors be
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,7 +27,6 @@ from scipy.integrate import cumulative_simpson
 from scipy.interpolate import RegularGridInterpolator
 
 from companion.nav import earth
-from companion.types import ImuSample
 
 G0_MPS2 = 9.80665  # only defines the coordinated-turn rate, not the physics
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
@@ -259,14 +257,6 @@ class Trajectory:
     @property
     def duration_s(self) -> float:
         return float(self.t_s[-1] - self.t_s[0])
-
-    def imu_samples(self, accel_mps2: np.ndarray | None = None,
-                    gyro_radps: np.ndarray | None = None) -> Iterator[ImuSample]:
-        """ImuSamples stamped at the end of each interval (ideal unless arrays are given)."""
-        acc = self.accel_mps2 if accel_mps2 is None else accel_mps2
-        gyr = self.gyro_radps if gyro_radps is None else gyro_radps
-        for k in range(len(acc)):
-            yield ImuSample(float(self.t_s[k + 1]), acc[k], gyr[k], self.dt_s)
 
 
 def _euler_to_quat(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:

@@ -41,16 +41,23 @@ def heading_row(c_nb: np.ndarray) -> np.ndarray:
     return h
 
 
+def _heading(c_nb: np.ndarray, heading_rad: float) -> tuple[float, np.ndarray] | str:
+    """Innovation and H row of a body yaw, or the reason at a near-vertical body x axis."""
+    if c_nb[0, 0] ** 2 + c_nb[1, 0] ** 2 < 1e-6:
+        return "heading_singular_pitch"
+    return wrap_pi(heading_rad - math.atan2(c_nb[1, 0], c_nb[0, 0])), heading_row(c_nb)
+
+
 def heading_model(ins: Strapdown, heading_rad: float, var_rad2: float) -> Measurement | str:
     if not math.isfinite(heading_rad):
         return "heading_not_finite"
     if not valid_variance(var_rad2):
         return "heading_bad_variance"
-    c = ins.c_nb()
-    if c[0, 0] ** 2 + c[1, 0] ** 2 < 1e-6:
-        return "heading_singular_pitch"
-    innov = wrap_pi(heading_rad - math.atan2(c[1, 0], c[0, 0]))
-    return Measurement("heading", np.array([innov]), heading_row(c), np.array([[var_rad2]]))
+    heading = _heading(ins.c_nb(), heading_rad)
+    if isinstance(heading, str):
+        return heading
+    innov, row = heading
+    return Measurement("heading", np.array([innov]), row, np.array([[var_rad2]]))
 
 
 def vision_model(ins: Strapdown, fix: VisionFix, params: NavParams) -> Measurement | str:
@@ -84,21 +91,21 @@ def vision_model(ins: Strapdown, fix: VisionFix, params: NavParams) -> Measureme
     innov[0:2] = (meas_ned - lever_ned)[0:2]
     los = np.asarray(fix.los_ned_m, dtype=float)
     if np.all(np.isfinite(los)) and math.isfinite(fix.ground_height_m):
-        ground = _ground_point(ins, fix, lever_ned)
+        ground = _ground_point(ins, c, fix, lever_ned)
         if isinstance(ground, str):
             return ground
         g_pred, h_ground = ground
         innov[0:2] = meas_ned[0:2] + los[0:2] - g_pred
         h[0:2] = h_ground
     if use_heading:
-        if c[0, 0] ** 2 + c[1, 0] ** 2 < 1e-6:
-            return "heading_singular_pitch"
-        innov[2] = wrap_pi(fix.heading_rad - math.atan2(c[1, 0], c[0, 0]))
-        h[2:3] = heading_row(c)
+        heading = _heading(c, fix.heading_rad)
+        if isinstance(heading, str):
+            return heading
+        innov[2], h[2:3] = heading
     return Measurement("vision", innov, h, r)
 
 
-def _ground_point(ins: Strapdown, fix: VisionFix, lever_ned: np.ndarray
+def _ground_point(ins: Strapdown, c_nb: np.ndarray, fix: VisionFix, lever_ned: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray] | str:
     """Predicted ground point on the optical axis (north, east from the INS, m) and its 2x15 H.
 
@@ -108,7 +115,7 @@ def _ground_point(ins: Strapdown, fix: VisionFix, lever_ned: np.ndarray
     axis_body = np.asarray(fix.los_body, dtype=float)
     if not (np.all(np.isfinite(axis_body)) and abs(np.linalg.norm(axis_body) - 1.0) < 1e-6):
         return "vision_bad_line_of_sight"
-    d = ins.c_nb() @ axis_body
+    d = c_nb @ axis_body
     if d[2] < MIN_AXIS_DOWN:
         return "vision_axis_near_horizontal"
     agl = ins.h - lever_ned[2] - fix.ground_height_m

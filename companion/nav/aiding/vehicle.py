@@ -108,9 +108,7 @@ class ConstraintScheduler:
         self.gyro_std_radps = params.vehicle_rest_gyro_std_radps
         n = max(round(params.vehicle_rest_window_s / self.interval_s), 2)
         self._means: deque[tuple[float, ...]] = deque(maxlen=n)
-        self._sum = [0.0] * 6
-        self._count = 0
-        self._t_start = math.nan
+        self.reset()
 
     def reset(self) -> None:
         """Forget the window (a time-base reset or a filter restart)."""
