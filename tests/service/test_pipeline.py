@@ -58,6 +58,12 @@ def test_navigates_and_replays_identically(flight_data):
     assert len(again) == len(first) > 100
     for a, b in zip(again, first, strict=True):
         assert a.t_s == b.t_s and a.lat_deg == b.lat_deg and a.lon_deg == b.lon_deg
+    # and the replay is the live run: every live state has its bit-identical replayed twin
+    by_t = {s.t_s: s for s in again}
+    twins = [(s, by_t[s.t_s]) for s in states if s.t_s in by_t]
+    assert len(twins) > 100
+    assert all(a.lat_deg == b.lat_deg and a.lon_deg == b.lon_deg and a.height_m == b.height_m
+               and np.array_equal(a.cov, b.cov) for a, b in twins)
 
 
 def test_bad_gnss_at_start_waits_with_reason(flight_data):
