@@ -30,9 +30,17 @@ from dataclasses import replace
 
 import numpy as np
 
-from companion.nav.rotations import quat_to_dcm
-from companion.service.pipeline import Event, Pipeline, PipelineOptions, replay
-from companion.sim.loopback import GROUND_HEIGHT_M, LoopbackPlan, LoopbackRun, fly_loopback
+from companion.service.pipeline import Event, PipelineOptions
+from companion.sim.loopback import (
+    GROUND_HEIGHT_M,
+    LoopbackPlan,
+    LoopbackRun,
+    fly_loopback,
+    in_window,
+    offline_errors,
+    recorded_inputs,
+    rms,
+)
 from companion.types import VisionFix
 
 FIX_LATENCY_S = 0.1  # a synthetic fix is delivered this long after its capture
@@ -45,14 +53,12 @@ def ideal_fix(run: LoopbackRun, like: VisionFix, t_s: float, line_of_sight: bool
     pose = run.truth.pose_at(t_s - run.t0_s)
     if pose is None:
         return None
-    lat_deg, lon_deg, h_m, euler = pose
-    i = min(np.searchsorted(run.truth.t, t_s - run.t0_s), len(run.truth.t) - 1)
+    lat_deg, lon_deg, _, euler = pose
     fix = replace(like, t_s=t_s, lat_deg=lat_deg, lon_deg=lon_deg, heading_rad=float(euler[2]))
     if not line_of_sight:
         fix.los_ned_m = np.full(3, np.nan)
         return fix
-    axis_ned = quat_to_dcm(run.truth.traj.q_nb[i]) @ like.los_body
-    fix.los_ned_m = axis_ned * (h_m - GROUND_HEIGHT_M) / axis_ned[2]
+    fix.los_ned_m = run.truth.line_of_sight_ned_m(t_s - run.t0_s, like.los_body, GROUND_HEIGHT_M)
     fix.ground_height_m = GROUND_HEIGHT_M
     return fix
 
@@ -60,8 +66,7 @@ def ideal_fix(run: LoopbackRun, like: VisionFix, t_s: float, line_of_sight: bool
 def with_fixes(run: LoopbackRun, mode: str, rate_hz: float | None = None) -> Iterator[Event]:
     """The recorded inputs with each ok vision fix replaced (``mode``: recorded, ground, free,
     none); ``rate_hz`` replaces them by synthetic fixes at that rate instead."""
-    events = [e for e in run.service.pipeline.events
-              if not (e.kind == "reset" and e.payload == "diverged")]
+    events = recorded_inputs(run.service)
     template = next(e.payload for e in events if e.kind == "vision" and e.payload.ok)
     due: list[float] = []
     if rate_hz is not None:
@@ -86,24 +91,11 @@ def with_fixes(run: LoopbackRun, mode: str, rate_hz: float | None = None) -> Ite
 
 def score(run: LoopbackRun, plan: LoopbackPlan, events: Iterable[Event]) -> dict[str, float]:
     cfg = run.service.cfg
-    pipeline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
-        diverged_sigma_m=cfg.health.diverged_sigma_m))
-    rows = [(s.t_s - run.t0_s, run.truth.horizontal_error_m(s.t_s - run.t0_s, s.lat_deg,
-                                                             s.lon_deg))
-            for s in replay(events, pipeline, every_s=1.0 / cfg.output.rate_hz)]
-    t = np.array([r[0] for r in rows])
-    e = np.array([r[1] for r in rows])
-    ok = np.isfinite(e)
-    t, e = t[ok], e[ok]
-
-    def rms(mask: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(e[mask] ** 2))) if mask.any() else math.nan
-
-    def inside(window: tuple[float, float] | None) -> np.ndarray:
-        return (t >= window[0]) & (t < window[1]) if window else np.zeros(len(t), bool)
-
-    return {"pos_rms_m": rms(np.ones(len(t), bool)), "denied_pos_rms_m": rms(inside(plan.denied_s)),
-            "spoof_pos_rms_m": rms(inside(plan.spoof_s)), "pos_max_m": float(e.max())}
+    t, e = offline_errors(run.service, run.truth, run.t0_s, events,
+                          PipelineOptions(diverged_sigma_m=cfg.health.diverged_sigma_m))
+    return {"pos_rms_m": rms(e), "denied_pos_rms_m": rms(e[in_window(t, plan.denied_s)]),
+            "spoof_pos_rms_m": rms(e[in_window(t, plan.spoof_s)]),
+            "pos_max_m": float(np.nanmax(e))}
 
 
 def main(argv: list[str] | None = None) -> int:

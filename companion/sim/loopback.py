@@ -24,7 +24,7 @@ import queue
 import socket
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any, TextIO
 
@@ -34,7 +34,7 @@ from companion.nav.params import NavParams
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
 from companion.service.health import Health
-from companion.service.pipeline import Pipeline, PipelineOptions, replay
+from companion.service.pipeline import Event, Pipeline, PipelineOptions, replay
 from companion.service.service import Service, ServiceObserver
 from companion.shipped import shipped
 from companion.sim import sensors
@@ -349,15 +349,41 @@ def status_text(service: Service, recorder: Recorder, truth: Truth, t0_s: float)
     return f"gnss={h.gnss:<15} vision={h.vision:<5} fixes={fixes:4d} vpe={vpe:6d}{err}"
 
 
-def _rms(x: np.ndarray) -> float:
+def rms(x: np.ndarray) -> float:
+    """RMS of the finite values (NaN when there are none)."""
     x = np.asarray(x)[np.isfinite(x)]
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
 
 
-def _in(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+def in_window(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
     if window is None:
         return np.zeros(len(t), bool)
     return (t >= window[0]) & (t < window[1])
+
+
+def recorded_inputs(service: Service) -> list[Event]:
+    """The pipeline inputs of a flight for an offline pass: the live run's own divergence resets
+    are consequences of its state, not inputs (the offline pass judges divergence itself)."""
+    return [e for e in service.pipeline.events
+            if not (e.kind == "reset" and e.payload == "diverged")]
+
+
+def offline_errors(service: Service, truth: Truth, t0_s: float, events: Iterable[Event],
+                   options: PipelineOptions) -> tuple[np.ndarray, np.ndarray]:
+    """(flight time, horizontal error) at the output rate of ``events`` replayed through a fresh
+    ``Pipeline`` with ``options``; its integrity warnings are kept quiet (they would read as the
+    flight's own, after the flight)."""
+    cfg = service.cfg
+    pipeline = Pipeline(cfg.nav, cfg.init, options)
+    integrity_log = logging.getLogger("companion.nav.integrity")
+    level = integrity_log.level
+    integrity_log.setLevel(logging.ERROR)
+    try:
+        rows = [(s.t_s - t0_s, truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg))
+                for s in replay(events, pipeline, every_s=1.0 / cfg.output.rate_hz)]
+    finally:
+        integrity_log.setLevel(level)
+    return np.array([t for t, _ in rows]), np.array([e for _, e in rows])
 
 
 def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAutopilot,
@@ -379,23 +405,8 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
                                                                            strict=True)])
     # second pass: the recorded inputs through the same pipeline with vision off
     cfg = service.cfg
-    offline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
+    t_nv, e_nv = offline_errors(service, truth, t0_s, recorded_inputs(service), PipelineOptions(
         use_vision=False, diverged_sigma_m=cfg.health.diverged_sigma_m))
-    # the live run's own divergence resets are consequences of its (vision-aided) state, not
-    # inputs: the offline pass judges divergence itself
-    inputs = (e for e in service.pipeline.events
-              if not (e.kind == "reset" and e.payload == "diverged"))
-    # its integrity warnings would read as the flight's own, after the flight: kept quiet
-    integrity_log = logging.getLogger("companion.nav.integrity")
-    level = integrity_log.level
-    integrity_log.setLevel(logging.ERROR)
-    try:
-        no_vis = [(s.t_s - t0_s, truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg))
-                  for s in replay(inputs, offline, every_s=1.0 / cfg.output.rate_hz)]
-    finally:
-        integrity_log.setLevel(level)
-    t_nv = np.array([t for t, _ in no_vis])
-    e_nv = np.array([e for _, e in no_vis])
     spoof_delay = math.nan
     false_spoof = 0
     for t, h in recorder.health_changes:
@@ -413,7 +424,7 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
     summary = service.summary()
     imu_rx = sum(v for k, v in service.link.counters.items()
                  if k in ("rx_RAW_IMU", "rx_HIGHRES_IMU", "rx_SCALED_IMU"))
-    denied = _in(t_vpe, plan.denied_s)
+    denied = in_window(t_vpe, plan.denied_s)
     return {
         "dialect": plan.dialect,
         "imu_message": summary["imu_source"],
@@ -431,15 +442,15 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         "vision_fix_median_err_m": float(np.median(fix_err)) if fix_err else math.nan,
         "vision_ground_point_median_err_m": (float(np.median(ground_err)) if ground_err
                                              else math.nan),
-        "pos_rms_m": _rms(e_vpe),
+        "pos_rms_m": rms(e_vpe),
         "pos_max_m": float(e_vpe.max()) if len(e_vpe) else math.nan,
-        "denied_pos_rms_m": _rms(e_vpe[denied]),
+        "denied_pos_rms_m": rms(e_vpe[denied]),
         "denied_pos_max_m": float(e_vpe[denied].max()) if denied.any() else math.nan,
-        "denied_pos_rms_without_vision_m": _rms(e_nv[_in(t_nv, plan.denied_s)]),
+        "denied_pos_rms_without_vision_m": rms(e_nv[in_window(t_nv, plan.denied_s)]),
         "spoof_detected_s": spoof_delay,
         "spoof_false_alarms": false_spoof,
-        "vel_rms_mps": _rms(vel_err),
-        "att_rms_deg": _rms(att_err),
+        "vel_rms_mps": rms(vel_err),
+        "att_rms_deg": rms(att_err),
         "resets": summary["resets"],
         "vision_repositions": summary["vision_repositions"],
         "gnss_rejected": sum(v for k, v in service.pipeline.counters.items()

@@ -73,10 +73,19 @@ class Truth:
         los = np.asarray(fix.los_ned_m, dtype=float)
         if d is None or not (np.all(np.isfinite(los)) and math.isfinite(fix.ground_height_m)):
             return math.nan
-        k, w = self._index(t_s)
-        axis = quat_to_dcm(self.traj.q_nb[k if w < 0.5 else k + 1]) @ np.asarray(fix.los_body)
-        true_los = axis * (self.position_at(t_s)[2] - fix.ground_height_m) / axis[2]
+        true_los = self.line_of_sight_ned_m(t_s, fix.los_body, fix.ground_height_m)
         return float(math.hypot(*(d + los[:2] - true_los[:2])))
+
+    def line_of_sight_ned_m(self, t_s: float, axis_body: np.ndarray, ground_height_m: float
+                            ) -> np.ndarray | None:
+        """The true camera-to-ground vector (NED m) along ``axis_body`` to flat ground at
+        ``ground_height_m``, with the attitude ``pose_at`` uses; None outside the flight."""
+        kw = self._index(t_s)
+        if kw is None:
+            return None
+        k, w = kw
+        axis = quat_to_dcm(self.traj.q_nb[k if w < 0.5 else k + 1]) @ np.asarray(axis_body)
+        return axis * (self.position_at(t_s)[2] - ground_height_m) / axis[2]
 
     def velocity_error_mps(self, t_s: float, vel_ned_mps: np.ndarray) -> float:
         kw = self._index(t_s)
