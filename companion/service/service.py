@@ -315,9 +315,9 @@ class Service:
         matcher = self._matcher
         capture = CaptureThread(self._frame_source, self.cfg.camera.fps, self.clock)
 
-        def deliver(fix: VisionFix) -> None:
+        def deliver(fix: VisionFix, prior: NavState) -> None:
             if not loop.is_closed():
-                loop.call_soon_threadsafe(self._on_vision, fix)
+                loop.call_soon_threadsafe(self._on_vision, fix, prior)
 
         self.worker = VisionWorker(capture, matcher, self.history.at, deliver, self.clock,
                                    self.cfg.vision.max_frame_age_s)
@@ -396,12 +396,11 @@ class Service:
         if ev.kind == "reboot":
             self.pipeline.reset("autopilot_reboot")
 
-    def _on_vision(self, fix: VisionFix) -> None:
-        prior = self.history.at(fix.t_s)
+    def _on_vision(self, fix: VisionFix, prior: NavState) -> None:
+        """A matched frame: to the filter, then the service's checks against the prior the
+        matcher used."""
         accepted = self.pipeline.vision(fix)
         self.observer.vision(fix, accepted)
-        if prior is None:
-            return
         checked = with_tilt_uncertainty(fix, prior, prior.height_m - ground_height_m(self.cfg),
                                         self._tilt_floor_rad2)
         item = fix_offset(checked, prior)

@@ -24,14 +24,15 @@ Matcher = Callable[[Frame, NavState], VisionFix]
 
 
 class VisionWorker:
-    """Runs ``matcher`` on frames from ``capture`` and hands fixes to ``deliver``."""
+    """Runs ``matcher`` on frames from ``capture`` and hands each fix, with the prior it was
+    matched against, to ``deliver`` (so checks against the prior use that very state)."""
 
     def __init__(
         self,
         capture: CaptureThread,
         matcher: Matcher,
         prior_at: Callable[[float], NavState | None],
-        deliver: Callable[[VisionFix], None],
+        deliver: Callable[[VisionFix, NavState], None],
         clock: Clock,
         max_frame_age_s: float,
     ) -> None:
@@ -80,5 +81,5 @@ class VisionWorker:
             log.exception("vision matcher failed on the frame captured at t=%.3f", frame.t_s)
             fix = VisionFix(t_s=frame.t_s, ok=False, reason=f"error:{type(exc).__name__}")
         self.counters["matched" if fix.ok else "no_fix"] += 1
-        self.deliver(fix)
+        self.deliver(fix, prior)
         return fix

@@ -76,8 +76,14 @@ def test_worker_drops_stale_and_survives_matcher_errors():
                          cov_neh=np.eye(3))
 
     delivered: list[VisionFix] = []
+    priors: list[NavState] = []
     capture = CaptureThread(ScheduledFrameSource([], clock), 10.0, clock)
-    worker = VisionWorker(capture, matcher, lambda t: state(t), delivered.append, clock, 0.5)
+
+    def deliver(fix: VisionFix, prior: NavState) -> None:
+        delivered.append(fix)
+        priors.append(prior)
+
+    worker = VisionWorker(capture, matcher, lambda t: state(t), deliver, clock, 0.5)
     img = np.zeros((4, 4, 3), np.uint8)
     assert worker.process(Frame(99.0, img)) is None  # 1 s old: dropped before matching
     assert worker.counters["dropped_stale"] == 1 and not calls
@@ -85,6 +91,7 @@ def test_worker_drops_stale_and_survives_matcher_errors():
     assert fix is not None and not fix.ok and fix.reason.startswith("error:")
     assert worker.process(Frame(99.95, img)).ok
     assert [f.ok for f in delivered] == [False, True]
+    assert [p.t_s for p in priors] == [state(99.9).t_s, state(99.95).t_s]  # the matcher's own
 
 
 def test_scheduled_frames_released_at_capture_time():
