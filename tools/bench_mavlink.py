@@ -15,7 +15,6 @@ import argparse
 import asyncio
 import json
 import os
-import socket
 import threading
 import time
 
@@ -24,7 +23,7 @@ import numpy as np
 from companion.mavlink.decode import GlobalOrigin
 from companion.mavlink.link import LinkOptions, MavlinkLink
 from companion.mavlink.output import VpeEncoder
-from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
+from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource, free_udp_port
 from companion.types import ImuSample, NavState
 
 
@@ -38,12 +37,6 @@ def _thread_cpu_s(thread: threading.Thread) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class _StampedLink(MavlinkLink):
     """Hands out (ImuSample, autopilot stamp) pairs: the stamp read in the I/O thread."""
 
@@ -54,7 +47,7 @@ class _StampedLink(MavlinkLink):
 
 
 async def _run_link(dialect: str, seconds: float, imu_rate_hz: float, speedup: float) -> dict:
-    port = _free_port()
+    port = free_udp_port()
     clock = ScaledClock(speedup)
     link = _StampedLink(LinkOptions(connect=f"udpin:127.0.0.1:{port}",
                                     imu_rate_hz=imu_rate_hz), clock=clock)

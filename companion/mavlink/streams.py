@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from companion.mavlink._pymavlink import mavlink
+from companion.mavlink.decode import IMU_MESSAGES
 
-IMU_CANDIDATES = ("RAW_IMU", "HIGHRES_IMU", "SCALED_IMU")
+IMU_CANDIDATES = IMU_MESSAGES  # in order of preference
 MSG_IDS = {
     "RAW_IMU": mavlink.MAVLINK_MSG_ID_RAW_IMU,
     "HIGHRES_IMU": mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,

@@ -16,6 +16,7 @@ Dialects (see /work/shared/notes/autopilot-interfaces.md):
 from __future__ import annotations
 
 import math
+import socket
 import threading
 import time
 from collections import Counter
@@ -47,6 +48,13 @@ IMU_IDS = (
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
 )
 
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago (for a loopback link)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 class SimClock(Protocol):
     """Simulation time in seconds and how long to wait (wall seconds) to reach a sim time."""

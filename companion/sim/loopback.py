@@ -21,7 +21,6 @@ import logging
 import math
 import multiprocessing
 import queue
-import socket
 import sys
 import time
 from collections.abc import Iterable, Iterator
@@ -38,7 +37,7 @@ from companion.service.pipeline import Event, Pipeline, PipelineOptions, replay
 from companion.service.service import Service, ServiceObserver
 from companion.shipped import shipped
 from companion.sim import sensors
-from companion.sim.autopilot import ScaledClock, SimAutopilot
+from companion.sim.autopilot import ScaledClock, SimAutopilot, free_udp_port
 from companion.sim.run import Scenario, SensorData, simulate
 from companion.sim.scoring import Truth
 from companion.sim.source import TrajectorySource
@@ -147,12 +146,6 @@ class FreshGnssSource(TrajectorySource):
             self.data.traj.vel_ned_mps[k] * dt_s)
         return replace(fix, t_s=t_s, lat_deg=math.degrees(lat), lon_deg=math.degrees(lon),
                        height_m=h)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def service_config(plan: LoopbackPlan, port: int) -> ServiceConfig:

@@ -2,22 +2,15 @@
 
 from __future__ import annotations
 
-import socket
-
 import pytest
 
 from companion.mavlink._pymavlink import mavlink
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from companion.sim.autopilot import free_udp_port
 
 
 @pytest.fixture
 def udp_port() -> int:
-    return _free_udp_port()
+    return free_udp_port()
 
 
 class _Null:
