@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from companion.nav.aiding import valid_variance
 from companion.nav.filter import NavFilter, initial_covariance
 from companion.nav.rotations import euler_to_quat
 from companion.types import GnssFix
@@ -72,9 +73,9 @@ def align_from_gnss(f: NavFilter, fix: GnssFix, heading_rad: float | None = None
         if heading_rad is None:
             return False
     p0 = initial_covariance(f.params)
-    if math.isfinite(fix.sigma_h_m) and fix.sigma_h_m > 0.0:
+    if valid_variance(fix.sigma_h_m):
         p0[0, 0] = p0[1, 1] = fix.sigma_h_m**2
-    if math.isfinite(fix.sigma_v_m) and fix.sigma_v_m > 0.0:
+    if valid_variance(fix.sigma_v_m):
         p0[2, 2] = fix.sigma_v_m**2
     f.initialize(fix.t_s, math.radians(fix.lat_deg), math.radians(fix.lon_deg), fix.height_m,
                  vel, euler_to_quat(roll_rad, pitch_rad, heading_rad), p0=p0,

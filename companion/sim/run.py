@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from companion.nav import earth
+from companion.nav.aiding import geodetic_offset_ned_m
 from companion.nav.filter import NavFilter, UpdateResult
 from companion.nav.params import NavParams
 from companion.nav.rotations import quat_mult, rotvec_to_quat
@@ -149,12 +149,9 @@ class RunResult:
 def state_error(traj: Trajectory, k: int, truth_ba: np.ndarray, truth_bg: np.ndarray,
                 s: NavState) -> np.ndarray:
     """15-state error (true minus estimate) of NavState ``s`` against truth epoch ``k``."""
-    lat_t, lon_t, h_t = traj.lat_rad[k], traj.lon_rad[k], traj.height_m[k]
-    r_n, r_e = earth.radii_m(lat_t)
     e = np.empty(15)
-    e[0] = (lat_t - math.radians(s.lat_deg)) * (r_n + h_t)
-    e[1] = (lon_t - math.radians(s.lon_deg)) * (r_e + h_t) * math.cos(lat_t)
-    e[2] = -(h_t - s.height_m)
+    e[0:3] = -geodetic_offset_ned_m(math.radians(s.lat_deg), math.radians(s.lon_deg), s.height_m,
+                                    (traj.lat_rad[k], traj.lon_rad[k], traj.height_m[k]))
     e[3:6] = traj.vel_ned_mps[k] - s.vel_ned_mps
     # C_true C_est^T = exp([phi x]); scipy quaternions are scalar-last
     rot = Rotation.from_quat(traj.q_nb[k][[1, 2, 3, 0]]) * Rotation.from_quat(

@@ -18,7 +18,7 @@ from scipy.signal import lfilter
 
 from companion.nav import earth
 from companion.nav.params import NavParams
-from companion.nav.rotations import quat_to_dcm
+from companion.nav.rotations import quat_to_dcm, wrap_pi
 from companion.sim.trajectory import Trajectory
 from companion.types import GnssFix, VisionFix
 
@@ -250,8 +250,8 @@ def simulate_optical(traj: Trajectory, cfg: OpticalConfig,
         t = float(traj.t_s[k])
         if any(t0 <= t < t1 for t0, t1 in cfg.outages):
             continue
-        hdg = float(traj.euler_rad[k, 2]) + rng.standard_normal() * math.sqrt(cfg.heading_var_rad2)
-        hdg = (hdg + math.pi) % (2.0 * math.pi) - math.pi
+        hdg = wrap_pi(float(traj.euler_rad[k, 2])
+                      + rng.standard_normal() * math.sqrt(cfg.heading_var_rad2))
         cov = np.zeros((3, 3))
         cov[2, 2] = cfg.heading_var_rad2
         lat = lon = math.nan

@@ -87,9 +87,15 @@ def test_gnss_jump_is_rejected() -> None:
     assert np.abs(r.err[after, :3]).max() < 3.0
 
 
-def test_spoof_ramp_is_flagged_within_10_s() -> None:
-    r = _faulty_run(sensors.GnssConfig(
+@pytest.fixture(scope="module")
+def spoof_ramp_run() -> RunResult:
+    """A 1 m/s spoofing ramp from 40 s (both spoof tests read the same run)."""
+    return _faulty_run(sensors.GnssConfig(
         rate_hz=5.0, spoof=sensors.SpoofRamp(40.0, (0.0, 1.0, 0.0))))
+
+
+def test_spoof_ramp_is_flagged_within_10_s(spoof_ramp_run: RunResult) -> None:
+    r = spoof_ramp_run
     status = np.array(r.integrity_status)
     before = r.integrity_t_s < 40.0
     assert "spoof_suspected" not in status[before]
@@ -100,11 +106,10 @@ def test_spoof_ramp_is_flagged_within_10_s() -> None:
     assert np.abs(r.err[window, 1]).max() < 3.0
 
 
-def test_spoof_ramp_stays_excluded() -> None:
+def test_spoof_ramp_stays_excluded(spoof_ramp_run: RunResult) -> None:
     """Once flagged, a continuing ramp is not re-admitted when the coasting covariance has
     grown: the estimate stays with truth (inside its own 3.5 sigma), not with the spoofer."""
-    r = _faulty_run(sensors.GnssConfig(
-        rate_hz=5.0, spoof=sensors.SpoofRamp(40.0, (0.0, 1.0, 0.0))))
+    r = spoof_ramp_run
     status = np.array(r.integrity_status)
     first = np.flatnonzero(status == "spoof_suspected")[0]
     assert (status[first:] == "spoof_suspected").all()
