@@ -80,9 +80,9 @@ def bench_enqueue(directory: Path, n: int) -> dict[str, float]:
     ev = Event("imu", sample)
     cases = {
         "record_raw (RAW_IMU bytes)": lambda: rec.record_raw(raw, 1.0, True),
-        "record_imu": lambda: rec.record_imu(sample),
+        "record_event(imu)": lambda: rec.record_event(ev),
         "event_sink().append(imu)": lambda: sink.append(ev),
-        "record_gnss": lambda: rec.record_gnss(fix),
+        "record_event(gnss)": lambda: rec.record_event(Event("gnss", fix)),
     }
     out = {}
     for name, call in cases.items():

@@ -48,7 +48,7 @@ from companion.recorder.storage import (
     sync_dir,
 )
 from companion.service.pipeline import Event
-from companion.types import Frame, GnssFix, ImuSample, NavState, VisionFix
+from companion.types import Frame, NavState
 
 log = logging.getLogger(__name__)
 
@@ -192,21 +192,6 @@ class Recorder:
                     self.counters[f"dropped_unknown_event_{ev.kind}"] += 1
             return
         self._put(rtype, self.clock(), ev.payload)
-
-    def record_imu(self, sample: ImuSample) -> None:
-        self._put(RecordType.EV_IMU, self.clock(), sample)
-
-    def record_gnss(self, fix: GnssFix) -> None:
-        self._put(RecordType.EV_GNSS, self.clock(), fix)
-
-    def record_attitude(self, t_s: float, euler_rad: np.ndarray) -> None:
-        self._put(RecordType.EV_ATTITUDE, self.clock(), (t_s, euler_rad))
-
-    def record_vision(self, fix: VisionFix) -> None:
-        self._put(RecordType.EV_VISION_LOS, self.clock(), fix)
-
-    def record_reset(self, reason: str) -> None:
-        self._put(RecordType.EV_RESET, self.clock(), reason)
 
     def record_state(self, state: NavState) -> None:
         """An output state; kept at ``state_rate_hz`` (decimated on ``state.t_s``)."""

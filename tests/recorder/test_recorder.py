@@ -18,6 +18,7 @@ from companion.recorder import Recorder, RecorderConfig, RecordingReader
 from companion.recorder.format import RecordType
 from companion.recorder.storage import open_segment_file, segment_files, session_dirs
 from companion.service.config import ConfigError
+from companion.service.pipeline import Event
 from companion.types import ImuSample
 
 MB = 1024 * 1024
@@ -123,10 +124,10 @@ def test_full_queue_drops_and_counts_without_blocking(small_cfg):
     rec = Recorder(cfg, opener=opener)
     assert rec.start()
     files[0].armed = True
-    rec.record_imu(ImuSample(0.0, np.zeros(3), np.zeros(3), 0.01))
+    rec.record_event(Event("imu", ImuSample(0.0, np.zeros(3), np.zeros(3), 0.01)))
     assert files[0].entered.wait(10.0)  # the writer now hangs in write() holding that record
     for k in range(1, 251):  # the calls below must all return although nothing is written
-        rec.record_imu(ImuSample(k * 0.01, np.zeros(3), np.zeros(3), 0.01))
+        rec.record_event(Event("imu", ImuSample(k * 0.01, np.zeros(3), np.zeros(3), 0.01)))
     assert rec.counters["dropped"] == 50 and rec.counters["dropped_ev_imu"] == 50
     files[0].release.set()
     rec.stop()
@@ -165,7 +166,7 @@ def _check_stops_on_full_disk(rec: Recorder, events: list) -> None:
     assert [e[0] for e in events] == ["recording_started", "recording_stopped"]
     assert events[1][1].startswith("disk_full")
     _fill(rec, 100)  # record_* keep returning, silently
-    rec.record_imu(ImuSample(1.0, np.zeros(3), np.zeros(3), 0.01))
+    rec.record_event(Event("imu", ImuSample(1.0, np.zeros(3), np.zeros(3), 0.01)))
     assert not rec.recording
     rec.stop()
     reader = RecordingReader(rec.session_dir)
@@ -210,7 +211,7 @@ def test_free_space_floor_and_unusable_folder(tmp_path):
     rec = Recorder(cfg, on_event=lambda kind, detail: events.append((kind, detail)))
     assert not rec.start()
     assert rec.status == "stopped: disk_floor" and events[0][0] == "recording_stopped"
-    rec.record_imu(ImuSample(1.0, np.zeros(3), np.zeros(3), 0.01))  # returns, records nothing
+    rec.record_event(Event("imu", ImuSample(1.0, np.zeros(3), np.zeros(3), 0.01)))  # no-op
     blocker = tmp_path / "file"
     blocker.write_text("x")
     bad = Recorder(replace(cfg, directory=str(blocker / "sub"), min_free_mb=0))
