@@ -215,31 +215,34 @@ def _is_link_event(ev: Event) -> bool:
         ev.kind == "reset" and ev.payload == "autopilot_reboot")
 
 
-def _anchored_extras(reader: RecordingReader) -> deque[tuple[float, int, Event]]:
-    """Vision fixes and the pipeline's own resets, each anchored where the live pipeline got
-    it: (t_s of the IMU sample before it, number of other link events since that sample)."""
+def _raw_inputs(reader: RecordingReader
+                ) -> tuple[deque[tuple[float, int, Event]], list[RawMavlink], list[float]]:
+    """One pass over a recording for the raw path: the vision fixes and the pipeline's own
+    resets, each anchored where the live pipeline got it (t_s of the IMU sample before it,
+    number of other link events since that sample); the raw MAVLink records; the recorded
+    state times."""
     extras: deque[tuple[float, int, Event]] = deque()
+    raws: list[RawMavlink] = []
+    state_times_s: list[float] = []
     imu_t_s, since = -math.inf, 0
-    for rec in reader.records(PIPELINE_TYPES):
-        ev = rec.payload
-        if ev.kind == "imu":
-            imu_t_s, since = ev.payload.t_s, 0
-        elif _is_link_event(ev):
+    for rec in reader.records((*PIPELINE_TYPES, RecordType.MAV_RX, RecordType.MAV_TX,
+                               RecordType.NAV_STATE)):
+        if rec.type in (RecordType.MAV_RX, RecordType.MAV_TX):
+            raws.append(rec.payload)
+        elif rec.type == RecordType.NAV_STATE:
+            state_times_s.append(rec.payload.t_s)
+        elif rec.payload.kind == "imu":
+            imu_t_s, since = rec.payload.payload.t_s, 0
+        elif _is_link_event(rec.payload):
             since += 1
         else:
-            extras.append((imu_t_s, since, ev))
-    return extras
+            extras.append((imu_t_s, since, rec.payload))
+    return extras, raws, state_times_s
 
 
-def raw_events(path: str | Path, options: LinkOptions | None = None) -> list[Event]:
-    """Pipeline events from the raw bytes, with the recorded vision fixes and divergence
-    resets (which are not in the bytes) put back where the live pipeline got them.
-
-    The place is found from the recorded event stream by the IMU time before each of them, so
-    it is exact when the link decodes the bytes as it did live, and still the nearest place
-    when it does not (a changed decoder: the point of this path).
-    """
-    extras = _anchored_extras(RecordingReader(path))
+def _events_from_raw(extras: deque[tuple[float, int, Event]], raws: list[RawMavlink],
+                     options: LinkOptions) -> list[Event]:
+    """The decoded link events with the anchored extras put back in their places."""
     out: list[Event] = []
     imu_t_s, since = -math.inf, 0
 
@@ -249,7 +252,7 @@ def raw_events(path: str | Path, options: LinkOptions | None = None) -> list[Eve
             out.append(extras.popleft()[2])
 
     put_due()
-    for _, item in decode_raw(path, options):
+    for _, item in decode_raw_records(raws, options):
         ev = link_item_event(item)
         if ev is None:
             continue
@@ -264,19 +267,33 @@ def raw_events(path: str | Path, options: LinkOptions | None = None) -> list[Eve
     return out
 
 
+def raw_events(path: str | Path, options: LinkOptions | None = None) -> list[Event]:
+    """Pipeline events from the raw bytes, with the recorded vision fixes and divergence
+    resets (which are not in the bytes) put back where the live pipeline got them.
+
+    The place is found from the recorded event stream by the IMU time before each of them, so
+    it is exact when the link decodes the bytes as it did live, and still the nearest place
+    when it does not (a changed decoder: the point of this path).
+    """
+    reader = RecordingReader(path)
+    extras, raws, _ = _raw_inputs(reader)
+    return _events_from_raw(extras, raws, options or link_options_from_meta(reader.meta()))
+
+
 def replay_raw(path: str | Path, pipeline: Pipeline | None = None,
                options: LinkOptions | None = None,
                state_times_s: Iterable[float] | None = None) -> list[NavState]:
-    """Re-run the pipeline from the raw bytes; states at the recorded state times (IMU time)."""
+    """Re-run the pipeline from the raw bytes; states at the recorded state times (IMU time).
+    The recording is read once."""
     reader = RecordingReader(path)
+    meta = reader.meta()
     if pipeline is None:
-        pipeline = pipeline_from_meta(reader.meta())
-    if state_times_s is None:
-        state_times_s = [s.t_s for s in recorded_states(path)]
-    wanted = iter(sorted(state_times_s))
+        pipeline = pipeline_from_meta(meta)
+    extras, raws, recorded_times_s = _raw_inputs(reader)
+    wanted = iter(sorted(recorded_times_s if state_times_s is None else state_times_s))
     next_t = next(wanted, math.inf)
     out: list[NavState] = []
-    for ev in raw_events(path, options):
+    for ev in _events_from_raw(extras, raws, options or link_options_from_meta(meta)):
         apply_event(pipeline, ev)
         if ev.kind != "imu":
             continue
