@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 from companion.logs.model import LogData, Reference, finalize_imu
 from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
 from companion.nav.aiding.vehicle import VehicleDecision
-from companion.nav.earth import OMEGA_IE_RADPS, gravity_mps2, radii_m
+from companion.nav.earth import G0_MPS2, OMEGA_IE_RADPS, gravity_mps2, radii_m
 from companion.nav.params import NavParams
 from companion.replay.calibrate import (
     allan_deviation,
@@ -83,7 +83,6 @@ NHC_SIGMA_MPS = 0.1
 NHC_TAU_S = 1.0
 ZUPT_SIGMA_MPS = 0.02
 ROOF_HEIGHT_M = 0.65  # IMU above the axle (upstream's lever arm), for the roll-rate term
-G0 = 9.80665
 
 
 @dataclass
@@ -196,7 +195,7 @@ def nav_params(calib: dict, noise_at: str = "sample", gnss_error_states: bool = 
     """
     suffix = "_1s" if noise_at == "1s" else ""
     gyro_walk = math.radians(IMU_SPEC["gyro_bias_walk_dps_rthz"])
-    accel_walk = IMU_SPEC["accel_bias_walk_ug_rthz"] * 1e-6 * G0
+    accel_walk = IMU_SPEC["accel_bias_walk_ug_rthz"] * 1e-6 * G0_MPS2
     # pyins models a bias as a random constant (sigma_0) plus a random walk; the equivalent
     # Gauss-Markov process has variance D = sigma_0^2 and the same driving noise 2 D / tau
     gyro_var = math.radians(INIT_GYRO_BIAS_SIGMA_DPS) ** 2

@@ -37,7 +37,7 @@ from companion.nav.rotations import euler_to_dcm
 
 STATE_NAMES = ["dpN", "dpE", "dpD", "dvN", "dvE", "dvD", "phiN", "phiE", "phiD",
                "baX", "baY", "baZ", "bgX", "bgY", "bgZ"]
-LAT0, H0, G = math.radians(50.45), 600.0, 9.80665
+LAT0, H0, G = math.radians(50.45), 600.0, earth.G0_MPS2
 
 
 @dataclass(frozen=True)

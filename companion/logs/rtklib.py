@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from companion.logs.model import LogError
+from companion.nav.earth import G0_MPS2
 
-G0_MPS2 = 9.80665
 TAG_HEADER_LEN = 64
 TAG_MAGIC = b"TIMETAG"
 

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.nav.earth import G0_MPS2
 from companion.types import GnssFix
 
-G0_MPS2 = 9.80665  # standard gravity: ArduPilot's milli-g unit (AP_Math GRAVITY_MSS)
 UINT16_MAX = 65535
 INT32_MAX = 2**31 - 1
 UNIX_EPOCH_THRESHOLD_US = 10**15  # ≈ 31.7 years: a larger time_usec is Unix time, not boot time

@@ -20,6 +20,7 @@ E2 = F * (2.0 - F)  # first eccentricity squared
 OMEGA_IE_RADPS = 7.292115e-5  # Earth rotation rate
 GM_M3PS2 = 3.986004418e14  # gravitational constant incl. atmosphere
 GAMMA_E_MPS2 = 9.7803253359  # normal gravity at the equator
+G0_MPS2 = 9.80665  # standard gravity (CGPM 1901): the g of accelerometer units
 SOMIGLIANA_K = 0.00193185265241  # Somigliana's constant k = (b*gamma_p)/(a*gamma_e) - 1
 M_RATIO = OMEGA_IE_RADPS**2 * A_M**2 * B_M / GM_M3PS2  # m = w^2 a^2 b / GM
 

@@ -17,6 +17,8 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from companion.nav.earth import G0_MPS2
+
 DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
 DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
 _NON_NEGATIVE = ("cov_interval_s", "gnss_error_tau_s")
@@ -59,7 +61,7 @@ class NavParams:
     init_gyro_bias_sigma_radps: float = 360.0 * DEG_PER_H_TO_RADPS
     # input limits
     max_imu_gap_s: float = 0.1
-    max_accel_mps2: float = 16.0 * 9.80665
+    max_accel_mps2: float = 16.0 * G0_MPS2
     max_gyro_radps: float = 35.0
     max_delay_s: float = 0.5  # history kept for late measurements
     max_pos_sigma_m: float = 1e5  # diverged beyond this

@@ -28,9 +28,10 @@ import numpy as np
 from companion.mavlink import apgeo
 from companion.mavlink._pymavlink import mavlink, mavutil
 from companion.mavlink.connection import setup_signing
-from companion.mavlink.decode import G0_MPS2, GlobalOrigin
+from companion.mavlink.decode import GlobalOrigin
 from companion.mavlink.output import ardupilot_errors
 from companion.nav import earth
+from companion.nav.earth import G0_MPS2
 from companion.types import GnssFix
 
 DIALECTS = ("ardupilot", "px4")

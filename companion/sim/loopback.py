@@ -29,6 +29,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from companion.nav.earth import G0_MPS2
 from companion.nav.params import NavParams
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
@@ -94,7 +95,7 @@ def racetrack(plan: LoopbackPlan) -> Flight:
     """East/west legs joined by wide right turns (10 deg bank, ~230 m radius), over the map."""
     segs: list[Any] = []
     total_s = 0.0
-    turn_s = math.pi * plan.speed_mps / (9.80665 * math.tan(math.radians(10.0))) + 6.0
+    turn_s = math.pi * plan.speed_mps / (G0_MPS2 * math.tan(math.radians(10.0))) + 6.0
     while total_s < plan.duration_s + 5.0:
         segs += [Straight(80.0), Turn(180.0, 10.0)]
         total_s += 80.0 + turn_s

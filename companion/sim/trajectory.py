@@ -27,8 +27,8 @@ from scipy.integrate import cumulative_simpson
 from scipy.interpolate import RegularGridInterpolator
 
 from companion.nav import earth
+from companion.nav.earth import G0_MPS2
 
-G0_MPS2 = 9.80665  # only defines the coordinated-turn rate, not the physics
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
 _GL_TAU = 0.5 * (_GL_X + 1.0)  # Gauss-Legendre nodes on [0, 1]
 _GL_W01 = 0.5 * _GL_W
