@@ -81,19 +81,30 @@ class TimeSync:
 
 
 class ArrivalSync:
-    """Offset bound from arrival times: the maximum of ``boot - arrival`` over a window."""
+    """Offset bound from arrival times: the maximum of ``boot - arrival`` over the last
+    ``window`` samples, kept as a monotonic deque (O(1) per sample: it is read on every IMU
+    sample while no TIMESYNC estimate exists)."""
 
     def __init__(self, window: int = 200) -> None:
-        self._bounds: deque[float] = deque(maxlen=window)
+        self.window = window
+        self._count = 0
+        self._candidates: deque[tuple[int, float]] = deque()  # (index, bound), bounds decreasing
 
     def add(self, time_boot_s: float, arrival_s: float) -> None:
-        self._bounds.append(time_boot_s - arrival_s)
+        bound = time_boot_s - arrival_s
+        while self._candidates and self._candidates[-1][1] <= bound:
+            self._candidates.pop()
+        self._candidates.append((self._count, bound))
+        self._count += 1
+        if self._candidates[0][0] <= self._count - 1 - self.window:
+            self._candidates.popleft()
 
     def offset_s(self) -> float | None:
-        return max(self._bounds) if self._bounds else None
+        return self._candidates[0][1] if self._candidates else None
 
     def reset(self) -> None:
-        self._bounds.clear()
+        self._candidates.clear()
+        self._count = 0
 
 
 class TimeMapper:

@@ -103,3 +103,21 @@ def test_stream_plan_gives_up_after_timeouts_and_all_imu_refused():
     assert plan.imu_requested is None
     with pytest.raises(ValueError):
         StreamPlan(imu_candidates=("BOGUS",))
+
+
+def test_arrival_bound_is_the_window_maximum():
+    """The O(1) running maximum equals max() over the last ``window`` bounds, sample by sample."""
+    import random
+    from collections import deque
+
+    from companion.mavlink.timesync import ArrivalSync
+
+    rng = random.Random(3)
+    sync, last = ArrivalSync(window=20), deque(maxlen=20)
+    for _ in range(3000):
+        boot_s, arrival_s = rng.uniform(0.0, 100.0), rng.uniform(0.0, 100.0)
+        sync.add(boot_s, arrival_s)
+        last.append(boot_s - arrival_s)
+        assert sync.offset_s() == max(last)
+    sync.reset()
+    assert sync.offset_s() is None
