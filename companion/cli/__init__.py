@@ -11,8 +11,7 @@ import importlib
 import logging
 import sys
 
-# Sub-command modules, in the order ``--help`` lists them. A module that is not there yet
-# is skipped, so the CLI grows with the project.
+# Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("run", "sim", "locate", "replay", "monitor", "config")
 
 
@@ -24,13 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"companion.cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"companion.cli.{name}":
-                continue
-            raise
-        module.register(sub)
+        importlib.import_module(f"companion.cli.{name}").register(sub)
     return parser
 
 
