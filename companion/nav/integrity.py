@@ -55,8 +55,6 @@ import logging
 import math
 from collections import deque
 
-import scipy.stats
-
 from companion.nav.kalman import chi2_threshold
 from companion.nav.params import NavParams
 
@@ -128,7 +126,7 @@ class GnssIntegrity:
         p = 1.0 - self.params.integrity_false_alarm
         if self._corr == 1.0:
             return chi2_threshold(p, total_dof)
-        return self._corr * float(scipy.stats.chi2.ppf(p, total_dof / self._corr))
+        return self._corr * chi2_threshold(p, total_dof / self._corr)
 
     def _update_correlation(self, t_s: float) -> None:
         tau = self.params.gnss_error_tau_s

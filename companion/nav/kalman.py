@@ -43,8 +43,9 @@ class UpdateResult:
 
 
 @lru_cache(maxsize=4096)
-def chi2_threshold(probability: float, dof: int) -> float:
-    """Chi-square quantile: the innovation gate for ``dof`` rows at ``probability``."""
+def chi2_threshold(probability: float, dof: float) -> float:
+    """Chi-square quantile: the innovation gate for ``dof`` rows at ``probability`` (cached:
+    also the integrity monitor's scaled sums, whose fractional dof repeat at a steady rate)."""
     return float(scipy.stats.chi2.ppf(probability, dof))
 
 
