@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 from companion.logs.model import LogData, Reference, finalize_imu
 from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
 from companion.nav.aiding.vehicle import VehicleDecision
-from companion.nav.earth import G0_MPS2, OMEGA_IE_RADPS, gravity_mps2, radii_m
+from companion.nav.earth import G0_MPS2, OMEGA_IE_RADPS, gravity_mps2
 from companion.nav.params import NavParams
 from companion.replay.calibrate import (
     allan_deviation,
@@ -50,6 +50,7 @@ from companion.replay.compare import compare, summarize
 from companion.replay.estimates import COLUMNS, Estimates
 from companion.replay.runner import run_replay
 from companion.service.config import InitConfig
+from companion.sim.sensors import offset_geodetic
 from companion.types import GnssFix
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -288,14 +289,11 @@ def degraded_gnss(drive: Drive, seed: int, gnss_error_states: bool = False) -> l
     for k, i in enumerate(idx):
         if any(a <= t[i] < b for a, b in OUTAGES_S):
             continue
-        lat = math.radians(pos.lat_deg[i])
-        r_n, r_e = radii_m(lat)
+        lat, lon, h = offset_geodetic(math.radians(pos.lat_deg[i]), math.radians(pos.lon_deg[i]),
+                                      pos.height_m[i], err[k])
         fixes.append(GnssFix(
-            t_s=float(t[i]),
-            lat_deg=float(pos.lat_deg[i] + math.degrees(err[k, 0] / (r_n + pos.height_m[i]))),
-            lon_deg=float(pos.lon_deg[i] + math.degrees(
-                err[k, 1] / ((r_e + pos.height_m[i]) * math.cos(lat)))),
-            height_m=float(pos.height_m[i] - err[k, 2]),
+            t_s=float(t[i]), lat_deg=math.degrees(lat), lon_deg=math.degrees(lon),
+            height_m=float(h),
             vel_ned_mps=pos.vel_ned_mps[i] + vel_err[k],
             sigma_h_m=sigma_eff[0], sigma_v_m=sigma_eff[2],
             sigma_vel_mps=GNSS_VEL_SIGMA_MPS, fix_type=3, satellites=8))

@@ -116,6 +116,13 @@ def main(argv: list[str] | None = None) -> int:
                                                                 "pos_max_m")}
     print(f"loopback flight, seed {plan.seed}, {plan.dialect}, {plan.agl_m:.0f} m above ground, "
           f"denied {plan.denied_s}, spoofed {plan.spoof_s}")
+    # a loaded machine starves the live flight (IMU gaps, resets): its fixes, and every row
+    # replayed from its inputs, are then not this flight's figures
+    degraded = {"imu_gaps": run.service.counters.get("link_imu_gap", 0),
+                "resets": run.result["resets"]}
+    if any(degraded.values()):
+        print(f"WARNING: the live flight was degraded ({degraded}): figures not representative; "
+              "re-run on a quieter machine")
     print(f"{'vision fixes':28s} {'pos RMS':>8s} {'denied':>8s} {'spoofed':>8s} {'max':>8s}")
     for name, row in table.items():
         print(f"{name:28s} {row['pos_rms_m']:8.2f} {row['denied_pos_rms_m']:8.2f} "
@@ -123,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"seed": plan.seed, "dialect": plan.dialect, "agl_m": plan.agl_m,
-                       "cases": table}, f, indent=2)
+                       "degraded": degraded, "cases": table}, f, indent=2)
     return 0
 
 

@@ -18,6 +18,7 @@ from companion.nav import earth
 from companion.nav.params import NavParams
 from companion.nav.rotations import euler_to_quat, quat_to_dcm
 from companion.nav.strapdown import Strapdown
+from companion.sim.sensors import offset_geodetic
 from companion.types import GnssFix, ImuSample
 
 LAT0, LON0, H0 = math.radians(50.45), math.radians(30.52), 300.0
@@ -44,13 +45,11 @@ class Flight:
         err = rng.normal(0.0, np.sqrt(params.gnss_pos_var_ned_m2))
         if offset_ned_m is not None:
             err = err + offset_ned_m
-        r_n, r_e = earth.radii_m(llh[0])
-        lat = llh[0] + err[0] / (r_n + llh[2])
-        lon = llh[1] + err[1] / ((r_e + llh[2]) * math.cos(llh[0]))
+        lat, lon, h = offset_geodetic(llh[0], llh[1], llh[2], err)
         v = vel + rng.normal(0.0, math.sqrt(params.gnss_vel_var_m2ps2), 3)
         if vel_offset_mps is not None:
             v = v + vel_offset_mps
-        return GnssFix(t_s, math.degrees(lat), math.degrees(lon), llh[2] - err[2], v)
+        return GnssFix(t_s, math.degrees(lat), math.degrees(lon), h, v)
 
 
 def make_flight(duration_s: float, rate_hz: float = 100.0, vel_ned=(15.0, 5.0, 0.0),
