@@ -47,6 +47,21 @@ class AttitudeSample:
     euler_rad: np.ndarray
 
 
+def attitude_deg_at(attitude: list[AttitudeSample], t_s: np.ndarray, max_gap_s: float
+                    ) -> np.ndarray:
+    """(n, 3) roll, pitch, yaw in degrees of the first attitude sample at or after each time
+    (the last one after the end), NaN where it is more than ``max_gap_s`` away."""
+    t_s = np.asarray(t_s, dtype=float)
+    out = np.full((len(t_s), 3), np.nan)
+    if not attitude:
+        return out
+    att_t = np.array([a.t_s for a in attitude])
+    idx = np.clip(np.searchsorted(att_t, t_s), 0, len(att_t) - 1)
+    near = np.abs(att_t[idx] - t_s) <= max_gap_s
+    out[near] = np.degrees(np.array([a.euler_rad for a in attitude]))[idx[near]]
+    return out
+
+
 @dataclass(slots=True)
 class Reference:
     """A reference trajectory to compare with (autopilot EKF output or RTK truth).

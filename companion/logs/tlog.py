@@ -22,6 +22,7 @@ from companion.logs.model import (
     LogError,
     ParseIssue,
     Reference,
+    attitude_deg_at,
     sort_by_time,
 )
 from companion.mavlink._pymavlink import mavutil
@@ -106,12 +107,6 @@ def _reference(rows: list[tuple[float, ...]], attitude: list[AttitudeSample]) ->
     if not rows:
         return None
     a = np.array(rows)
-    att_t = np.array([s.t_s for s in attitude])
-    euler = np.full((len(a), 3), np.nan)
-    if len(att_t):
-        idx = np.clip(np.searchsorted(att_t, a[:, 0]), 0, len(att_t) - 1)
-        near = np.abs(att_t[idx] - a[:, 0]) <= 0.2
-        degs = np.degrees(np.array([s.euler_rad for s in attitude]))
-        euler[near] = degs[idx[near]]
-        euler[:, 2] = np.where(np.isfinite(euler[:, 2]), euler[:, 2] % 360.0, math.nan)
+    euler = attitude_deg_at(attitude, a[:, 0], max_gap_s=0.2)
+    euler[:, 2] = np.where(np.isfinite(euler[:, 2]), euler[:, 2] % 360.0, math.nan)
     return Reference("GLOBAL_POSITION_INT", a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4:7], euler)

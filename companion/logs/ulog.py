@@ -27,6 +27,7 @@ from companion.logs.model import (
     LogError,
     ParseIssue,
     Reference,
+    attitude_deg_at,
     finalize_imu,
     sort_by_time,
 )
@@ -137,16 +138,8 @@ def _local_reference(lp: dict[str, np.ndarray], undulation_m: float,
 def _reference(ulog: object, undulation_m: float,
                attitude: list[AttitudeSample]) -> Reference | None:
     """vehicle_local_position (valid rows, placed by its reference point), else global."""
-    att_t = np.array([a.t_s for a in attitude])
-    att_deg = np.degrees(np.array([a.euler_rad for a in attitude])) if attitude else None
-
     def euler_at(t: np.ndarray) -> np.ndarray:
-        if att_deg is None or len(att_t) == 0:
-            return np.full((len(t), 3), np.nan)
-        idx = np.clip(np.searchsorted(att_t, t), 0, len(att_t) - 1)
-        out = att_deg[idx].copy()
-        out[np.abs(att_t[idx] - t) > 0.1] = np.nan  # no attitude within 0.1 s
-        return out
+        return attitude_deg_at(attitude, t, max_gap_s=0.1)
 
     lp = _dataset(ulog, "vehicle_local_position")
     if lp is not None and len(lp["timestamp"]):
