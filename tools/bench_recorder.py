@@ -1,9 +1,9 @@
-"""Flight recorder costs: record_* on the caller's thread, the writer thread, disk throughput.
+"""Flight recorder costs: recording calls on the caller's thread, the writer thread, the disk.
 
-Three measurements (CPU times are per thread, so other processes on a shared machine inflate
+The measurements (CPU times are per thread, so other processes on a shared machine inflate
 them less than wall time would; still noisy):
 
-* ``enqueue``: caller-thread CPU of one ``record_*`` call, per kind;
+* ``enqueue``: caller-thread CPU of one ``record_raw`` / ``record_event`` / sink append;
 * ``flight``: a 200 Hz flight's record stream (per IMU sample: the raw RAW_IMU, the pipeline
   IMU event; per second also ATTITUDE 10, GPS_RAW_INT 5, TIMESYNC 1, VPE out 20, states 10,
   frame times 5 and one 640x480 JPEG at quality 85), as fast as it goes: caller and writer CPU
