@@ -66,6 +66,9 @@ def test_broker_outage_does_not_touch_navigation(broker, collector):
         outage["down"] = time.monotonic()
         broker.kill()
         time.sleep(1.5)
+        # Both clients can reconnect while start() still polls the port, so "after the restart"
+        # means after this instant, not after start() returned.
+        outage["restart"] = time.monotonic()
         broker.start()
         outage["up"] = time.monotonic()
 
@@ -90,10 +93,9 @@ def test_broker_outage_does_not_touch_navigation(broker, collector):
     assert run.result["vpe_received"] >= 0.98 * run.result["vpe_sent"]
     stats = run.service.telemetry.stats
     assert stats.reconnects >= 1
-    resumed = [m for m in collector.messages if m[1] == "state" and m[0] > outage["up"]]
-    assert resumed, "no state published after the broker came back"
-    assert "online" in [v for ts, n, v, _ in collector.messages
-                        if n == "status" and ts > outage["up"]]
+    after = [m for m in collector.messages if m[0] > outage["restart"]]
+    assert [m for m in after if m[1] == "state"], "no state published after the broker came back"
+    assert "online" in [v for _, n, v, _ in after if n == "status"]
 
 
 def test_last_will_offline_when_killed(broker, collector):
