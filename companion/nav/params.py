@@ -97,7 +97,9 @@ class NavParams:
     vehicle_nhc_lateral_sigma_mps: float = 0.5
     vehicle_nhc_vertical_sigma_mps: float = 0.5
     vehicle_zupt_sigma_mps: float = 0.02  # body shake of a vehicle at rest with its engine on
-    vehicle_zaru_sigma_radps: float = 0.01  # gyro noise of a 0.1 s mean at rest (vibration)
+    # gyro noise of a 0.1 s mean at rest, per body axis: engine vibration differs by axis (the
+    # drive's roof IMU: 0.13, 0.21, 0.04 deg/s), so one number would be wrong on two of them
+    vehicle_zaru_sigma_body_radps: tuple[float, float, float] = (0.01, 0.01, 0.01)
     # IMU mounting angles relative to the vehicle (ZYX roll, pitch, yaw; C_vb) and the lever arm
     # from the IMU to the point without side-slip (rear-axle centre), body FRD
     vehicle_imu_mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)

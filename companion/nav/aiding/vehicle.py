@@ -83,7 +83,7 @@ def zaru_model(ins: Strapdown, gyro_mean_body_radps: np.ndarray, gyro_bias_radps
     h = np.zeros((3, N_STATES))
     h[:, BG] = np.eye(3)
     innov = np.asarray(gyro_mean_body_radps, dtype=float) - w_ie_b - np.asarray(gyro_bias_radps)
-    return Measurement("zaru", innov, h, np.eye(3) * params.vehicle_zaru_sigma_radps**2)
+    return Measurement("zaru", innov, h, np.diag(np.square(params.vehicle_zaru_sigma_body_radps)))
 
 
 @dataclass(frozen=True, slots=True)
