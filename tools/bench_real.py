@@ -15,8 +15,11 @@ Data: ../shared/data/rtklib_drive (see docs/replay.md for how the installation w
    degradation's sigma and tau (known by construction) and fuses the fixes with their white
    part only; pyins, which has no such states, keeps the white-equivalent R.
 
-Prints a table; ``--json PATH`` writes ``ours``, ``pyins`` (constrained), ``ours_unconstrained``,
-``pyins_unconstrained``, ``gnss`` and ``speed_x_realtime`` (ours, constrained).
+8. Ours also takes ZARU at the rest epochs (noise measured at the initial rest); pyins has no
+   gyro-bias measurement, so ``ours_no_zaru`` is the like-for-like run.
+
+Prints a table; ``--json PATH`` writes ``ours``, ``ours_no_zaru``, ``pyins`` (constrained),
+``ours_unconstrained``, ``pyins_unconstrained``, ``gnss`` and ``speed_x_realtime`` (ours).
 Timings are wall-clock on a shared 2-core machine: noisy.
 """
 
@@ -57,11 +60,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / ".." / "shared" / "data" / "rtklib_drive"
 UPSTREAM = {"time_offset_s": -0.125, "mount_rpy_deg": (0.0, -6.79, 5.35),
             "lever_arm_imu_to_antenna_m": (0.0, -0.05, 0.0)}
-# Degraded GNSS (per axis, 1 sigma) and outages (s after the first RTK epoch)
-GNSS_RATE_HZ = 1.0
-GNSS_SIGMA_NED_M = (2.5, 2.5, 4.0)
-GNSS_TAU_S = 5.0
-GNSS_VEL_SIGMA_MPS = 0.1
+# Outages of the degraded GNSS (s after the first RTK epoch)
 # white part of the degraded fixes with --gnss-error-states: the degradation adds none to the
 # RTK-fixed positions (cm); R must stay > 0, and 0.1 m is far below the GNSS error states'
 # per-fix process noise (2.5 m x sqrt(1 - e^(-2/5)) = 1.4 m), so its value barely matters
@@ -84,6 +83,29 @@ NHC_SIGMA_MPS = 0.1
 NHC_TAU_S = 1.0
 ZUPT_SIGMA_MPS = 0.02
 ROOF_HEIGHT_M = 0.65  # IMU above the axle (upstream's lever arm), for the roll-rate term
+
+
+@dataclass(frozen=True)
+class Degradation:
+    """How RTK-fixed epochs become standalone-like GNSS: ``rate_hz`` fixes with first-order
+    Gauss-Markov position errors (per axis, 1 sigma, correlation time ``tau_s``) and white
+    velocity noise. The default sits inside the issue's 2-5 m; ``--gnss-tau-s`` varies tau."""
+
+    rate_hz: float = 1.0
+    sigma_ned_m: tuple[float, float, float] = (2.5, 2.5, 4.0)
+    tau_s: float = 5.0
+    vel_sigma_mps: float = 0.1
+
+    def white_equivalent_ned_m(self) -> np.ndarray:
+        """The fixes' white-equivalent sigmas (per axis), for a filter without error states."""
+        return white_equivalent(np.array(self.sigma_ned_m), 1.0 / self.rate_hz, self.tau_s)
+
+    def fixes_sigma_ned_m(self, gnss_error_states: bool) -> np.ndarray:
+        """The sigmas the degraded fixes report: their white part when the filter models the
+        correlated part as states, else the white equivalent of the whole error."""
+        if gnss_error_states:
+            return np.full(3, GNSS_WHITE_SIGMA_M)
+        return self.white_equivalent_ned_m()
 
 
 @dataclass
@@ -149,6 +171,11 @@ def load_drive(folder: Path, rest_gyro_bias: bool = False) -> Drive:
         return float(np.sqrt(np.mean(allan_deviation(x[rest], dt, tau) ** 2)) * math.sqrt(tau))
 
     bias_rest = gyro_v[rest].mean(axis=0)
+    # ZARU noise: spread of the constraint-interval gyro means at rest, per axis (the idling
+    # engine shakes the roof differently about each axis)
+    per = round(CONSTRAINT_INTERVAL_S / dt)
+    still = gyro_v[rest][: rest.sum() // per * per]
+    zaru_sigma = still.reshape(-1, per, 3).mean(axis=1).std(axis=0)
     # no-slip point: slip of the IMU/antenna course against the yaw rate (0.25 s means)
     yaw_rate_v = np.interp(pos.t_s - t0, t, np.convolve(gyro_v[:, 2] - bias_rest[2], box,
                                                           mode="same"))
@@ -173,6 +200,7 @@ def load_drive(folder: Path, rest_gyro_bias: bool = False) -> Drive:
         "mount_fit_rms_mps2": resid,
         "rest_s": float(rest.sum() * 0.01),
         "gyro_bias_at_rest_dps": np.degrees(bias_rest).tolist(),
+        "zaru_sigma_body_dps": np.degrees(zaru_sigma).tolist(),
         "gyro_noise_dps_rthz": math.degrees(density(gyro_v, dt)),
         "accel_noise_mps2_rthz": density(accel_v, dt),
         "gyro_noise_1s_dps_rthz": math.degrees(density(gyro_v, 1.0)),
@@ -185,14 +213,14 @@ def load_drive(folder: Path, rest_gyro_bias: bool = False) -> Drive:
     return Drive(t0, pos, t, accel_v, gyro_v, calib)
 
 
-def nav_params(calib: dict, noise_at: str = "sample", gnss_error_states: bool = False
-               ) -> NavParams:
+def nav_params(calib: dict, degradation: Degradation, noise_at: str = "sample",
+               gnss_error_states: bool = False) -> NavParams:
     """Our filter's model of this IMU and GNSS (pyins gets the equivalent, see run_pyins).
 
     ``noise_at`` = "1s" takes the white noise from the Allan deviation at 1 s instead of at
     the sample interval (3-5x lower: the setting that exposed the GNSS re-admission problem).
     ``gnss_error_states``: the GNSS error as filter states (the degradation's sigma and tau)
-    and R of the white part only (``fixes_sigma_ned_m``).
+    and R of the white part only (``Degradation.fixes_sigma_ned_m``).
     """
     suffix = "_1s" if noise_at == "1s" else ""
     gyro_walk = math.radians(IMU_SPEC["gyro_bias_walk_dps_rthz"])
@@ -208,14 +236,15 @@ def nav_params(calib: dict, noise_at: str = "sample", gnss_error_states: bool = 
         accel_bias_tau_s=2.0 * accel_var / accel_walk**2,
         gyro_bias_var_rad2ps2=gyro_var,
         gyro_bias_tau_s=2.0 * gyro_var / gyro_walk**2,
-        gnss_pos_var_ned_m2=tuple(float(s) ** 2 for s in fixes_sigma_ned_m(gnss_error_states)),
-        gnss_vel_var_m2ps2=GNSS_VEL_SIGMA_MPS**2,
-        gnss_error_tau_s=GNSS_TAU_S,  # the degradation's correlation time (integrity sums, states)
+        gnss_pos_var_ned_m2=tuple(
+            float(s) ** 2 for s in degradation.fixes_sigma_ned_m(gnss_error_states)),
+        gnss_vel_var_m2ps2=degradation.vel_sigma_mps**2,
+        gnss_error_tau_s=degradation.tau_s,  # the correlation time (integrity sums, states)
         gnss_error_states=gnss_error_states,
-        gnss_error_sigma_ned_m=GNSS_SIGMA_NED_M,
+        gnss_error_sigma_ned_m=degradation.sigma_ned_m,
         lever_arm_gnss_body_m=UPSTREAM["lever_arm_imu_to_antenna_m"],
-        init_pos_sigma_ned_m=GNSS_SIGMA_NED_M,
-        init_vel_sigma_mps=GNSS_VEL_SIGMA_MPS,
+        init_pos_sigma_ned_m=degradation.sigma_ned_m,
+        init_vel_sigma_mps=degradation.vel_sigma_mps,
         init_level_sigma_rad=math.radians(INIT_LEVEL_SIGMA_DEG),
         init_heading_sigma_rad=math.radians(INIT_HEADING_SIGMA_DEG),
         init_accel_bias_sigma_mps2=INIT_ACCEL_BIAS_SIGMA_MPS2,
@@ -234,27 +263,16 @@ def white_equivalent(sigma: float | np.ndarray, interval_s: float, tau_s: float
     return sigma * math.sqrt((1.0 + phi) / (1.0 - phi))
 
 
-def effective_sigma_ned_m() -> np.ndarray:
-    """The degraded fixes' white-equivalent sigmas (per axis)."""
-    return white_equivalent(np.array(GNSS_SIGMA_NED_M), 1.0 / GNSS_RATE_HZ, GNSS_TAU_S)
-
-
-def fixes_sigma_ned_m(gnss_error_states: bool) -> np.ndarray:
-    """The sigmas the degraded fixes report: their white part when the filter models the
-    correlated part as states, else the white equivalent of the whole error."""
-    return np.full(3, GNSS_WHITE_SIGMA_M) if gnss_error_states else effective_sigma_ned_m()
-
-
-def white_model(params: NavParams) -> NavParams:
+def white_model(params: NavParams, degradation: Degradation) -> NavParams:
     """``params`` for a filter without GNSS error states (pyins): white-equivalent R."""
     return replace(params, gnss_error_states=False, gnss_pos_var_ned_m2=tuple(
-        float(s) ** 2 for s in effective_sigma_ned_m()))
+        float(s) ** 2 for s in degradation.white_equivalent_ned_m()))
 
 
 def constrained(params: NavParams) -> NavParams:
-    """The same model with NHC and ZUPT (no ZARU: pyins cannot take a gyro-bias measurement).
-    The IMU is already in the vehicle frame (mount rotation identity) and the no-slip point is
-    the IMU itself (the fitted offset is 0.00 +- 0.02 m; docs/replay.md)."""
+    """The same model with NHC and ZUPT, the constraints both filters take. The IMU is already
+    in the vehicle frame (mount rotation identity) and the no-slip point is the IMU itself (the
+    fitted offset is 0.00 +- 0.02 m; docs/replay.md)."""
     nhc = white_equivalent(NHC_SIGMA_MPS, CONSTRAINT_INTERVAL_S, NHC_TAU_S)
     return replace(params, vehicle_nhc=True, vehicle_zupt=True,
                    vehicle_update_interval_s=CONSTRAINT_INTERVAL_S,
@@ -262,29 +280,37 @@ def constrained(params: NavParams) -> NavParams:
                    vehicle_zupt_sigma_mps=ZUPT_SIGMA_MPS)
 
 
+def with_zaru(params: NavParams, calib: dict) -> NavParams:
+    """Add ZARU at the rest epochs, with the noise measured at the initial rest. Ours only:
+    pyins has no gyro-bias measurement, so the like-for-like comparison is ``constrained``."""
+    sigma = tuple(math.radians(v) for v in calib["zaru_sigma_body_dps"])
+    return replace(params, vehicle_zaru=True, vehicle_zaru_sigma_body_radps=sigma)
+
+
 def truth_mask(pos: PosSolution) -> np.ndarray:
     return pos.q == 1
 
 
-def degraded_gnss(drive: Drive, seed: int, gnss_error_states: bool = False) -> list[GnssFix]:
-    """1 Hz fixes from RTK-fixed epochs with Gauss-Markov position errors and white velocity
-    noise; none inside the outages. The errors depend on ``seed`` only; the reported sigmas
-    on ``gnss_error_states`` (``fixes_sigma_ned_m``)."""
+def degraded_gnss(drive: Drive, degradation: Degradation, seed: int,
+                  gnss_error_states: bool = False) -> list[GnssFix]:
+    """Fixes from RTK-fixed epochs as ``degradation`` says; none inside the outages. The errors
+    depend on ``seed`` and ``degradation`` only; the reported sigmas on ``gnss_error_states``."""
     rng = np.random.default_rng(seed)
     pos = drive.pos
     t = pos.t_s - drive.t0
-    on_grid = np.abs(t * GNSS_RATE_HZ - np.round(t * GNSS_RATE_HZ)) < 1e-3
+    rate_hz = degradation.rate_hz
+    on_grid = np.abs(t * rate_hz - np.round(t * rate_hz)) < 1e-3
     idx = np.flatnonzero(on_grid & truth_mask(pos))
-    sigma = np.array(GNSS_SIGMA_NED_M)
-    phi = math.exp(-1.0 / (GNSS_RATE_HZ * GNSS_TAU_S))
+    sigma = np.array(degradation.sigma_ned_m)
+    phi = math.exp(-1.0 / (rate_hz * degradation.tau_s))
     err = np.empty((len(idx), 3))
     err[0] = rng.normal(0.0, sigma)
     for k in range(1, len(idx)):
-        gap = round((t[idx[k]] - t[idx[k - 1]]) * GNSS_RATE_HZ)
+        gap = round((t[idx[k]] - t[idx[k - 1]]) * rate_hz)
         ph = phi**gap
         err[k] = ph * err[k - 1] + rng.normal(0.0, sigma * math.sqrt(1.0 - ph * ph))
-    vel_err = rng.normal(0.0, GNSS_VEL_SIGMA_MPS, (len(idx), 3))
-    sigma_eff = fixes_sigma_ned_m(gnss_error_states)
+    vel_err = rng.normal(0.0, degradation.vel_sigma_mps, (len(idx), 3))
+    sigma_eff = degradation.fixes_sigma_ned_m(gnss_error_states)
     fixes = []
     for k, i in enumerate(idx):
         if any(a <= t[i] < b for a, b in OUTAGES_S):
@@ -296,7 +322,7 @@ def degraded_gnss(drive: Drive, seed: int, gnss_error_states: bool = False) -> l
             height_m=float(h),
             vel_ned_mps=pos.vel_ned_mps[i] + vel_err[k],
             sigma_h_m=sigma_eff[0], sigma_v_m=sigma_eff[2],
-            sigma_vel_mps=GNSS_VEL_SIGMA_MPS, fix_type=3, satellites=8))
+            sigma_vel_mps=degradation.vel_sigma_mps, fix_type=3, satellites=8))
     return fixes
 
 
@@ -413,10 +439,19 @@ def score(est: Estimates, truth: Reference, t_from: float) -> dict:
     overall = summarize(c, after)
     inside = summarize(c, after & in_outage)
     h = np.hypot(c.d_ned_m[:, 0], c.d_ned_m[:, 1])
+    # split along and across the true track: NHC bounds the drift across it inside an outage,
+    # nothing bounds the drift along it (the drive has no odometer)
+    v_ref = np.column_stack([np.interp(c.t_s, truth.t_s, truth.vel_ned_mps[:, k]) for k in (0, 1)])
+    u = v_ref / np.maximum(np.hypot(v_ref[:, 0], v_ref[:, 1]), 1e-3)[:, None]
+    along = np.sum(c.d_ned_m[:, :2] * u, axis=1)
+    cross = u[:, 0] * c.d_ned_m[:, 1] - u[:, 1] * c.d_ned_m[:, 0]
+    inside_m = after & in_outage
     out = {
         "h_rms_m": overall["h_rms_m"], "v_rms_m": overall["v_rms_m"],
         "outage_h_rms_m": inside["h_rms_m"], "outage_h_max_m": inside["h_max_m"],
         "outage_v_rms_m": inside["v_rms_m"],
+        "outage_along_rms_m": float(np.sqrt(np.mean(along[inside_m] ** 2))),
+        "outage_cross_rms_m": float(np.sqrt(np.mean(cross[inside_m] ** 2))),
         "h_rms_outside_outages_m": summarize(c, after & ~in_outage)["h_rms_m"],
         "vel_rms_mps": overall["vel_rms_mps"],
         "pitch_rms_deg": overall["pitch_rms_deg"], "yaw_rms_deg": overall["yaw_rms_deg"],
@@ -461,24 +496,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gnss-error-states", action="store_true",
                     help="ours: the GNSS error as 3 Gauss-Markov filter states (the "
                          "degradation's sigma and tau), fixes fused with their white part only")
+    ap.add_argument("--gnss-tau-s", type=float, default=Degradation.tau_s,
+                    help="correlation time of the degraded GNSS error (default %(default)s s; "
+                         "above ~9 s the white-equivalent sigma exceeds the start's 10 m limit "
+                         "unless --gnss-error-states)")
     ap.add_argument("--report", type=Path, metavar="DIR",
                     help="plots and summary of our constrained run against RTK truth")
     ap.add_argument("--estimates", type=Path, metavar="DIR",
-                    help="write ours.csv, pyins.csv (and *_unconstrained.csv) here")
+                    help="write ours.csv, pyins.csv (and *_no_zaru.csv, *_unconstrained.csv) "
+                         "here")
     args = ap.parse_args(argv)
+    if not args.gnss_tau_s > 0.0:
+        ap.error("--gnss-tau-s must be > 0")
+    degradation = Degradation(tau_s=args.gnss_tau_s)
     if not (args.data / "imu_1934.csv").exists():
         print(f"data absent: {args.data}", file=sys.stderr)
         return 2
     drive = load_drive(args.data, args.rest_gyro_bias)
-    base = nav_params(drive.calib, args.imu_noise, args.gnss_error_states)
-    fixes = degraded_gnss(drive, args.seed, args.gnss_error_states)
+    base = nav_params(drive.calib, degradation, args.imu_noise, args.gnss_error_states)
+    fixes = degraded_gnss(drive, degradation, args.seed, args.gnss_error_states)
     data = imu_log(drive, fixes)
     truth = truth_reference(drive)
     report: dict = {"seed": args.seed, "calibration": drive.calib, "upstream": UPSTREAM}
-    variants = [("", constrained(base))]
+    # (suffix, model, pyins too): pyins takes the constraints it can (not ZARU)
+    variants = [("", with_zaru(constrained(base), drive.calib), True),
+                ("_no_zaru", constrained(base), False)]
     if not args.no_unconstrained:
-        variants.append(("_unconstrained", base))
-    for suffix, params in variants:
+        variants.append(("_unconstrained", base, True))
+    for suffix, params, with_pyins in variants:
         result = run_replay(data, params, InitConfig(mode="gnss"), every_s=0.05)
         if len(result.estimates) == 0:
             print(f"our filter never started: {result.status}", file=sys.stderr)
@@ -498,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
                           speed_x_realtime_cpu=span / result.cpu_s, replayed_s=span,
                           start_t_s=t_from, started_how=result.started_how,
                           rest_detector=detector_stats(result.constraints, drive),
-                          settings=_settings(params))
+                          settings=_settings(params, degradation))
             if args.report:
                 from companion.replay.report import write_report
 
@@ -506,10 +551,10 @@ def main(argv: list[str] | None = None) -> int:
                 write_report(args.report, data, result, compare(result.estimates, truth, 0.2),
                              "gnss")
                 data.reference = None
-        if args.no_pyins:
+        if args.no_pyins or not with_pyins:
             continue
         wall0 = time.perf_counter()
-        est_py = run_pyins(data, white_model(params), result.estimates.table[0, :10],
+        est_py = run_pyins(data, white_model(params, degradation), result.estimates.table[0, :10],
                            result.constraints)
         wall = time.perf_counter() - wall0
         report[f"pyins{suffix}"] = score(est_py, truth, t_from)
@@ -542,9 +587,9 @@ def detector_stats(decisions: list[VehicleDecision], drive: Drive) -> dict:
             "true_rest_detected": int((rest & still).sum())}
 
 
-def _settings(params: NavParams) -> dict:
-    return {"gnss_rate_hz": GNSS_RATE_HZ, "gnss_sigma_ned_m": GNSS_SIGMA_NED_M,
-            "gnss_tau_s": GNSS_TAU_S, "gnss_vel_sigma_mps": GNSS_VEL_SIGMA_MPS,
+def _settings(params: NavParams, degradation: Degradation) -> dict:
+    return {"gnss_rate_hz": degradation.rate_hz, "gnss_sigma_ned_m": degradation.sigma_ned_m,
+            "gnss_tau_s": degradation.tau_s, "gnss_vel_sigma_mps": degradation.vel_sigma_mps,
             "outages_s": OUTAGES_S, "imu_spec": IMU_SPEC, "nav_params": params.to_dict()}
 
 
@@ -561,14 +606,15 @@ def _fmt(v: object) -> str:
 
 
 def _print_table(r: dict) -> None:
-    names = [n for n in ("ours", "pyins", "ours_unconstrained", "pyins_unconstrained", "gnss")
-             if n in r]
-    rows = ["h_rms_m", "v_rms_m", "h_rms_outside_outages_m", "outage_h_rms_m", "outage_h_max_m",
+    names = [n for n in ("ours", "ours_no_zaru", "pyins", "ours_unconstrained",
+                         "pyins_unconstrained", "gnss") if n in r]
+    rows = ["h_rms_m", "v_rms_m", "h_rms_outside_outages_m", "outage_h_rms_m",
+            "outage_along_rms_m", "outage_cross_rms_m", "outage_h_max_m",
             "outage1_30s_h_rms_m", "outage2_60s_h_rms_m", "outage1_30s_end_h_m",
             "outage2_60s_end_h_m", "vel_rms_mps", "pitch_rms_deg", "yaw_rms_deg", "epochs",
             "speed_x_realtime"]
-    print("ours, pyins: NHC + ZUPT (the same epochs, rest decisions and sigmas for both); "
-          "*_unconstrained: GNSS only")
+    print("ours_no_zaru, pyins: NHC + ZUPT (the same epochs, rest decisions and sigmas for "
+          "both); ours: also ZARU at rest (pyins has none); *_unconstrained: GNSS only")
     print(f"{'metric':<26}" + "".join(f"{n.replace('_unconstrained', '_unc'):>13}"
                                       for n in names))
     for row in rows:

@@ -164,8 +164,9 @@ def test_zupt_and_zaru_at_rest_hold_velocity_and_learn_the_gyro_bias() -> None:
     """A vehicle at rest with a 0.2 deg/s gyro bias and no GNSS: ZUPT keeps the velocity at
     zero, ZARU estimates the bias (to the Earth rate's share and the noise)."""
     rng = np.random.default_rng(5)
+    # ZARU sigma: a 0.1 s mean of the simulated noise
     params = NavParams(vehicle_zupt=True, vehicle_zaru=True, init_vel_sigma_mps=0.5,
-                       vehicle_zaru_sigma_body_radps=(1e-3,) * 3)  # a 0.1 s mean of the simulated noise
+                       vehicle_zaru_sigma_body_radps=(1e-3,) * 3)
     f = NavFilter(params)
     lat = math.radians(45.0)
     f.initialize(0.0, lat, 0.1, 50.0, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))

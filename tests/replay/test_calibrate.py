@@ -102,8 +102,8 @@ def test_drive_installation_matches_upstream(drive) -> None:
 
 
 def test_degraded_gnss_is_seeded_with_outages_and_stated_errors(bench, drive) -> None:
-    fixes = bench.degraded_gnss(drive, seed=5)
-    again = bench.degraded_gnss(drive, seed=5)
+    fixes = bench.degraded_gnss(drive, bench.Degradation(), seed=5)
+    again = bench.degraded_gnss(drive, bench.Degradation(), seed=5)
     assert [f.lat_deg for f in fixes] == [f.lat_deg for f in again]
     t = np.array([f.t_s for f in fixes])
     assert np.all(np.diff(t) >= 1.0 - 1e-6)
@@ -135,3 +135,11 @@ def test_drive_imu_sits_over_its_no_slip_point(drive) -> None:
     c = drive.calib
     assert abs(c["nhc_lever_x_m"]) < 3 * c["nhc_lever_x_sigma_m"] + 0.05
     assert c["nhc_lever_x_sigma_m"] < 0.05 and c["nhc_roll_lever_rms_mps"] < 0.05
+
+
+def test_drive_zaru_noise_is_measured_per_axis(drive) -> None:
+    """The real drive: the 0.1 s gyro means at rest spread least about the vertical axis (the
+    idling engine rocks the roof in roll and pitch), so ZARU's noise is per axis, not one
+    number (0.13, 0.21, 0.04 deg/s here)."""
+    x, y, z = drive.calib["zaru_sigma_body_dps"]
+    assert 0.0 < z < 0.1 and z < x / 2 and z < y / 2
