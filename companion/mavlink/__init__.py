@@ -6,7 +6,6 @@ The service uses ``MavlinkLink`` (inputs, events, HEARTBEAT, stream requests) an
 
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import (
-    HEALTH_STATES,
     LinkClosed,
     LinkEvent,
     LinkItem,
@@ -16,7 +15,6 @@ from companion.mavlink.link import (
 from companion.mavlink.output import AutopilotOutput, VpeEncoder
 
 __all__ = [
-    "HEALTH_STATES",
     "AutopilotAttitude",
     "AutopilotOutput",
     "GlobalOrigin",

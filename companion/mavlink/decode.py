@@ -151,16 +151,14 @@ class AutopilotAttitude:
 
     t_s: float
     euler_rad: np.ndarray
-    rates_radps: np.ndarray
 
 
-def decode_attitude(msg: object) -> tuple[float, np.ndarray, np.ndarray]:
-    """ATTITUDE → (time_boot_s, [roll, pitch, yaw] rad, body rates rad/s)."""
+def decode_attitude(msg: object) -> tuple[float, np.ndarray]:
+    """ATTITUDE → (time_boot_s, [roll, pitch, yaw] rad); the rates are not used."""
     euler = np.array([msg.roll, msg.pitch, msg.yaw], dtype=float)
-    rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
-    if not (np.all(np.isfinite(euler)) and np.all(np.isfinite(rates))):
+    if not np.all(np.isfinite(euler)):
         raise Rejected("attitude_not_finite")
-    return msg.time_boot_ms * 1e-3, euler, rates
+    return msg.time_boot_ms * 1e-3, euler
 
 
 @dataclass(frozen=True, slots=True)

@@ -46,15 +46,6 @@ AUTOPILOT_KINDS = {
 }
 
 
-HEALTH_STATES = {  # service health → HEARTBEAT system_status
-    "starting": mavlink.MAV_STATE_BOOT,
-    "standby": mavlink.MAV_STATE_STANDBY,  # running, no solution output yet
-    "ok": mavlink.MAV_STATE_ACTIVE,
-    "degraded": mavlink.MAV_STATE_CRITICAL,  # output continues with reduced confidence
-    "failed": mavlink.MAV_STATE_EMERGENCY,  # no usable solution
-}
-
-
 @dataclass(frozen=True, slots=True)
 class LinkEvent:
     """Something the service must react to.
@@ -206,13 +197,9 @@ class MavlinkLink:
                 self._queue.get_nowait()
             self._queue.put_nowait(_CLOSED)
 
-    def set_health(self, health: str | int) -> None:
-        """HEARTBEAT system_status from now on: a name from ``HEALTH_STATES`` or a MAV_STATE."""
-        if isinstance(health, str):
-            if health not in HEALTH_STATES:
-                raise ValueError(f"health {health!r} is not one of {sorted(HEALTH_STATES)}")
-            health = HEALTH_STATES[health]
-        self.health = int(health)
+    def set_health(self, mav_state: int) -> None:
+        """HEARTBEAT system_status (a MAV_STATE) from now on; the service's ``Health`` picks it."""
+        self.health = int(mav_state)
 
     def request_streams(self) -> None:
         """Ask for every stream again (also done automatically on reboot / link restored)."""
@@ -484,9 +471,9 @@ class MavlinkLink:
         self._emit(fix)
 
     def _on_attitude(self, msg: object, now: float) -> None:
-        boot_s, euler, rates = decode_attitude(msg)
+        boot_s, euler = decode_attitude(msg)
         self._observe_boot(boot_s, now)
-        self._emit(AutopilotAttitude(self.mapper.to_companion(boot_s, now), euler, rates))
+        self._emit(AutopilotAttitude(self.mapper.to_companion(boot_s, now), euler))
 
     def _on_system_time(self, msg: object, now: float) -> None:
         self._observe_boot(msg.time_boot_ms * 1e-3, now)

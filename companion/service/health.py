@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from companion.service.config import HealthConfig
 from companion.types import NavState
 
-# MAV_STATE values (common.xml)
+# MAV_STATE values (common.xml; tests/service/test_health.py checks them against pymavlink's),
+# here so that health stays free of the MAVLink I/O
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
@@ -97,8 +98,9 @@ class HealthMonitor:
         if not self.cfg.ekf_source_switch:
             return None
         gnss = self.current.gnss
-        if gnss in ("lost", "spoof_suspected"):
+        if gnss != "good":  # the hold counts uninterrupted good GNSS only
             self._gnss_good_since_s = math.nan
+        if gnss in ("lost", "spoof_suspected"):
             want = self.cfg.ekf_source_set_vision
         elif gnss == "good":
             if math.isnan(self._gnss_good_since_s):

@@ -110,7 +110,7 @@ def test_gps_time_boot_or_unix():
 
 
 def test_attitude_and_origin():
-    t, euler, _rates = decode_attitude(mavlink.MAVLink_attitude_message(1500, 0.1, -0.2, 3.0,
+    t, euler = decode_attitude(mavlink.MAVLink_attitude_message(1500, 0.1, -0.2, 3.0,
                                                                        0.0, 0.0, 0.5))
     assert t == pytest.approx(1.5)
     np.testing.assert_allclose(euler, [0.1, -0.2, 3.0], rtol=1e-6)

@@ -1,0 +1,55 @@
+"""Service health: the heartbeat state each verdict maps to, and the EKF source-set hysteresis."""
+
+from __future__ import annotations
+
+import pytest
+
+from companion.mavlink._pymavlink import mavlink
+from companion.service import health
+from companion.service.config import HealthConfig
+from companion.service.health import Health, HealthMonitor
+
+
+def test_mav_state_numbers_are_common_xml() -> None:
+    """health keeps its own copies (it does not import the MAVLink I/O); they must be the
+    dialect's."""
+    for name in ("STANDBY", "ACTIVE", "CRITICAL", "EMERGENCY"):
+        assert getattr(health, f"MAV_STATE_{name}") == getattr(mavlink, f"MAV_STATE_{name}")
+
+
+@pytest.mark.parametrize("gnss, vision, filt, state", [
+    ("good", "off", "ok", mavlink.MAV_STATE_ACTIVE),
+    ("degraded", "stale", "ok", mavlink.MAV_STATE_ACTIVE),
+    ("spoof_suspected", "ok", "ok", mavlink.MAV_STATE_ACTIVE),  # vision carries the output
+    ("spoof_suspected", "stale", "ok", mavlink.MAV_STATE_CRITICAL),
+    ("lost", "off", "ok", mavlink.MAV_STATE_CRITICAL),
+    ("good", "ok", "initialising", mavlink.MAV_STATE_STANDBY),
+    ("good", "ok", "diverged", mavlink.MAV_STATE_EMERGENCY),
+])
+def test_heartbeat_state_of_each_verdict(gnss: str, vision: str, filt: str, state: int) -> None:
+    assert Health(gnss, vision, filt).mav_state == state
+
+
+def test_source_set_switches_at_once_and_back_after_the_hold() -> None:
+    cfg = HealthConfig(ekf_source_switch=True, ekf_switch_back_s=5.0)
+    monitor = HealthMonitor(cfg, vision_stale_s=2.0, vision_configured=True)
+    monitor.assess(0.0, "good", None, 0.0)
+    assert monitor.wanted_source_set(0.0) is None  # starts on the GNSS set
+    monitor.assess(1.0, "spoof_suspected", None, 1.0)
+    assert monitor.wanted_source_set(1.0) == cfg.ekf_source_set_vision
+    assert monitor.wanted_source_set(1.1) is None  # asked once
+    monitor.assess(2.0, "good", None, 2.0)
+    assert monitor.wanted_source_set(2.0) is None
+    assert monitor.wanted_source_set(6.9) is None  # good for 4.9 s: not yet
+    monitor.assess(6.95, "degraded", None, 6.95)  # not good: the hold starts again
+    assert monitor.wanted_source_set(6.95) is None
+    monitor.assess(7.0, "good", None, 7.0)
+    assert monitor.wanted_source_set(7.0) is None
+    assert monitor.wanted_source_set(11.9) is None
+    assert monitor.wanted_source_set(12.0) == cfg.ekf_source_set_gnss
+
+
+def test_switching_off_never_asks() -> None:
+    monitor = HealthMonitor(HealthConfig(ekf_source_switch=False), 2.0, True)
+    monitor.assess(0.0, "lost", None, 0.0)
+    assert monitor.wanted_source_set(0.0) is None
