@@ -545,6 +545,9 @@ class Service:
             "gnss_blocked": p.counters["gnss_blocked"],
         }
         if self.worker is not None:
+            capture = self.worker.capture
+            out.update(frames_captured=capture.frames, frames_over_rate=capture.skipped,
+                       frames_overwritten=capture.overwritten, camera_ended=capture.ended)
             out.update({f"frames_{k}": v for k, v in self.worker.counters.items()})
         if self.output is not None:
             out.update({f"output_rejected_{k}": v for k, v in self.output.rejected.items()})

@@ -223,3 +223,27 @@ def test_gnss_vision_check_does_not_take_the_receivers_word_for_its_sigma():
                                                  lon_deg=-99.0, cov_neh=np.diag([9.0, 9.0, 1e-4])))
         verdicts[cap] = verdict
     assert verdicts == {10.0: True, 1e9: False}
+
+
+class _BurstSource:
+    """Ten frames 0.1 s apart, all at once (a camera faster than the configured rate)."""
+
+    def __init__(self) -> None:
+        self._stamps = [0.1 * k for k in range(10)]
+
+    def read(self) -> Frame | None:
+        return Frame(self._stamps.pop(0), np.zeros((2, 2, 3), np.uint8)) if self._stamps else None
+
+    def close(self) -> None:
+        pass
+
+
+def test_frames_over_the_configured_rate_are_skipped_and_counted():
+    capture = CaptureThread(_BurstSource(), 2.0, MonotonicClock())
+    capture.start()
+    deadline = time.monotonic() + 3.0
+    while not capture.ended and time.monotonic() < deadline:
+        time.sleep(0.01)
+    capture.stop()
+    # 2 fps keeps t = 0.0 and 0.5 s (capture-time spacing, not arrival spacing)
+    assert capture.ended and capture.frames == 2 and capture.skipped == 8
