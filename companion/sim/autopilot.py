@@ -32,6 +32,7 @@ from companion.mavlink.decode import GlobalOrigin
 from companion.mavlink.output import ardupilot_errors
 from companion.nav import earth
 from companion.nav.earth import G0_MPS2
+from companion.sim.sensors import offset_geodetic
 from companion.types import GnssFix
 
 DIALECTS = ("ardupilot", "px4")
@@ -131,13 +132,10 @@ class StationarySource:
                 self._w_body + self._rng.normal(0.0, self._sigma_w, 3))
 
     def gnss_at(self, t_s: float) -> GnssFix | None:
-        dn, de, dd = self._rng.normal(0.0, (5.0, 6.0, 10.0))
-        r_n, r_e = earth.radii_m(math.radians(self.lat_deg))
-        return GnssFix(
-            t_s, self.lat_deg + math.degrees(dn / r_n),
-            self.lon_deg + math.degrees(de / (r_e * math.cos(math.radians(self.lat_deg)))),
-            self.height_m - dd, self._rng.normal(0.0, 0.05, 3), 5.0, 10.0, 0.05, 3, 12,
-        )
+        lat, lon, h = offset_geodetic(math.radians(self.lat_deg), math.radians(self.lon_deg),
+                                      self.height_m, self._rng.normal(0.0, (5.0, 6.0, 10.0)))
+        return GnssFix(t_s, math.degrees(lat), math.degrees(lon), h,
+                       self._rng.normal(0.0, 0.05, 3), 5.0, 10.0, 0.05, 3, 12)
 
     def attitude_at(self, t_s: float) -> np.ndarray | None:
         return np.array([0.0, 0.0, self.yaw_rad])
