@@ -35,7 +35,7 @@ import numpy as np
 from companion.nav.params import NavParams
 from companion.service.config import ServiceConfig
 from companion.service.service import Service, ServiceObserver
-from companion.sim.autopilot import SimAutopilot
+from companion.sim.autopilot import ScaledClock, SimAutopilot
 from companion.sim.loopback import (
     FreshGnssSource,
     LoopbackPlan,
@@ -45,18 +45,6 @@ from companion.sim.loopback import (
 from companion.types import NavState
 
 WARMUP_S = 4.0
-
-
-class MonotonicSimClock:
-    """The autopilot on the machine's monotonic clock, like the service (speedup 1)."""
-
-    speedup = 1.0
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def wall_delay_s(self, t_s: float) -> float:
-        return max(t_s - time.monotonic(), 0.0)
 
 
 class LatencyProbe(ServiceObserver):
@@ -117,7 +105,9 @@ def measure(rate_hz: float, run_s: float) -> dict:
     proc.start()
     time.sleep(0.5)
     autopilot = SimAutopilot(FreshGnssSource(data, plan.duration_s), "ardupilot",
-                             f"udpout:127.0.0.1:{port}", MonotonicSimClock()).start()
+                             f"udpout:127.0.0.1:{port}",
+                             # on the machine's monotonic clock, like the service's (to < 1 us)
+                             ScaledClock(1.0, start_s=time.monotonic())).start()
     started_s = time.monotonic()
     try:
         result = parent.recv() if parent.poll(run_s + 30.0) else {}
