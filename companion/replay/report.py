@@ -9,17 +9,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pyproj import Transformer
 
 from companion.logs.model import LogData, Reference
-from companion.nav.earth import radii_m
 from companion.replay.compare import Comparison, summarize
 from companion.replay.runner import ReplayResult
 
 
 def _local_en(lat_deg: np.ndarray, lon_deg: np.ndarray, lat0: float, lon0: float) -> np.ndarray:
-    r_n, r_e = radii_m(math.radians(lat0))
-    return np.column_stack([np.radians(lon_deg - lon0) * r_e * math.cos(math.radians(lat0)),
-                            np.radians(lat_deg - lat0) * r_n])
+    """East/north metres for the track plot: azimuthal equidistant about the start (pyproj), so
+    a long flight's track is not bent by a flat-Earth approximation."""
+    to_local = Transformer.from_crs(
+        "EPSG:4326", f"+proj=aeqd +lat_0={lat0} +lon_0={lon0} +datum=WGS84 +units=m",
+        always_xy=True)
+    return np.column_stack(to_local.transform(np.asarray(lon_deg), np.asarray(lat_deg)))
 
 
 def build_summary(data: LogData, result: ReplayResult, comparison: Comparison | None,
