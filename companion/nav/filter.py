@@ -51,6 +51,7 @@ from companion.nav.kalman import (
     PartResult,
     UpdateResult,
     chi2_threshold,
+    inflate_leading,
     innovation_stats,
     joseph_update,
 )
@@ -484,7 +485,7 @@ class NavFilter:
         if scale > 0.0:
             self._count("gnss_readmitted")
             if scale > 1.0:  # drift: the INS covariance was too small to contain the GNSS
-                self.p = self.p * scale
+                self.p = inflate_leading(self.p, N_STATES, scale)
                 self._count("gnss_readmitted_inflated")
                 stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
         if not allowed:

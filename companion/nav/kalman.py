@@ -81,3 +81,13 @@ def joseph_update(
     if not (np.isfinite(d).all() and (d > 0.0).all()):
         return None
     return k @ innov, p_new
+
+
+def inflate_leading(p: np.ndarray, n: int, scale: float) -> np.ndarray:
+    """P with its first ``n`` states' errors taken as sqrt(scale) larger: T P T with
+    T = diag(sqrt(scale) I_n, I). Their block grows by ``scale``, their cross terms by
+    sqrt(scale), the rest is untouched, and P stays positive definite. The INS block is inflated
+    when GNSS is re-admitted after INS drift; augmented states (the GNSS error) keep theirs."""
+    t = np.ones(p.shape[0])
+    t[:n] = np.sqrt(scale)
+    return p * np.outer(t, t)

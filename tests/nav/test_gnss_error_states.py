@@ -17,6 +17,7 @@ import pytest
 import scipy.stats
 
 from companion.nav.filter import GNSS_ERR, NavFilter
+from companion.nav.kalman import inflate_leading
 from companion.nav.params import NavParams
 from companion.sim import sensors
 from companion.sim import trajectory as tr
@@ -292,3 +293,16 @@ def test_settings_round_trip() -> None:
     p = NavParams(gnss_error_states=True, gnss_error_tau_s=5.0,
                   gnss_error_sigma_ned_m=(2.5, 2.5, 4.0))
     assert NavParams.from_dict(p.to_dict()) == p
+
+
+def test_drift_inflation_leaves_the_gnss_error_block() -> None:
+    """Re-admission after INS drift inflates the INS block (x scale, cross terms x sqrt(scale))
+    and keeps the GNSS error states' own covariance; P stays positive definite."""
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(18, 18))
+    p = a @ a.T + 18.0 * np.eye(18)
+    q = inflate_leading(p, 15, 9.0)
+    assert np.allclose(q[:15, :15], 9.0 * p[:15, :15])
+    assert np.allclose(q[:15, 15:], 3.0 * p[:15, 15:]) and np.allclose(q[15:, 15:], p[15:, 15:])
+    assert np.linalg.eigvalsh(q).min() > 0.0
+    assert np.allclose(inflate_leading(p[:15, :15], 15, 9.0), 9.0 * p[:15, :15])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from companion.nav.filter import NavFilter
 from companion.nav.integrity import GnssIntegrity
@@ -14,8 +15,8 @@ from companion.nav.rotations import quat_mult, rotvec_to_quat
 GNSS_EVERY = 20  # 5 Hz GNSS with the 100 Hz test IMU
 
 
-def _start(flight) -> NavFilter:
-    f = NavFilter(NavParams())
+def _start(flight, params: NavParams | None = None) -> NavFilter:
+    f = NavFilter(params or NavParams())
     llh, vel = flight.truth_at(0.0)
     f.initialize(0.0, llh[0], llh[1], llh[2], vel, flight.q_nb)
     return f
@@ -65,12 +66,15 @@ def test_horizontal_velocity_without_vertical_is_fused(flight_120s) -> None:
     assert res.reason == "" and res.part("gnss_vel").dof == 2 and res.dof == 5
 
 
-def test_way_back_after_an_unmodelled_tilt_upset(flight_120s) -> None:
+@pytest.mark.parametrize("gnss_error_states", [False, True])
+def test_way_back_after_an_unmodelled_tilt_upset(flight_120s, gnss_error_states) -> None:
     """A 1.8 deg pitch error the INS did not sense (outside P) drives the velocity innovation
     out of its gate gradually: the onset is within the disturbance allowance D0, so after the
-    flag GNSS comes back with P inflated and the error returns to metres."""
+    flag GNSS comes back with P inflated and the error returns to metres. With GNSS error
+    states only the INS block is inflated, so the fixes still correct the INS."""
     rng = np.random.default_rng(22)
-    f = _start(flight_120s)
+    f = _start(flight_120s, NavParams(gnss_error_states=gnss_error_states,
+                                      gnss_error_tau_s=60.0))
     _fly(f, flight_120s, 0, 3000, rng)
     f.ins.q = [float(v) for v in quat_mult(rotvec_to_quat(np.array([0.0, math.radians(1.8),
                                                                       0.0])),
