@@ -48,6 +48,17 @@ class GnssFix:
 
 
 @dataclass(slots=True)
+class SpeedSample:
+    """A wheeled vehicle's measured forward speed (odometer, wheel speed), signed (negative when
+    reversing), with its 1-sigma; it must carry any uncalibrated scale error (there is no
+    scale-factor state): fused as the no-slip point's velocity along the vehicle's x."""
+
+    t_s: float
+    speed_mps: float
+    sigma_mps: float
+
+
+@dataclass(slots=True)
 class Frame:
     """A camera frame stamped at capture (not at processing)."""
 

@@ -54,7 +54,7 @@ from companion.replay.estimates import COLUMNS, Estimates
 from companion.replay.runner import run_replay
 from companion.service.config import InitConfig
 from companion.sim.sensors import offset_geodetic
-from companion.types import GnssFix
+from companion.types import GnssFix, SpeedSample
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / ".." / "shared" / "data" / "rtklib_drive"
@@ -82,6 +82,7 @@ CONSTRAINT_INTERVAL_S = 0.1
 NHC_SIGMA_MPS = 0.1
 NHC_TAU_S = 1.0
 ZUPT_SIGMA_MPS = 0.02
+WHEEL_SCALE_SIGMA = 0.005  # an uncalibrated tyre's radius error (--wheel-speed)
 ROOF_HEIGHT_M = 0.65  # IMU above the axle (upstream's lever arm), for the roll-rate term
 
 
@@ -326,6 +327,28 @@ def degraded_gnss(drive: Drive, degradation: Degradation, seed: int,
     return fixes
 
 
+def wheel_speeds(drive: Drive, seed: int, noise_mps: float) -> list[SpeedSample]:
+    """What-if: an odometer the drive did not have, made from the RTK-fixed speed (the antenna
+    is over the no-slip point: docs/replay.md) with a seeded scale error (1 sigma
+    WHEEL_SCALE_SIGMA, as an uncalibrated tyre) and white noise. The samples report the noise;
+    the scale error is the filter's scale state (``with_wheel_speed``). Forward speed: the car
+    never reverses."""
+    rng = np.random.default_rng(10_000 + seed)
+    scale = 1.0 + rng.normal(0.0, WHEEL_SCALE_SIGMA)
+    pos = drive.pos
+    ok = truth_mask(pos)
+    speed = np.hypot(pos.vel_ned_mps[ok, 0], pos.vel_ned_mps[ok, 1])
+    measured = scale * speed + rng.normal(0.0, noise_mps, len(speed))
+    return [SpeedSample(float(t), float(v), noise_mps)
+            for t, v in zip(pos.t_s[ok] - drive.t0, measured, strict=True)]
+
+
+def with_wheel_speed(params: NavParams) -> NavParams:
+    """The wheel speed's scale error as a filter state with the odometer's stated sigma."""
+    return replace(params, vehicle_speed_scale_state=True,
+                   vehicle_speed_scale_sigma=WHEEL_SCALE_SIGMA)
+
+
 def imu_log(drive: Drive, fixes: list[GnssFix]) -> LogData:
     data = LogData(format="rtklib", path=str(DATA))
     data.imu = finalize_imu(drive.t_s, drive.accel_v, drive.gyro_v, data.issues, "imu")
@@ -500,6 +523,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="correlation time of the degraded GNSS error (default %(default)s s; "
                          "above ~9 s the white-equivalent sigma exceeds the start's 10 m limit "
                          "unless --gnss-error-states)")
+    ap.add_argument("--wheel-speed", type=float, metavar="NOISE_MPS",
+                    help="what-if, ours only: add an odometer made from the RTK speed with this "
+                         f"white noise and a {WHEEL_SCALE_SIGMA:.1%} (1 sigma) scale error")
     ap.add_argument("--report", type=Path, metavar="DIR",
                     help="plots and summary of our constrained run against RTK truth")
     ap.add_argument("--estimates", type=Path, metavar="DIR",
@@ -508,6 +534,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not args.gnss_tau_s > 0.0:
         ap.error("--gnss-tau-s must be > 0")
+    if args.wheel_speed is not None and not args.wheel_speed > 0.0:
+        ap.error("--wheel-speed must be > 0")
     degradation = Degradation(tau_s=args.gnss_tau_s)
     if not (args.data / "imu_1934.csv").exists():
         print(f"data absent: {args.data}", file=sys.stderr)
@@ -516,6 +544,10 @@ def main(argv: list[str] | None = None) -> int:
     base = nav_params(drive.calib, degradation, args.imu_noise, args.gnss_error_states)
     fixes = degraded_gnss(drive, degradation, args.seed, args.gnss_error_states)
     data = imu_log(drive, fixes)
+    if args.wheel_speed is not None:
+        data.speed = wheel_speeds(drive, args.seed, args.wheel_speed)
+        base = with_wheel_speed(base)
+        args.no_pyins = True  # pyins gets no wheel speed here: no comparison
     truth = truth_reference(drive)
     report: dict = {"seed": args.seed, "calibration": drive.calib, "upstream": UPSTREAM}
     # (suffix, model, pyins too): pyins takes the constraints it can (not ZARU)

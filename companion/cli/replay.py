@@ -28,6 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="input format (auto: from the file's first bytes); recording = a "
                         "companion run recording (folder or segment), replayed exactly")
     p.add_argument("--gnss", type=Path, help="GNSS CSV (with --format csv)")
+    p.add_argument("--speed", type=Path, metavar="CSV",
+                   help="wheel speeds t_s, speed_mps, sigma_mps on the log's time axis (ground "
+                        "vehicles; with [nav] vehicle_* for the mounting and lever arm)")
     p.add_argument("--reference", type=Path,
                    help="reference trajectory as an estimates CSV (overrides the log's own)")
     p.add_argument("--out", type=Path, help="estimates CSV to write")
@@ -85,6 +88,14 @@ def handler(args: argparse.Namespace) -> int:
         print(f"companion replay: {exc}", file=sys.stderr)
         return 1
     bar.close()
+    if args.speed is not None:
+        from companion.logs.csvpair import read_speed_csv
+
+        try:
+            data.speed = read_speed_csv(args.speed, data.issues)
+        except (LogError, OSError) as exc:
+            print(f"companion replay: {exc}", file=sys.stderr)
+            return 1
     for issue in data.issues:
         print(f"companion replay: {data.path}: {issue}", file=sys.stderr)
     if args.reference is not None:

@@ -3,6 +3,8 @@
 IMU file, one row per sample: ``t_s, ax, ay, az, gx, gy, gz`` (s; m/s^2 specific force and rad/s,
 body FRD). GNSS file: ``t_s, lat_deg, lon_deg, alt_m`` (alt ellipsoidal, or MSL plus the
 configured geoid undulation) with optional ``vn_mps, ve_mps, vd_mps, sigma_h_m, sigma_v_m``.
+Wheel-speed file (ground vehicles, any log format): ``t_s, speed_mps, sigma_mps`` (signed forward
+speed on the log's time axis, and its 1-sigma including any scale error).
 Both need a header row naming the columns (any order; unknown columns are ignored; ``#`` starts
 a comment line). A row that does not parse is skipped and counted with its line number.
 """
@@ -17,11 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from companion.logs.model import LogData, LogError, ParseIssue, finalize_imu, sort_by_time
-from companion.types import GnssFix
+from companion.types import GnssFix, SpeedSample
 
 IMU_COLUMNS = ("t_s", "ax", "ay", "az", "gx", "gy", "gz")
 GNSS_COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m")
 GNSS_OPTIONAL = ("vn_mps", "ve_mps", "vd_mps", "sigma_h_m", "sigma_v_m")
+SPEED_COLUMNS = ("t_s", "speed_mps", "sigma_mps")
 MAX_LISTED_BAD_ROWS = 5
 
 
@@ -81,6 +84,13 @@ def read_gnss_csv(path: str | Path, issues: list[ParseIssue],
             vel_ned_mps=np.array([r.get(c, math.nan) for c in ("vn_mps", "ve_mps", "vd_mps")]),
             sigma_h_m=r.get("sigma_h_m", math.nan), sigma_v_m=r.get("sigma_v_m", math.nan)))
     return sort_by_time(fixes, issues, Path(path).name)
+
+
+def read_speed_csv(path: str | Path, issues: list[ParseIssue]) -> list[SpeedSample]:
+    """Wheel speeds; the filter refuses (and counts) out-of-range values and sigmas."""
+    samples = [SpeedSample(r["t_s"], r["speed_mps"], r["sigma_mps"])
+               for r in _rows(Path(path), SPEED_COLUMNS, (), issues)]
+    return sort_by_time(samples, issues, Path(path).name)
 
 
 def read_csv_pair(imu_path: str | Path, gnss_path: str | Path | None,

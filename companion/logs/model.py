@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.types import GnssFix, ImuSample
+from companion.types import GnssFix, ImuSample, SpeedSample
 
 
 class LogError(ValueError):
@@ -92,6 +92,7 @@ class LogData:
     gnss: list[GnssFix] = field(default_factory=list)
     baro: list[BaroSample] = field(default_factory=list)
     attitude: list[AttitudeSample] = field(default_factory=list)
+    speed: list[SpeedSample] = field(default_factory=list)  # wheel speeds (--speed CSV)
     reference: Reference | None = None
     issues: list[ParseIssue] = field(default_factory=list)
     messages: int = 0
@@ -105,8 +106,8 @@ class LogData:
     def summary(self) -> str:
         ref = f"{self.reference.source} ({len(self.reference)})" if self.reference else "none"
         return (f"{self.format} {self.path}: {len(self.imu)} IMU, {len(self.gnss)} GNSS, "
-                f"{len(self.baro)} baro, reference {ref}, {self.duration_s:.1f} s, "
-                f"{len(self.issues)} issue(s)")
+                f"{len(self.baro)} baro, {len(self.speed)} wheel speed, reference {ref}, "
+                f"{self.duration_s:.1f} s, {len(self.issues)} issue(s)")
 
 
 def finalize_imu(times_s: np.ndarray, accel_mps2: np.ndarray, gyro_radps: np.ndarray,

@@ -75,10 +75,14 @@ class NavFilter:
         self.integrity = GnssIntegrity(self.params)
         self._counters: Counter[str] = Counter()
         self._q = state_noise_psd(self.params)
-        self._n = N_STATES + 3 if self.params.gnss_error_states else N_STATES
+        self._ges = self.params.gnss_error_states
+        # augmented states after the 15: the GNSS error (3), then the wheel-speed scale (1)
+        self._n = N_STATES + 3 * self._ges + self.params.vehicle_speed_scale_state
+        self._k = self._n - 1 if self.params.vehicle_speed_scale_state else None
         self.ins: Strapdown | None = None
         self.p = np.zeros((self._n, self._n))
         self.gnss_err_ned_m = np.zeros(3)  # correlated GNSS error estimate (augmented only)
+        self.speed_scale = 0.0  # wheel-speed scale error k estimate (its state, when on)
         self.ba = (0.0, 0.0, 0.0)
         self.bg = (0.0, 0.0, 0.0)
         self.t = math.nan
@@ -123,7 +127,10 @@ class NavFilter:
             raise ValueError("initialize: p0 must be a finite 15x15 matrix")
         self.p = _embed(p_ins, self._n)
         self.gnss_err_ned_m = np.zeros(3)
-        if self._n > N_STATES:
+        self.speed_scale = 0.0
+        if self._k is not None:
+            self.p[self._k, self._k] = self.params.vehicle_speed_scale_sigma**2
+        if self._ges:
             s_b = np.diag(np.square(self.params.gnss_error_sigma_ned_m))
             self.p[GNSS_ERR, GNSS_ERR] = s_b
             if pos_from_gnss:
@@ -275,14 +282,19 @@ class NavFilter:
 
     def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
         phi, qd = self._transition(dt, f_ned)
-        if self._n > N_STATES:  # blkdiag(Phi15, a I), blkdiag(Qd15, S (1 - a^2)), a = e^(-dt/tau)
-            a = math.exp(-dt / self.params.gnss_error_tau_s)
-            phi = _embed(phi, self._n)
+        # augmented states: first-order Gauss-Markov, Phi a = e^(-dt/tau), Qd S (1 - a^2)
+        phi, qd = _embed(phi, self._n), _embed(qd, self._n)
+        prm = self.params
+        if self._ges:
+            a = math.exp(-dt / prm.gnss_error_tau_s)
             phi[GNSS_ERR, GNSS_ERR] = np.eye(3) * a
-            qd = _embed(qd, self._n)
-            qd[GNSS_ERR, GNSS_ERR] = np.diag(
-                np.square(self.params.gnss_error_sigma_ned_m) * (1.0 - a * a))
+            qd[GNSS_ERR, GNSS_ERR] = np.diag(np.square(prm.gnss_error_sigma_ned_m) * (1 - a * a))
             self.gnss_err_ned_m = self.gnss_err_ned_m * a
+        if self._k is not None:
+            a = math.exp(-dt / prm.vehicle_speed_scale_tau_s)
+            phi[self._k, self._k] = a
+            qd[self._k, self._k] = prm.vehicle_speed_scale_sigma**2 * (1.0 - a * a)
+            self.speed_scale *= a
         p = phi @ self.p @ phi.T + qd
         self.p = 0.5 * (p + p.T)
         self._check_health()
@@ -299,7 +311,7 @@ class NavFilter:
     # ------------------------------------------------------------------ history
     def _new_epoch(self) -> None:
         snap = (self.t, self.ins.snapshot(), self.ba, self.bg, self.p.copy(), self._last_p_t,
-                self._f_ned, self.gnss_err_ned_m)
+                self._f_ned, self.gnss_err_ned_m, self.speed_scale)
         self._epochs.append([self.t, snap, []])
         horizon = self.t - self.params.max_delay_s
         while len(self._epochs) > 1 and self._epochs[1][0] < horizon:
@@ -309,7 +321,8 @@ class NavFilter:
         self._epochs[-1][2].append(event)
 
     def _restore(self, snap: tuple) -> None:
-        self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned, self.gnss_err_ned_m = snap
+        (self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned, self.gnss_err_ned_m,
+         self.speed_scale) = snap
         self.ins.restore(ins)
         self.p = p.copy()
         self._acc = [0.0, 0.0, 0.0]
@@ -366,6 +379,14 @@ class NavFilter:
         if not self.initialized:
             return self._rejected("vehicle", "not_initialized")
         return self._fuse("vehicle", decision.t_s, decision)
+
+    def update_speed(self, t_s: float, speed_mps: float, sigma_mps: float) -> UpdateResult:
+        """Fuse a wheeled vehicle's measured forward speed (odometer, wheel speed) at ``t_s``:
+        the no-slip point's velocity along the vehicle's x axis, signed, 1-sigma
+        ``sigma_mps`` (``vehicle.speed_model``). Counted ``speed_accepted`` / ``speed_gate``."""
+        if not self.initialized:
+            return self._rejected("speed", "not_initialized")
+        return self._fuse("speed", t_s, (t_s, speed_mps, sigma_mps))
 
     def _vehicle_parts(self, decision: vehicle.VehicleDecision
                        ) -> list[Callable[[], Measurement]]:
@@ -448,9 +469,10 @@ class NavFilter:
                 "vision": lambda: optical.vision_model(self.ins, payload, self.params),
                 "heading": lambda: optical.heading_model(self.ins, *payload),
                 "baro": lambda: baro.height_model(self.ins, *payload),
+                "speed": lambda: self._speed_measurement(*payload[1:]),
             }[kind]()
-            if kind == "vision" and not isinstance(model, str):
-                self._align_to_stamp([model], payload.t_s)
+            if kind in ("vision", "speed") and not isinstance(model, str):
+                self._align_to_stamp([model], payload.t_s if kind == "vision" else payload[0])
             result = self._rejected(kind, model) if isinstance(model, str) else \
                 self._gated_update(kind, [model])
             if kind == "vision" and result.accepted:
@@ -493,9 +515,21 @@ class NavFilter:
             return self._rejected("gnss", "integrity", innov), decision
         return self._gated_update("gnss", parts, stats), decision
 
+    def _speed_measurement(self, speed_mps: float, sigma_mps: float) -> Measurement | str:
+        """The wheel speed with the scale estimate, and its H column on the scale state."""
+        built = vehicle.speed_model(self.ins, self._c_vb, speed_mps, sigma_mps, self.params,
+                                    self.speed_scale)
+        if isinstance(built, str):
+            return built
+        m, v_forward_mps = built
+        if self._k is not None:
+            m.h = _embed(m.h, self._n, rows=False)
+            m.h[0, self._k] = v_forward_mps
+        return m
+
     def _with_gnss_error(self, m: Measurement) -> Measurement:
         """GNSS position as p + b + white: the innovation less the estimate of b, H + I on b."""
-        if self._n == N_STATES:
+        if not self._ges:
             return m
         h = _embed(m.h, self._n, rows=False)
         h[:, GNSS_ERR] = np.eye(3)
@@ -513,7 +547,8 @@ class NavFilter:
         A measurement is fused at the IMU sample at or before its stamp (or the latest one),
         up to one IMU interval off: at 20 m/s and 100 Hz that is 0.2 m of along-track bias,
         so the innovation takes the INS position at t_m, p + v (t_m - t), velocity
-        v + a (t_m - t), a = f + g from the last covariance interval, and for vision also the
+        v + a (t_m - t), a = f + g from the last covariance interval (a wheel speed through its
+        H's velocity columns), and for vision also the
         attitude turned by the body rate over t_m - t (first order).
         """
         lead = t_m - self.t
@@ -527,11 +562,13 @@ class NavFilter:
                 # attitude columns (agl x rate: 2 m at 750 m, 0.3 rad/s, 10 ms) are included
                 w_ned = self.ins.c_nb() @ np.asarray(self.ins.w_body, dtype=float)
                 m.innovation = m.innovation - (m.h[:, POS] @ v + m.h[:, ATT] @ w_ned) * lead
-            elif m.kind == "gnss_vel":
+            elif m.kind in ("gnss_vel", "speed"):
                 acc = self._f_ned + np.array([0.0, 0.0, earth.gravity_mps2(self.ins.lat,
                                                                            self.ins.h)])
-                rows = len(m.innovation)
-                m.innovation = m.innovation - acc[:rows] * lead
+                if m.kind == "speed":  # the velocity at the stamp, through the speed's H
+                    m.innovation = m.innovation - m.h[:, VEL] @ acc * lead
+                else:
+                    m.innovation = m.innovation - acc[:len(m.innovation)] * lead
             else:  # gnss_pos (N, E, D)
                 m.innovation = m.innovation - v[:len(m.innovation)] * lead
 
@@ -601,8 +638,10 @@ class NavFilter:
         ins.q = [float(v) for v in q]
         self.ba = tuple(self.ba[i] + float(dx[9 + i]) for i in range(3))
         self.bg = tuple(self.bg[i] + float(dx[12 + i]) for i in range(3))
-        if self._n > N_STATES:
+        if self._ges:
             self.gnss_err_ned_m = self.gnss_err_ned_m + dx[GNSS_ERR]
+        if self._k is not None:
+            self.speed_scale += float(dx[self._k])
 
     # ------------------------------------------------------------------ output
     def covariance(self) -> np.ndarray:
@@ -617,7 +656,7 @@ class NavFilter:
 
     def gnss_error_covariance(self) -> np.ndarray:
         """3x3 covariance of ``gnss_err_ned_m`` at the last covariance epoch (augmented only)."""
-        if self._n == N_STATES:
+        if not self._ges:
             raise RuntimeError("gnss_error_covariance: params.gnss_error_states is off")
         return self.p[GNSS_ERR, GNSS_ERR].copy()
 

@@ -23,7 +23,8 @@ DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
 DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
 _NON_NEGATIVE = ("cov_interval_s", "gnss_error_tau_s")
 _SIGNED = ("vehicle_imu_mount_rpy_rad",)  # any finite value (lever arms too, by prefix)
-_SWITCHES = ("vehicle_nhc", "vehicle_zupt", "vehicle_zaru", "gnss_error_states")
+_SWITCHES = ("vehicle_nhc", "vehicle_zupt", "vehicle_zaru", "vehicle_speed_scale_state",
+             "gnss_error_states")
 
 
 @dataclass
@@ -102,6 +103,12 @@ class NavParams:
     vehicle_zaru_sigma_body_radps: tuple[float, float, float] = (0.01, 0.01, 0.01)
     # IMU mounting angles relative to the vehicle (ZYX roll, pitch, yaw; C_vb) and the lever arm
     # from the IMU to the point without side-slip (rear-axle centre), body FRD
+    # wheel speed (NavFilter.update_speed): measured = (1 + k) v_forward, k an extra
+    # Gauss-Markov state when on (a tyre's radius error: steady 1-sigma, slow drift); off, the
+    # sample sigmas must carry the scale error
+    vehicle_speed_scale_state: bool = False
+    vehicle_speed_scale_sigma: float = 0.01
+    vehicle_speed_scale_tau_s: float = 3600.0
     vehicle_imu_mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lever_arm_nhc_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # stationarity: spread of the interval means over the window below both thresholds

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from companion.service.pipeline import Event
-from companion.types import GnssFix, ImuSample, NavState, VisionFix
+from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 
 MAGIC = b"\x89CPREC\r\n"  # PNG-style: a high byte and CR LF catch text-mode and 7-bit damage
 VERSION = 1
@@ -56,13 +56,14 @@ class RecordType(IntEnum):
     EV_BLOCK_GNSS = 16  # ... or stopped trusting GNSS
     EV_UNBLOCK_GNSS = 17  # ... or trusts it again
     EV_VISION_LOS = 18  # a vision fix with its line of sight (replaces EV_VISION in new files)
+    EV_SPEED = 19  # a wheel speed (ground vehicles)
 
 
 EVENT_TYPES = {"imu": RecordType.EV_IMU, "gnss": RecordType.EV_GNSS,
                "attitude": RecordType.EV_ATTITUDE, "vision": RecordType.EV_VISION_LOS,
                "reset": RecordType.EV_RESET, "reposition": RecordType.EV_REPOSITION,
                "block_gnss": RecordType.EV_BLOCK_GNSS,
-               "unblock_gnss": RecordType.EV_UNBLOCK_GNSS}
+               "unblock_gnss": RecordType.EV_UNBLOCK_GNSS, "speed": RecordType.EV_SPEED}
 
 
 TEXT_EVENT_KINDS = {RecordType.EV_RESET: "reset", RecordType.EV_BLOCK_GNSS: "block_gnss",
@@ -142,6 +143,7 @@ _ATT = struct.Struct("<4d")
 _VISION = struct.Struct("<?17dI")
 _LOS = struct.Struct("<7d")
 _REPOSITION = struct.Struct("<6d")
+_SPEED = struct.Struct("<3d")
 _FRAME_TIME = struct.Struct("<dII")
 _FRAME_JPEG = struct.Struct("<dB")
 _NAV_FLOATS = 4 + 3 + 4 + 3 + 3 + 3 + 225
@@ -178,6 +180,14 @@ def encode_attitude(payload: tuple[float, Any]) -> bytes:
 def decode_attitude(b: bytes) -> tuple[float, np.ndarray]:
     v = _ATT.unpack(b)
     return v[0], np.array(v[1:4])
+
+
+def encode_speed(s: SpeedSample) -> bytes:
+    return _SPEED.pack(s.t_s, s.speed_mps, s.sigma_mps)
+
+
+def decode_speed(b: bytes) -> SpeedSample:
+    return SpeedSample(*_SPEED.unpack(b))
 
 
 def encode_vision(x: VisionFix) -> bytes:
@@ -278,6 +288,7 @@ PAYLOAD_ENCODERS: dict[int, Callable[[Any], bytes]] = {
     RecordType.EV_REPOSITION: encode_reposition,
     RecordType.EV_BLOCK_GNSS: encode_text,
     RecordType.EV_UNBLOCK_GNSS: encode_text,
+    RecordType.EV_SPEED: encode_speed,
 }
 
 
@@ -297,6 +308,8 @@ def decode_payload(rtype: int, t_rec_s: float, b: bytes) -> Any:
         return Event(TEXT_EVENT_KINDS[rtype], bytes(b).decode())
     if rtype == RecordType.EV_REPOSITION:
         return Event("reposition", decode_reposition(b))
+    if rtype == RecordType.EV_SPEED:
+        return Event("speed", decode_speed(b))
     if rtype == RecordType.NAV_STATE:
         return decode_state(b)
     if rtype in (RecordType.MAV_RX, RecordType.MAV_TX):

@@ -25,7 +25,7 @@ from companion.service.initializer import REST_ACCEL_STD_MPS2, REST_GYRO_RADPS, 
 from companion.service.pipeline import Event, Pipeline, PipelineOptions
 from companion.types import GnssFix, NavState
 
-KIND_ORDER = {"imu": 0, "attitude": 1, "gnss": 2}
+KIND_ORDER = {"imu": 0, "attitude": 1, "gnss": 2, "speed": 3}
 
 
 @dataclass(slots=True)
@@ -117,11 +117,12 @@ def start_problem(data: LogData, cfg: InitConfig) -> str:
 
 
 def events_from_log(data: LogData) -> list[Event]:
-    """IMU, attitude and GNSS samples as one time-ordered event list."""
+    """IMU, attitude, GNSS and wheel-speed samples as one time-ordered event list."""
     keyed = [(s.t_s, KIND_ORDER["imu"], Event("imu", s)) for s in data.imu]
     keyed += [(a.t_s, KIND_ORDER["attitude"], Event("attitude", (a.t_s, a.euler_rad)))
               for a in data.attitude]
     keyed += [(f.t_s, KIND_ORDER["gnss"], Event("gnss", f)) for f in data.gnss]
+    keyed += [(s.t_s, KIND_ORDER["speed"], Event("speed", s)) for s in data.speed]
     keyed.sort(key=lambda k: (k[0], k[1]))
     return [k[2] for k in keyed]
 

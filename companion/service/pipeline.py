@@ -26,7 +26,7 @@ from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
 from companion.service.config import InitConfig
 from companion.service.initializer import Initializer
-from companion.types import GnssFix, ImuSample, NavState, VisionFix
+from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 
 GNSS_HOLD_MAX_S = 1.0  # a fix further than this ahead of the IMU is fused at once (clock trouble)
 GNSS_UNBLOCK_FIXES = 10  # consecutive fixes consistent with the solution before GNSS is trusted
@@ -44,7 +44,7 @@ class Event:
 
 
 # the methods whose calls are recorded as events (and so may be replayed)
-INPUT_KINDS = frozenset({"imu", "gnss", "attitude", "vision", "reset", "reposition",
+INPUT_KINDS = frozenset({"imu", "gnss", "attitude", "vision", "speed", "reset", "reposition",
                          "block_gnss", "unblock_gnss"})
 
 
@@ -160,6 +160,16 @@ class Pipeline:
         self.counters[key] += 1
         if result.accepted:
             self.last_vision_ok_t_s = max(self.last_vision_ok_t_s, fix.t_s)
+        return bool(result.accepted)
+
+    def speed(self, sample: SpeedSample) -> bool:
+        """A wheel speed (ground vehicles), fused at its own time; True if accepted."""
+        self._record("speed", sample)
+        if self.filter is None:
+            return False
+        result = self.filter.update_speed(sample.t_s, sample.speed_mps, sample.sigma_mps)
+        self.counters["speed_accepted" if result.accepted else
+                      f"speed_rejected_{result.reason}"] += 1
         return bool(result.accepted)
 
     def block_gnss(self, reason: str) -> None:

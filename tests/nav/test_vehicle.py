@@ -16,6 +16,7 @@ from companion.nav.aiding.vehicle import (
     VehicleDecision,
     mount_dcm,
     nhc_model,
+    speed_model,
     zaru_model,
     zupt_model,
 )
@@ -47,7 +48,7 @@ def _perturbed(ins: Strapdown, dx: np.ndarray) -> tuple[Strapdown, tuple]:
     return true, tuple(dx[12:15])
 
 
-@pytest.mark.parametrize("model", ["nhc", "zupt", "zaru"])
+@pytest.mark.parametrize("model", ["nhc", "zupt", "zaru", "speed"])
 def test_h_matches_finite_differences(model: str) -> None:
     ins = _ins()
     c_vb = mount_dcm(PARAMS)
@@ -58,10 +59,13 @@ def test_h_matches_finite_differences(model: str) -> None:
             return -nhc_model(x, c_vb, PARAMS).innovation
         if model == "zupt":
             return -zupt_model(x, PARAMS).innovation
+        if model == "speed":  # innovation = measured - predicted, with a 2 % scale error
+            return -speed_model(x, c_vb, 0.0, 0.1, PARAMS, 0.02)[0].innovation
         return gyro - zaru_model(x, gyro, bg, PARAMS).innovation
 
     m = {"nhc": lambda: nhc_model(ins, c_vb, PARAMS), "zupt": lambda: zupt_model(ins, PARAMS),
-         "zaru": lambda: zaru_model(ins, gyro, (0.0, 0.0, 0.0), PARAMS)}[model]()
+         "zaru": lambda: zaru_model(ins, gyro, (0.0, 0.0, 0.0), PARAMS),
+         "speed": lambda: speed_model(ins, c_vb, 0.0, 0.1, PARAMS, 0.02)[0]}[model]()
     base = predicted(ins, (0.0, 0.0, 0.0))
     for i in (*range(3, 9), *range(12, 15)):
         eps = 1e-6 if i < 6 else 1e-7
@@ -117,9 +121,12 @@ def test_rest_detector_tells_idling_from_driving() -> None:
     np.testing.assert_allclose(idle[-1].gyro_mean_body_radps, 0.0, atol=0.01)
 
 
-def _straight_drive(flight, params: NavParams, outage=(60.0, 120.0)) -> np.ndarray:
-    """GNSS at 5 Hz outside the outage, constraints (if enabled) as the pipeline applies them;
-    the position error (N, E, D) at the end of the outage and the filter's counters."""
+def _straight_drive(flight, params: NavParams, outage=(60.0, 120.0),
+                    speed_sigma_mps: float | None = None, speed_scale: float = 1.0
+                    ) -> tuple[np.ndarray, NavFilter]:
+    """GNSS at 5 Hz outside the outage, constraints (if enabled) as the pipeline applies them,
+    and with ``speed_sigma_mps`` a 10 Hz wheel speed (truth x ``speed_scale`` + that noise);
+    the position error (N, E, D) at the end of the outage and the filter."""
     rng = np.random.default_rng(11)
     f = NavFilter(params)
     llh, vel = flight.truth_at(0.0)
@@ -133,10 +140,14 @@ def _straight_drive(flight, params: NavParams, outage=(60.0, 120.0)) -> np.ndarr
         decision = sched.push(imu) if on else None
         if decision is not None:
             f.update_vehicle(decision)
+        if speed_sigma_mps is not None and (k + 1) % 10 == 0:
+            _, v = flight.truth_at(imu.t_s)
+            f.update_speed(imu.t_s, speed_scale * float(np.linalg.norm(v))
+                           + rng.normal(0.0, speed_sigma_mps), speed_sigma_mps)
     s = f.state()
     llh, _ = flight.truth_at(s.t_s)
     return geodetic_offset_ned_m(math.radians(s.lat_deg), math.radians(s.lon_deg), s.height_m,
-                                 tuple(llh)), f.counters
+                                 tuple(llh)), f
 
 
 def test_nhc_bounds_the_drift_of_a_straight_drive_in_an_outage(flight_120s) -> None:
@@ -148,8 +159,8 @@ def test_nhc_bounds_the_drift_of_a_straight_drive_in_an_outage(flight_120s) -> N
     free = NavParams()
     nhc = replace(free, vehicle_nhc=True, vehicle_imu_mount_rpy_rad=(0.0, 0.0, 0.3 - course))
     err_free, _ = _straight_drive(flight_120s, free)
-    err_nhc, counters = _straight_drive(flight_120s, nhc)
-    assert counters["nhc_accepted"] == 1200 and "nhc_gate" not in counters
+    err_nhc, f = _straight_drive(flight_120s, nhc)
+    assert f.counters["nhc_accepted"] == 1200 and "nhc_gate" not in f.counters
 
     def cross_track(e: np.ndarray) -> float:
         return abs(math.cos(course) * e[1] - math.sin(course) * e[0])
@@ -158,6 +169,70 @@ def test_nhc_bounds_the_drift_of_a_straight_drive_in_an_outage(flight_120s) -> N
     assert cross_track(err_nhc) < 0.5 * cross_track(err_free)
     assert np.hypot(*err_nhc[:2]) < 0.6 * np.hypot(*err_free[:2])
     assert abs(err_nhc[2]) < 0.5 * abs(err_free[2])
+
+
+def test_wheel_speed_bounds_the_drift_along_the_track(flight_120s) -> None:
+    """NHC leaves the along-track drift of a 60 s outage (accelerometer bias and tilt
+    integrated twice); a calibrated wheel speed removes most of it. An uncalibrated one (1 %
+    scale) drifts by 1 % of the distance (950 m) however small its noise: there is no
+    scale-factor state, so its sigma must carry the scale error, or GNSS and the wheel speed
+    disagree before the outage (the integrity monitor then flags GNSS)."""
+    course = math.atan2(5.0, 15.0)
+    nhc = NavParams(vehicle_nhc=True, vehicle_imu_mount_rpy_rad=(0.0, 0.0, 0.3 - course))
+
+    def along_track(e: np.ndarray) -> float:
+        return abs(math.cos(course) * e[0] + math.sin(course) * e[1])
+
+    err_nhc, _ = _straight_drive(flight_120s, nhc)
+    err_speed, f = _straight_drive(flight_120s, nhc, speed_sigma_mps=0.05)
+    assert f.counters["speed_accepted"] >= 1150 and f.counters.get("speed_gate", 0) <= 10
+    assert along_track(err_speed) < 0.5 * along_track(err_nhc)
+    err_scaled, _ = _straight_drive(flight_120s, nhc, speed_sigma_mps=0.05, speed_scale=1.01)
+    assert along_track(err_scaled) > 0.7 * 0.01 * 60.0 * math.hypot(15.0, 5.0)
+    # the scale as a filter state: learnt while GNSS is there, so the outage drift is the INS's
+    # again, not 1 % of the distance
+    with_state = replace(nhc, vehicle_speed_scale_state=True)
+    err_state, f = _straight_drive(flight_120s, with_state, speed_sigma_mps=0.05,
+                                   speed_scale=1.01)
+    sigma_k = math.sqrt(f.p[-1, -1])
+    assert abs(f.speed_scale - 0.01) < 3.0 * sigma_k and sigma_k < 0.002
+    assert along_track(err_state) < 0.3 * along_track(err_scaled)
+    assert along_track(err_state) < along_track(err_nhc)
+
+
+def test_speed_scale_column_is_the_forward_speed() -> None:
+    """d(predicted speed)/dk of s = (1 + k) v_x is v_x, what speed_model returns for it."""
+    ins, c_vb = _ins(), mount_dcm(PARAMS)
+    k, eps = 0.02, 1e-7
+    m0, v_x = speed_model(ins, c_vb, 3.0, 0.1, PARAMS, k)
+    m1, _ = speed_model(ins, c_vb, 3.0, 0.1, PARAMS, k + eps)
+    assert (m0.innovation[0] - m1.innovation[0]) / eps == pytest.approx(v_x, rel=1e-6)
+    assert m0.innovation[0] == pytest.approx(3.0 - 1.02 * v_x, rel=1e-12)
+
+
+def test_both_augmentations_together() -> None:
+    """GNSS error states and the speed scale side by side: 19 states, each at its index."""
+    params = NavParams(gnss_error_states=True, gnss_error_tau_s=10.0,
+                       vehicle_speed_scale_state=True)
+    f = NavFilter(params)
+    f.initialize(0.0, 0.9, 0.5, 100.0, np.array([10.0, 0.0, 0.0]), euler_to_quat(0, 0, 0))
+    assert f.p.shape == (19, 19) and f.p[18, 18] == pytest.approx(0.01**2)
+    assert f.gnss_error_covariance().shape == (3, 3)
+    assert f.update_speed(0.0, 10.2, 0.05).accepted  # 2 % fast: shared by v and k
+    assert 0.0 < f.speed_scale < 0.02 and np.isfinite(f.p).all()
+
+
+def test_wheel_speed_bad_input_is_a_counted_rejection() -> None:
+    f = NavFilter(NavParams())
+    assert f.update_speed(0.0, 5.0, 0.1).reason == "not_initialized"
+    f.initialize(0.0, 0.9, 0.5, 100.0, np.zeros(3), euler_to_quat(0.0, 0.0, 0.0))
+    for speed, sigma, reason in ((math.nan, 0.1, "speed_out_of_range"),
+                                 (250.0, 0.1, "speed_out_of_range"),
+                                 (5.0, 0.0, "speed_bad_sigma"), (5.0, math.inf, "speed_bad_sigma")):
+        res = f.update_speed(0.0, speed, sigma)
+        assert not res.accepted and res.reason == reason
+    assert f.counters["speed_out_of_range"] == 2 and f.counters["speed_bad_sigma"] == 2
+    assert f.update_speed(0.0, 0.0, 0.1).accepted  # at rest, consistent: fused
 
 
 def test_zupt_and_zaru_at_rest_hold_velocity_and_learn_the_gyro_bias() -> None:

@@ -23,7 +23,7 @@ from companion.recorder.format import (
     same_state,
 )
 from companion.service.pipeline import Event
-from companion.types import Frame, GnssFix, ImuSample, VisionFix
+from companion.types import Frame, GnssFix, ImuSample, SpeedSample, VisionFix
 
 
 def _write_all(cfg, make_state) -> tuple[Recorder, dict]:
@@ -50,6 +50,7 @@ def _write_all(cfg, make_state) -> tuple[Recorder, dict]:
     sink.append(Event("reposition", (np.array([1.5, -2.25]), np.array([[4.0, 0.5], [0.5, 9.0]]),
                                      "vision")))
     sink.append(Event("block_gnss", "vision_disagrees"))
+    sink.append(Event("speed", SpeedSample(1.0 / 7.0, -2.125, 0.05)))
     sink.append(Event("future_kind", 42))  # a kind this format does not know: dropped, counted
     rec.record_state(state)
     rec.record_frame(Frame(2.5, image, "down"))
@@ -72,7 +73,7 @@ def test_every_record_type_round_trips(small_cfg, make_state):
     assert types == [RecordType.META, RecordType.EV_IMU, RecordType.EV_GNSS,
                      RecordType.EV_ATTITUDE, RecordType.EV_VISION_LOS, RecordType.EV_VISION_LOS,
                      RecordType.EV_RESET, RecordType.EV_REPOSITION, RecordType.EV_BLOCK_GNSS,
-                     RecordType.NAV_STATE, RecordType.FRAME_TIME,
+                     RecordType.EV_SPEED, RecordType.NAV_STATE, RecordType.FRAME_TIME,
                      RecordType.FRAME_JPEG, RecordType.MAV_RX, RecordType.MAV_TX,
                      RecordType.NOTE]
     by = dict(zip(types, records, strict=False))
@@ -101,6 +102,8 @@ def test_every_record_type_round_trips(small_cfg, make_state):
     assert records[7].payload.kind == "reposition" and reason == "vision"
     assert same_floats(offset, [1.5, -2.25]) and same_floats(cov, [[4.0, 0.5], [0.5, 9.0]])
     assert records[8].payload == Event("block_gnss", "vision_disagrees")
+    speed = records[9].payload
+    assert speed.kind == "speed" and speed.payload == SpeedSample(1.0 / 7.0, -2.125, 0.05)
     state = by[RecordType.NAV_STATE].payload
     assert same_state(state, sent["state"]) and state.health == sent["state"].health
     ft = by[RecordType.FRAME_TIME].payload
@@ -110,9 +113,9 @@ def test_every_record_type_round_trips(small_cfg, make_state):
     image = jpeg.decode()
     assert image.shape == (48, 64, 3)
     assert np.mean(np.abs(image.astype(float) - sent["image"])) < 3.0  # lossy, not garbage
-    assert records[12].payload == RawMavlink(2.6, True, b"\xfd\x09\x00\x00\x00\x01\x01")
-    assert records[13].payload == RawMavlink(2.7, False, b"\xfd\x01")
-    assert records[14].payload == {"kind": "takeoff", "alt_m": 12.5}
+    assert by[RecordType.MAV_RX].payload == RawMavlink(2.6, True, b"\xfd\x09\x00\x00\x00\x01\x01")
+    assert by[RecordType.MAV_TX].payload == RawMavlink(2.7, False, b"\xfd\x01")
+    assert records[-1].payload == {"kind": "takeoff", "alt_m": 12.5}
     assert is_recording(rec.session_dir) and is_recording(reader.segments[0][1])
 
 

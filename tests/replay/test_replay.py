@@ -248,3 +248,32 @@ def test_replay_with_constraints_is_deterministic(tmp_path: Path) -> None:
     runs = [run_replay(read_log(imu, gnss_csv=gnss), params, every_s=0.1) for _ in range(2)]
     assert np.array_equal(runs[0].estimates.table, runs[1].estimates.table)
     assert runs[0].constraints == runs[1].constraints and len(runs[0].constraints) > 50
+
+
+def test_csv_replay_with_wheel_speed(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """--speed adds a wheel-speed file to any log: fused at its own times, an out-of-range
+    value a counted rejection, an unparsable row a reported issue."""
+    imu, gnss = _moving_csv(tmp_path)
+    rows = ["t_s,speed_mps,sigma_mps"] + [f"{0.1 * k:.1f},5.0,0.05" for k in range(1, 200)]
+    rows[50] = "5.0,500.0,0.05"  # a broken sensor: refused by the filter
+    rows[60] = "6.0,fast,0.05"  # not a number: skipped by the reader
+    speed = tmp_path / "speed.csv"
+    speed.write_text("\n".join(rows) + "\n")
+    out, rep = tmp_path / "est.csv", tmp_path / "rep"
+    rc = main(["replay", str(imu), "--gnss", str(gnss), "--speed", str(speed), "--out", str(out),
+               "--report", str(rep)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "speed.csv line 62" in err and "198 wheel speed" in err
+    counters = json.loads((rep / "summary.json").read_text())["counters"]
+    assert counters["speed_rejected_speed_out_of_range"] == 1
+    assert counters["speed_accepted"] > 150
+    est = Estimates.read_csv(out)
+    assert np.all(np.abs(est.col("vn_mps")[-20:] - 5.0) < 0.1)
+
+
+def test_missing_wheel_speed_file_is_an_error(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture) -> None:
+    imu, gnss = _moving_csv(tmp_path, seconds=2.0)
+    rc = main(["replay", str(imu), "--gnss", str(gnss), "--speed", str(tmp_path / "none.csv")])
+    assert rc == 1 and "cannot read" in capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""Ground-vehicle motion constraints: non-holonomic (NHC), zero velocity (ZUPT), zero rate (ZARU).
+"""Ground-vehicle motion constraints: non-holonomic (NHC), zero velocity (ZUPT), zero rate (ZARU),
+and the one measurement a wheeled vehicle adds: its forward speed (odometer, wheel speed).
 
 Valid only for a wheeled vehicle on the ground (a car, a UAV taxiing on its wheels); never in
 flight: a flying vehicle side-slips and climbs. Opt-in through ``NavParams.vehicle_*``.
@@ -16,6 +17,10 @@ C_nb_est, measured rate w = w_true + b_g. With v_b = C_bn v_n and C_bn_true = C_
   pseudo-measurement v_v,y = v_v,z = 0; to first order
   dv_v = C_vb C_bn dv_n + C_vb C_bn [v_n x] phi + C_vb [l_b x] db_g,
   so H = rows y, z of [0, C_vb C_bn, C_vb C_bn [v_n x], 0, C_vb [l_b x]];
+* forward speed (Groves section 16.1.4, odometry; Shin 2005 ch. 5): the same point's v_v,x is
+  measured (signed: negative when reversing) with a relative scale error k, s = (1 + k) v_v,x:
+  nu = s - (1 + k) v_v,x, H = (1 + k) x row x of the NHC matrix, and, when k is a state, v_v,x
+  on it. NHC bounds the drift across the track; only this observes the drift along it;
 * ZUPT (Groves section 15.3.2): at rest v_n = 0, H = [0, I, 0, 0, 0];
 * ZARU (Groves section 15.3.3): at rest the bias-free rate is the Earth rate C_bn w_ie^n, so
   the mean raw gyro over a rest interval measures b_g: nu = w_mean - C_bn w_ie^n - b_g_est,
@@ -47,14 +52,17 @@ from companion.nav.rotations import euler_to_dcm, skew
 from companion.nav.strapdown import Strapdown
 from companion.types import ImuSample
 
+MAX_SPEED_MPS = 100.0  # a wheel speed above this is a broken sensor, not a car
+
 
 def mount_dcm(params: NavParams) -> np.ndarray:
     """C_vb from the IMU's mounting angles relative to the vehicle (ZYX roll, pitch, yaw)."""
     return euler_to_dcm(*params.vehicle_imu_mount_rpy_rad)
 
 
-def nhc_model(ins: Strapdown, c_vb: np.ndarray, params: NavParams) -> Measurement:
-    """Zero lateral and vertical velocity of the constrained point (module docstring)."""
+def _vehicle_velocity(ins: Strapdown, c_vb: np.ndarray, params: NavParams
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The no-slip point's velocity in the vehicle frame and its 3 x N H (module docstring)."""
     c_bn = ins.c_nb().T
     v_n = ins.vel_ned()
     lever_b = np.asarray(params.lever_arm_nhc_body_m, dtype=float)
@@ -65,8 +73,29 @@ def nhc_model(ins: Strapdown, c_vb: np.ndarray, params: NavParams) -> Measuremen
     h[:, VEL] = c_vn
     h[:, ATT] = c_vn @ skew(v_n)
     h[:, BG] = c_vb @ skew(lever_b)
+    return v_v, h
+
+
+def nhc_model(ins: Strapdown, c_vb: np.ndarray, params: NavParams) -> Measurement:
+    """Zero lateral and vertical velocity of the constrained point (module docstring)."""
+    v_v, h = _vehicle_velocity(ins, c_vb, params)
     r = np.diag([params.vehicle_nhc_lateral_sigma_mps**2, params.vehicle_nhc_vertical_sigma_mps**2])
     return Measurement("nhc", -v_v[1:], h[1:], r)
+
+
+def speed_model(ins: Strapdown, c_vb: np.ndarray, speed_mps: float, sigma_mps: float,
+                params: NavParams, scale: float = 0.0) -> tuple[Measurement, float] | str:
+    """Measured forward speed of the constrained point (odometer or wheel speed), signed, with
+    the scale error estimate ``scale``; also the predicted true forward speed v_v,x (the H
+    column of a scale state)."""
+    if not math.isfinite(speed_mps) or abs(speed_mps) > MAX_SPEED_MPS:
+        return "speed_out_of_range"
+    if not (math.isfinite(sigma_mps) and sigma_mps > 0.0):
+        return "speed_bad_sigma"
+    v_v, h = _vehicle_velocity(ins, c_vb, params)
+    m = Measurement("speed", np.array([speed_mps - (1.0 + scale) * v_v[0]]),
+                    (1.0 + scale) * h[:1], np.array([[sigma_mps**2]]))
+    return m, float(v_v[0])
 
 
 def zupt_model(ins: Strapdown, params: NavParams) -> Measurement:
