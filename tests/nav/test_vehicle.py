@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from companion.nav import earth
 from companion.nav.aiding import geodetic_offset_ned_m
@@ -122,12 +123,12 @@ def test_rest_detector_tells_idling_from_driving() -> None:
 
 
 def _straight_drive(flight, params: NavParams, outage=(60.0, 120.0),
-                    speed_sigma_mps: float | None = None, speed_scale: float = 1.0
-                    ) -> tuple[np.ndarray, NavFilter]:
+                    speed_sigma_mps: float | None = None, speed_scale: float = 1.0,
+                    seed: int = 11) -> tuple[np.ndarray, NavFilter]:
     """GNSS at 5 Hz outside the outage, constraints (if enabled) as the pipeline applies them,
     and with ``speed_sigma_mps`` a 10 Hz wheel speed (truth x ``speed_scale`` + that noise);
     the position error (N, E, D) at the end of the outage and the filter."""
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(seed)
     f = NavFilter(params)
     llh, vel = flight.truth_at(0.0)
     f.initialize(0.0, llh[0], llh[1], llh[2], vel, flight.q_nb)
@@ -198,6 +199,25 @@ def test_wheel_speed_bounds_the_drift_along_the_track(flight_120s) -> None:
     assert abs(f.speed_scale - 0.01) < 3.0 * sigma_k and sigma_k < 0.002
     assert along_track(err_state) < 0.3 * along_track(err_scaled)
     assert along_track(err_state) < along_track(err_nhc)
+
+
+def test_speed_scale_state_is_consistent_over_monte_carlo(flight_120s) -> None:
+    """8 runs, each with a scale error drawn from the state's own prior (1 %) and its own GNSS
+    and wheel noise: the mean NEES of k (1 dof) lies inside the two-sided 95 % chi-square
+    bounds, chi2(8) / 8 in [0.27, 2.19]. The truth is a constant, so the model's correlation
+    time is made long to match it (the default hour lets k wander 0.2 % a minute, which the
+    constant truth then never uses: NEES 0.24, conservative)."""
+    course = math.atan2(5.0, 15.0)
+    params = NavParams(vehicle_nhc=True, vehicle_imu_mount_rpy_rad=(0.0, 0.0, 0.3 - course),
+                       vehicle_speed_scale_state=True, vehicle_speed_scale_tau_s=1e7)
+    draws = np.random.default_rng(5).normal(0.0, params.vehicle_speed_scale_sigma, 8)
+    nees = []
+    for run, k_true in enumerate(draws):
+        _, f = _straight_drive(flight_120s, params, speed_sigma_mps=0.05,
+                               speed_scale=1.0 + k_true, seed=100 + run)
+        nees.append((f.speed_scale - k_true) ** 2 / f.p[-1, -1])
+    lo, hi = (scipy.stats.chi2.ppf(q, 8) / 8 for q in (0.025, 0.975))
+    assert lo < np.mean(nees) < hi, nees
 
 
 def test_speed_scale_column_is_the_forward_speed() -> None:
