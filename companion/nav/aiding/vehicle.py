@@ -17,10 +17,11 @@ C_nb_est, measured rate w = w_true + b_g. With v_b = C_bn v_n and C_bn_true = C_
   pseudo-measurement v_v,y = v_v,z = 0; to first order
   dv_v = C_vb C_bn dv_n + C_vb C_bn [v_n x] phi + C_vb [l_b x] db_g,
   so H = rows y, z of [0, C_vb C_bn, C_vb C_bn [v_n x], 0, C_vb [l_b x]];
-* forward speed (Groves section 16.1.4, odometry; Shin 2005 ch. 5): the same point's v_v,x is
-  measured (signed: negative when reversing) with a relative scale error k, s = (1 + k) v_v,x:
-  nu = s - (1 + k) v_v,x, H = (1 + k) x row x of the NHC matrix, and, when k is a state, v_v,x
-  on it. NHC bounds the drift across the track; only this observes the drift along it;
+* forward speed (odometry, Groves 2013 ch. 6; the section is not checked): the same point's
+  v_v,x is measured (signed: negative when reversing) with a relative scale error k,
+  s = (1 + k) v_v,x: nu = s - (1 + k) v_v,x, H = (1 + k) x row x of the NHC matrix, and, when
+  k is a state, v_v,x on it. NHC bounds the drift across the track; only this observes the
+  drift along it;
 * ZUPT (Groves section 15.3.2): at rest v_n = 0, H = [0, I, 0, 0, 0];
 * ZARU (Groves section 15.3.3): at rest the bias-free rate is the Earth rate C_bn w_ie^n, so
   the mean raw gyro over a rest interval measures b_g: nu = w_mean - C_bn w_ie^n - b_g_est,
