@@ -215,11 +215,15 @@ async def test_autopilot_reboot_detected_and_streams_requested_again(udp_port):
         await collect(link, lambda it: count(it, ImuSample) >= 300)
         n_requests = len(ap.state.interval_requests)
         ap.reboot()
-        items = await collect(link, lambda it: bool(events(it, "reboot"))
+        wanted = {mavlink.MAVLINK_MSG_ID_RAW_IMU, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT}
+
+        def asked_again() -> bool:  # the requests reach the autopilot on its own thread
+            return wanted <= {r[1] for r in ap.state.interval_requests[n_requests:]}
+
+        # fails (with what it got) unless the reboot is seen and both streams are asked for
+        # again; a loaded machine may deliver IMU samples before the autopilot has the requests
+        items = await collect(link, lambda it: bool(events(it, "reboot")) and asked_again()
                               and count(it[-1:], ImuSample) == 1)
-        again = [r[1] for r in ap.state.interval_requests[n_requests:]]
-        assert mavlink.MAVLINK_MSG_ID_RAW_IMU in again
-        assert mavlink.MAVLINK_MSG_ID_GPS_RAW_INT in again
         assert link.counters["reboots"] == 1
         after = items.index(events(items, "reboot")[0])
         assert count(items[after:], ImuSample) >= 1  # streaming again after the reboot
