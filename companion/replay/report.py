@@ -41,6 +41,9 @@ def build_summary(data: LogData, result: ReplayResult, comparison: Comparison | 
         "gnss_updates": len(innov), "gnss_accepted": sum(i.accepted for i in innov),
         "gnss_mean_nis": float(np.mean(nis)) if nis else math.nan,
         "speed_x_realtime": result.speed_x_realtime,
+        "wheel_speeds": len(data.speed),
+        "wheel_speed_scale": result.speed_scale,
+        "wheel_speed_scale_sigma": result.speed_scale_sigma,
         "reference": None,
     }
     if comparison is not None and data.reference is not None:
@@ -61,6 +64,11 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                 "started_how", "start_t_s", "status", "estimates", "gnss_updates",
                 "gnss_accepted", "gnss_mean_nis", "speed_x_realtime"):
         lines.append(f"| {key} | {_fmt(summary[key])} |")
+    if summary["wheel_speeds"]:
+        lines.append(f"| wheel_speeds | {summary['wheel_speeds']} |")
+    if math.isfinite(summary["wheel_speed_scale"]):
+        lines.append(f"| wheel speed scale error (1-sigma) | {summary['wheel_speed_scale']:+.4%} "
+                     f"({summary['wheel_speed_scale_sigma']:.4%}) |")
     ref = summary["reference"]
     if ref:
         lines += ["", f"## Differences to {ref['source']} (estimate minus reference)", "",

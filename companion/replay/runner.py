@@ -77,6 +77,10 @@ class ReplayResult:
     cpu_s: float = math.nan  # process CPU time: steadier than wall time on a shared machine
     filter_counters: dict[str, int] = field(default_factory=dict)
     constraints: list[VehicleDecision] = field(default_factory=list)  # epochs applied
+    # the wheel-speed scale error k and its 1-sigma at the end (NaN without the scale state):
+    # what an odometer calibration wants to know
+    speed_scale: float = math.nan
+    speed_scale_sigma: float = math.nan
 
     @property
     def speed_x_realtime(self) -> float:
@@ -178,7 +182,16 @@ def run_replay(data: LogData, params: NavParams | None = None,
         cpu_s=cpu,
         filter_counters=pipe.filter.counters if pipe.filter is not None else {},
         constraints=pipe.constraints,
+        **_speed_scale(pipe),
     )
+
+
+def _speed_scale(pipe: Pipeline) -> dict[str, float]:
+    """The filter's wheel-speed scale estimate and 1-sigma, when it has the state."""
+    f = pipe.filter
+    if f is None or not f.params.vehicle_speed_scale_state:
+        return {}
+    return {"speed_scale": f.speed_scale, "speed_scale_sigma": math.sqrt(f.p[-1, -1])}
 
 
 def replay_recorded(path: str, data: LogData) -> ReplayResult:
@@ -197,4 +210,5 @@ def replay_recorded(path: str, data: LogData) -> ReplayResult:
         counters=dict(pipe.counters), status=pipe.status, started_how=pipe.started_how,
         start_t_s=states[0].t_s if states else math.nan, wall_s=wall,
         log_span_s=data.duration_s, cpu_s=cpu,
-        filter_counters=pipe.filter.counters if pipe.filter is not None else {})
+        filter_counters=pipe.filter.counters if pipe.filter is not None else {},
+        **_speed_scale(pipe))

@@ -265,9 +265,11 @@ def test_csv_replay_with_wheel_speed(tmp_path: Path, capsys: pytest.CaptureFixtu
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "speed.csv line 62" in err and "198 wheel speed" in err
-    counters = json.loads((rep / "summary.json").read_text())["counters"]
+    summary = json.loads((rep / "summary.json").read_text())
+    counters = summary["counters"]
     assert counters["speed_rejected_speed_out_of_range"] == 1
     assert counters["speed_accepted"] > 150
+    assert summary["wheel_speeds"] == 198 and math.isnan(summary["wheel_speed_scale"])
     est = Estimates.read_csv(out)
     assert np.all(np.abs(est.col("vn_mps")[-20:] - 5.0) < 0.1)
 
@@ -277,3 +279,23 @@ def test_missing_wheel_speed_file_is_an_error(tmp_path: Path,
     imu, gnss = _moving_csv(tmp_path, seconds=2.0)
     rc = main(["replay", str(imu), "--gnss", str(gnss), "--speed", str(tmp_path / "none.csv")])
     assert rc == 1 and "cannot read" in capsys.readouterr().err
+
+
+def test_replay_reports_the_wheel_speed_scale(tmp_path: Path) -> None:
+    """With the scale state on, a wheel reading 2 % fast is calibrated against GNSS and the
+    report gives the estimate with its sigma."""
+    from companion.logs.csvpair import read_speed_csv
+    from companion.nav.params import NavParams
+    from companion.replay.report import build_summary, summary_markdown
+
+    imu, gnss = _moving_csv(tmp_path)
+    speed = tmp_path / "speed.csv"
+    speed.write_text("t_s,speed_mps,sigma_mps\n"
+                     + "".join(f"{0.1 * k:.1f},{1.02 * 5.0:.3f},0.02\n" for k in range(1, 200)))
+    data = read_log(imu, gnss_csv=gnss)
+    data.speed = read_speed_csv(speed, data.issues)
+    result = run_replay(data, NavParams(vehicle_speed_scale_state=True), every_s=0.1)
+    assert abs(result.speed_scale - 0.02) < 3.0 * result.speed_scale_sigma
+    assert result.speed_scale_sigma < 0.005
+    text = summary_markdown(build_summary(data, result, None, "gnss"))
+    assert f"| wheel speed scale error (1-sigma) | {result.speed_scale:+.4%}" in text
