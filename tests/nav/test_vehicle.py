@@ -324,3 +324,26 @@ def test_params_validate_the_constraint_fields() -> None:
         NavParams(vehicle_zupt_sigma_mps=0.0)
     p = NavParams(vehicle_zupt=True, vehicle_imu_mount_rpy_rad=(0.0, -0.1, 3.0))
     assert NavParams.from_dict(p.to_dict()) == p
+
+
+def test_a_late_wheel_speed_is_fused_at_its_own_time(flight_120s) -> None:
+    """A sample 0.3 s late goes through the delayed-measurement history (the scale state
+    included in its snapshots) and gives the same state as fusing it on time."""
+    params = NavParams(vehicle_speed_scale_state=True)
+    runs = []
+    for late in (False, True):
+        f = NavFilter(params)
+        llh, vel = flight_120s.truth_at(0.0)
+        f.initialize(0.0, llh[0], llh[1], llh[2], vel, flight_120s.q_nb)
+        for k, imu in enumerate(flight_120s.imu[:400]):
+            assert f.predict(imu)
+            if k == 199 and not late:
+                f.update_speed(imu.t_s, 1.02 * 15.81, 0.05)
+            if k == 229 and late:
+                f.update_speed(flight_120s.imu[199].t_s, 1.02 * 15.81, 0.05)
+        runs.append(f)
+    on_time, delayed = runs
+    assert delayed.counters["speed_delayed"] == 1 and delayed.counters["speed_accepted"] == 1
+    assert delayed.speed_scale == pytest.approx(on_time.speed_scale, rel=1e-9, abs=1e-12)
+    assert on_time.speed_scale > 0.0
+    np.testing.assert_allclose(delayed.p, on_time.p, rtol=1e-9, atol=1e-15)
