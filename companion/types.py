@@ -50,8 +50,9 @@ class GnssFix:
 @dataclass(slots=True)
 class SpeedSample:
     """A wheeled vehicle's measured forward speed (odometer, wheel speed), signed (negative when
-    reversing), with its 1-sigma; it must carry any uncalibrated scale error (there is no
-    scale-factor state): fused as the no-slip point's velocity along the vehicle's x."""
+    reversing), with its 1-sigma: fused as the no-slip point's velocity along the vehicle's x.
+    The sigma must also carry any uncalibrated scale error unless the filter estimates it
+    (``NavParams.vehicle_speed_scale_state``)."""
 
     t_s: float
     speed_mps: float

@@ -18,6 +18,9 @@ Data: ../shared/data/rtklib_drive (see docs/replay.md for how the installation w
 8. Ours also takes ZARU at the rest epochs (noise measured at the initial rest); pyins has no
    gyro-bias measurement, so ``ours_no_zaru`` is the like-for-like run.
 
+9. ``--wheel-speed NOISE``: a what-if outside the real inputs, ours only: an odometer made from
+   the RTK speed, its scale error estimated as a filter state.
+
 Prints a table; ``--json PATH`` writes ``ours``, ``ours_no_zaru``, ``pyins`` (constrained),
 ``ours_unconstrained``, ``pyins_unconstrained``, ``gnss`` and ``speed_x_realtime`` (ours).
 Timings are wall-clock on a shared 2-core machine: noisy.
@@ -547,7 +550,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.wheel_speed is not None:
         data.speed = wheel_speeds(drive, args.seed, args.wheel_speed)
         base = with_wheel_speed(base)
-        args.no_pyins = True  # pyins gets no wheel speed here: no comparison
+    # pyins gets no wheel speed: with one there is no like-for-like comparison
+    compare_pyins = not args.no_pyins and args.wheel_speed is None
     truth = truth_reference(drive)
     report: dict = {"seed": args.seed, "calibration": drive.calib, "upstream": UPSTREAM}
     # (suffix, model, pyins too): pyins takes the constraints it can (not ZARU)
@@ -583,7 +587,7 @@ def main(argv: list[str] | None = None) -> int:
                 write_report(args.report, data, result, compare(result.estimates, truth, 0.2),
                              "gnss")
                 data.reference = None
-        if args.no_pyins or not with_pyins:
+        if not (compare_pyins and with_pyins):
             continue
         wall0 = time.perf_counter()
         est_py = run_pyins(data, white_model(params, degradation), result.estimates.table[0, :10],

@@ -22,7 +22,9 @@ Phi = blkdiag(Phi15, e^(-dt/tau) I), Qd = blkdiag(Qd15, sigma^2 (1 - e^(-2 dt/ta
 The GNSS position model becomes z = p + b + white, so its H gets +I on b and its innovation
 subtracts the estimate of b; every other model keeps its 15 columns (zero on b). The estimate
 of b is a nominal state, propagated by e^(-dt/tau) and corrected (closed loop) like the
-others; ``state().cov`` stays the 15x15 INS block.
+others; ``state().cov`` stays the 15x15 INS block. A wheel speed's scale error
+(``params.vehicle_speed_scale_state``) is augmented the same way, as the last state
+(``companion.nav.aiding.vehicle``).
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ from companion.nav.kalman import (
 from companion.nav.params import NavParams
 from companion.nav.rotations import quat_mult, quat_normalize, quat_to_euler, rotvec_to_quat
 from companion.nav.strapdown import Strapdown
-from companion.types import GnssFix, ImuSample, NavState, VisionFix
+from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 
 __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
@@ -386,7 +388,7 @@ class NavFilter:
         ``sigma_mps`` (``vehicle.speed_model``). Counted ``speed_accepted`` / ``speed_gate``."""
         if not self.initialized:
             return self._rejected("speed", "not_initialized")
-        return self._fuse("speed", t_s, (t_s, speed_mps, sigma_mps))
+        return self._fuse("speed", t_s, SpeedSample(t_s, speed_mps, sigma_mps))
 
     def _vehicle_parts(self, decision: vehicle.VehicleDecision
                        ) -> list[Callable[[], Measurement]]:
@@ -469,10 +471,10 @@ class NavFilter:
                 "vision": lambda: optical.vision_model(self.ins, payload, self.params),
                 "heading": lambda: optical.heading_model(self.ins, *payload),
                 "baro": lambda: baro.height_model(self.ins, *payload),
-                "speed": lambda: self._speed_measurement(*payload[1:]),
+                "speed": lambda: self._speed_measurement(payload),
             }[kind]()
             if kind in ("vision", "speed") and not isinstance(model, str):
-                self._align_to_stamp([model], payload.t_s if kind == "vision" else payload[0])
+                self._align_to_stamp([model], payload.t_s)
             result = self._rejected(kind, model) if isinstance(model, str) else \
                 self._gated_update(kind, [model])
             if kind == "vision" and result.accepted:
@@ -515,10 +517,10 @@ class NavFilter:
             return self._rejected("gnss", "integrity", innov), decision
         return self._gated_update("gnss", parts, stats), decision
 
-    def _speed_measurement(self, speed_mps: float, sigma_mps: float) -> Measurement | str:
+    def _speed_measurement(self, sample: SpeedSample) -> Measurement | str:
         """The wheel speed with the scale estimate, and its H column on the scale state."""
-        built = vehicle.speed_model(self.ins, self._c_vb, speed_mps, sigma_mps, self.params,
-                                    self.speed_scale)
+        built = vehicle.speed_model(self.ins, self._c_vb, sample.speed_mps, sample.sigma_mps,
+                                    self.params, self.speed_scale)
         if isinstance(built, str):
             return built
         m, v_forward_mps = built
@@ -536,7 +538,7 @@ class NavFilter:
         return Measurement(m.kind, m.innovation - self.gnss_err_ned_m, h, m.r)
 
     def _pad(self, parts: list[Measurement]) -> None:
-        """Zero columns on the GNSS error states for models written for the 15 INS states."""
+        """Zero columns on the augmented states for models written for the 15 INS states."""
         for m in parts:
             if m.h.shape[1] < self._n:
                 m.h = _embed(m.h, self._n, rows=False)
@@ -548,8 +550,8 @@ class NavFilter:
         up to one IMU interval off: at 20 m/s and 100 Hz that is 0.2 m of along-track bias,
         so the innovation takes the INS position at t_m, p + v (t_m - t), velocity
         v + a (t_m - t), a = f + g from the last covariance interval (a wheel speed through its
-        H's velocity columns), and for vision also the
-        attitude turned by the body rate over t_m - t (first order).
+        H's velocity columns), and for vision also the attitude turned by the body rate over
+        t_m - t (first order).
         """
         lead = t_m - self.t
         if lead == 0.0 or abs(lead) > self.params.max_imu_gap_s:

@@ -101,14 +101,14 @@ class NavParams:
     # gyro noise of a 0.1 s mean at rest, per body axis: engine vibration differs by axis (the
     # drive's roof IMU: 0.13, 0.21, 0.04 deg/s), so one number would be wrong on two of them
     vehicle_zaru_sigma_body_radps: tuple[float, float, float] = (0.01, 0.01, 0.01)
-    # IMU mounting angles relative to the vehicle (ZYX roll, pitch, yaw; C_vb) and the lever arm
-    # from the IMU to the point without side-slip (rear-axle centre), body FRD
     # wheel speed (NavFilter.update_speed): measured = (1 + k) v_forward, k an extra
     # Gauss-Markov state when on (a tyre's radius error: steady 1-sigma, slow drift); off, the
     # sample sigmas must carry the scale error
     vehicle_speed_scale_state: bool = False
     vehicle_speed_scale_sigma: float = 0.01
     vehicle_speed_scale_tau_s: float = 3600.0
+    # IMU mounting angles relative to the vehicle (ZYX roll, pitch, yaw; C_vb) and the lever arm
+    # from the IMU to the point without side-slip (rear-axle centre), body FRD
     vehicle_imu_mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lever_arm_nhc_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # stationarity: spread of the interval means over the window below both thresholds

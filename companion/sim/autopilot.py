@@ -51,12 +51,12 @@ IMU_IDS = (
 )
 
 
-
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago (for a loopback link)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
 
 class SimClock(Protocol):
     """Simulation time in seconds and how long to wait (wall seconds) to reach a sim time."""
