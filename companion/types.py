@@ -13,6 +13,7 @@ Conventions used everywhere in companion:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -115,3 +116,12 @@ class NavState:
     gyro_bias_radps: np.ndarray
     cov: np.ndarray
     health: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class Event:
+    """One pipeline input, as recorded for replay: imu, gnss, attitude, vision, reset, and the
+    service's vision-based decisions reposition, block_gnss and unblock_gnss."""
+
+    kind: str
+    payload: Any

@@ -20,10 +20,10 @@ import time
 
 import numpy as np
 
+from companion.loopback.autopilot import ScaledClock, SimAutopilot, StationarySource, free_udp_port
 from companion.mavlink.decode import GlobalOrigin
 from companion.mavlink.link import LinkOptions, MavlinkLink
 from companion.mavlink.output import VpeEncoder
-from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource, free_udp_port
 from companion.types import ImuSample, NavState
 
 

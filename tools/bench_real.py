@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from companion.core.initializer import InitConfig
 from companion.logs.model import LogData, Reference, finalize_imu
 from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
 from companion.nav.aiding.vehicle import VehicleDecision
@@ -55,7 +56,6 @@ from companion.replay.calibrate import (
 from companion.replay.compare import compare, summarize
 from companion.replay.estimates import COLUMNS, Estimates
 from companion.replay.runner import run_replay
-from companion.service.config import InitConfig
 from companion.sim.sensors import offset_geodetic
 from companion.types import GnssFix, SpeedSample
 

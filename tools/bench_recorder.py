@@ -30,8 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from companion.mavlink._pymavlink import mavlink
-from companion.recorder import Recorder, RecorderConfig, RecordingReader
+from companion.recorder.config import RecorderConfig
 from companion.recorder.format import OVERHEAD, FrameJpeg, RawMavlink, RecordType
+from companion.recorder.recorder import Recorder
+from companion.replay.reader import RecordingReader
 from companion.types import Frame, GnssFix, ImuSample, NavState
 
 IMU_HZ = 200
@@ -75,7 +77,7 @@ def bench_enqueue(directory: Path, n: int) -> dict[str, float]:
     sample = ImuSample(0.0, np.zeros(3), np.zeros(3), 0.005)
     fix = GnssFix(0.0, 47.0, 8.0, 500.0)
     sink = rec.event_sink()
-    from companion.service.pipeline import Event
+    from companion.types import Event
 
     ev = Event("imu", sample)
     cases = {
@@ -107,7 +109,7 @@ def bench_flight(directory: Path, seconds: float) -> dict[str, float]:
     rec.start()
     raw = _mavlink_bytes()
     sink = rec.event_sink()
-    from companion.service.pipeline import Event
+    from companion.types import Event
 
     rng = np.random.default_rng(0)
     image = (rng.random((480, 640, 3)) * 40 + np.linspace(0, 200, 640)[None, :, None]).astype(
@@ -184,10 +186,11 @@ def bench_throughput(directory: Path, record_kib: int, total_mb: float) -> dict[
 
 def bench_replay(directory: Path) -> dict[str, float]:
     """Record a short simulated flight through the pipeline, then replay it exactly."""
+    from companion.core.initializer import InitConfig
+    from companion.core.pipeline import Pipeline, PipelineOptions
     from companion.nav.params import NavParams
-    from companion.recorder import check_replay, pipeline_meta
-    from companion.service.config import InitConfig
-    from companion.service.pipeline import Pipeline, PipelineOptions
+    from companion.recorder.meta import pipeline_meta
+    from companion.replay.recording import check_replay
     from companion.sim import sensors
     from companion.sim.run import Scenario, epochs, simulate
     from companion.sim.trajectory import generate, turn_flight
@@ -228,15 +231,19 @@ def bench_loopback(directory: Path, duration_s: float, speedup: float) -> dict[s
     import asyncio
     from dataclasses import replace
 
+    from companion.loopback.autopilot import ScaledClock, SimAutopilot
+    from companion.loopback.scoring import Truth
     from companion.nav.params import NavParams
-    from companion.recorder import check_replay, recorded_states, replay_raw
     from companion.recorder.format import same_state
-    from companion.recorder.replay import horizontal_diff_m
+    from companion.replay.recording import (
+        check_replay,
+        horizontal_diff_m,
+        recorded_states,
+        replay_raw,
+    )
     from companion.service.camera import ScheduledFrameSource
     from companion.service.service import Service
     from companion.sim import loopback as lb
-    from companion.sim.autopilot import ScaledClock, SimAutopilot
-    from companion.sim.scoring import Truth
 
     plan = lb.LoopbackPlan(duration_s=duration_s, speedup=speedup, denied=False, spoof=False)
     data = lb.sensor_data(plan, NavParams())

@@ -32,16 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.loopback.autopilot import ScaledClock, SimAutopilot
+from companion.loopback.flight import FreshGnssSource, LoopbackPlan, free_udp_port, sensor_data
 from companion.nav.params import NavParams
 from companion.service.config import ServiceConfig
 from companion.service.service import Service, ServiceObserver
-from companion.sim.autopilot import ScaledClock, SimAutopilot
-from companion.sim.loopback import (
-    FreshGnssSource,
-    LoopbackPlan,
-    free_udp_port,
-    sensor_data,
-)
 from companion.types import NavState
 
 WARMUP_S = 4.0

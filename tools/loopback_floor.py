@@ -30,8 +30,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from companion.service.pipeline import Event, PipelineOptions
-from companion.sim.loopback import (
+from companion.core.pipeline import PipelineOptions
+from companion.loopback.flight import (
     GROUND_HEIGHT_M,
     LoopbackPlan,
     LoopbackRun,
@@ -41,7 +41,7 @@ from companion.sim.loopback import (
     recorded_inputs,
     rms,
 )
-from companion.types import VisionFix
+from companion.types import Event, VisionFix
 
 FIX_LATENCY_S = 0.1  # a synthetic fix is delivered this long after its capture
 

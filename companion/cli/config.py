@@ -16,7 +16,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def handler(args: argparse.Namespace) -> int:
-    from companion.service.config import ConfigError, default_toml, load_config
+    from companion.config import ConfigError
+    from companion.service.config import default_toml, load_config
 
     if args.print_default:
         sys.stdout.write(default_toml())

@@ -50,12 +50,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def handler(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from companion.config import ConfigError
     from companion.logs import LogError, read_log
     from companion.replay.estimates import Estimates
     from companion.replay.progress import ProgressBar
     from companion.replay.report import write_report
     from companion.replay.runner import choose_init, run_replay, start_problem
-    from companion.service.config import ConfigError, load_config
+    from companion.service.config import load_config
 
     if args.rate_hz <= 0:
         print("companion replay: --rate-hz must be > 0", file=sys.stderr)
@@ -68,8 +69,8 @@ def handler(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"companion replay: {exc}", file=sys.stderr)
         return 2
-    from companion.recorder import is_recording
     from companion.recorder.storage import session_dirs
+    from companion.replay.reader import is_recording
 
     sessions = session_dirs(args.input)  # a --record folder: replay its newest session
     if sessions:
@@ -159,8 +160,8 @@ def _print_outcome(result: object, comparison: object) -> None:
 
 def _replay_recording(args: argparse.Namespace) -> int:
     """A recording replays exactly (vision, resets and all), compared with its own estimates."""
-    from companion.recorder import read_recording_log
     from companion.recorder.format import FormatError
+    from companion.replay.recording_log import read_recording_log
     from companion.replay.runner import replay_recorded
 
     try:

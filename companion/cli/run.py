@@ -50,8 +50,9 @@ def apply_overrides(cfg, args: argparse.Namespace):
 
 
 def handler(args: argparse.Namespace) -> int:
+    from companion.config import ConfigError
     from companion.service.camera import MonotonicClock, open_source
-    from companion.service.config import ConfigError, load_config, mqtt_config
+    from companion.service.config import load_config, mqtt_config
     from companion.service.logsetup import configure_logging
     from companion.service.service import Service, run_service
 

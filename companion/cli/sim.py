@@ -63,9 +63,10 @@ def _fmt(value: object, fmt: str) -> str:
 
 
 def handler(args: argparse.Namespace) -> int:
-    from companion.service.config import ConfigError, LoggingConfig, ServiceConfig, mqtt_config
+    from companion.config import ConfigError
+    from companion.loopback.flight import LoopbackPlan, run_loopback
+    from companion.service.config import LoggingConfig, ServiceConfig, mqtt_config
     from companion.service.logsetup import configure_logging
-    from companion.sim.loopback import LoopbackPlan, run_loopback
 
     if not (args.duration > 0 and args.speedup > 0 and args.imu_rate > 0):
         print("companion sim: --duration, --speedup and --imu-rate must be > 0", file=sys.stderr)

@@ -25,8 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.service.pipeline import Event
-from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
+from companion.types import Event, GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 
 MAGIC = b"\x89CPREC\r\n"  # PNG-style: a high byte and CR LF catch text-mode and 7-bit damage
 VERSION = 1

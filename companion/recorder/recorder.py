@@ -47,8 +47,7 @@ from companion.recorder.storage import (
     open_segment_file,
     sync_dir,
 )
-from companion.service.pipeline import Event
-from companion.types import Frame, NavState
+from companion.types import Event, Frame, NavState
 
 log = logging.getLogger(__name__)
 

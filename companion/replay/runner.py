@@ -1,4 +1,4 @@
-"""Offline driving of the service pipeline (``companion.service.pipeline``) by a log.
+"""Offline driving of the service pipeline (``companion.core.pipeline``) by a log.
 
 The log's streams are merged into one time-ordered list of pipeline events (at equal times the
 IMU comes first, so a fix is fused against a state that has reached its time) and fed through the
@@ -15,15 +15,19 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from companion.core.initializer import (
+    REST_ACCEL_STD_MPS2,
+    REST_GYRO_RADPS,
+    REST_MAX_SPEED_MPS,
+    InitConfig,
+)
+from companion.core.pipeline import Pipeline, PipelineOptions
 from companion.logs.model import LogData
 from companion.nav.aiding.vehicle import VehicleDecision
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
 from companion.replay.estimates import Estimates
-from companion.service.config import InitConfig
-from companion.service.initializer import REST_ACCEL_STD_MPS2, REST_GYRO_RADPS, REST_MAX_SPEED_MPS
-from companion.service.pipeline import Event, Pipeline, PipelineOptions
-from companion.types import GnssFix, NavState
+from companion.types import Event, GnssFix, NavState
 
 KIND_ORDER = {"imu": 0, "attitude": 1, "gnss": 2, "speed": 3}
 
@@ -198,7 +202,8 @@ def replay_recorded(path: str, data: LogData) -> ReplayResult:
     """A ``companion run`` recording (``companion.recorder``) replayed exactly: every recorded
     pipeline input (vision fixes, resets, repositions included) through a pipeline built from the
     recorded configuration, states where the recording stored one."""
-    from companion.recorder import RecordingReader, pipeline_from_meta, replay_recording
+    from companion.replay.reader import RecordingReader
+    from companion.replay.recording import pipeline_from_meta, replay_recording
 
     base = pipeline_from_meta(RecordingReader(path).meta())
     pipe = RecordingPipeline(base.params, base.init_cfg, base.options)

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from companion import __version__
+from companion.core.pipeline import Pipeline, PipelineOptions
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
@@ -52,7 +53,6 @@ from companion.service.crosscheck import (
 from companion.service.health import Health, HealthMonitor
 from companion.service.logsetup import event
 from companion.service.observers import FanOut
-from companion.service.pipeline import Pipeline, PipelineOptions
 from companion.service.vision_worker import Matcher, VisionWorker
 from companion.shipped import shipped
 from companion.telemetry.bridge import TelemetryObserver
@@ -245,7 +245,8 @@ class Service:
 
     def _build_recorder(self, keep_events: bool) -> Any:
         """The flight recorder tapped into every input (docs/recorder.md, "Wiring")."""
-        from companion.recorder import Recorder, RecordingFrameSource
+        from companion.recorder.recorder import Recorder
+        from companion.service.recording_source import RecordingFrameSource
 
         recorder = Recorder(self.cfg.recorder, clock=self.clock.now,
                             on_event=self._recorder_event)
@@ -350,7 +351,7 @@ class Service:
 
     def _recording_meta(self) -> dict[str, Any]:
         """What a replay needs to rebuild this pipeline and, from raw bytes, this link."""
-        from companion.recorder import pipeline_meta
+        from companion.recorder.meta import pipeline_meta
 
         return {**pipeline_meta(self.pipeline), "link": asdict(self.cfg.link)}
 

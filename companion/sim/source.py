@@ -1,4 +1,4 @@
-"""Simulated sensor data as an autopilot source (companion.sim.autopilot.AutopilotSource).
+"""Simulated sensor data as an autopilot source (companion.loopback.autopilot.AutopilotSource).
 
 Lets ``companion sim`` and loopback tests fly a truth trajectory with Table 1 sensor errors
 through the simulated MAVLink autopilot, then score the service's output against the same truth.

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.recorder import check_replay
-from companion.sim.loopback import MAP_DIR, SIM_IMAGE_DIR, LoopbackPlan, fly_loopback
+from companion.loopback.flight import MAP_DIR, SIM_IMAGE_DIR, LoopbackPlan, fly_loopback
+from companion.replay.recording import check_replay
 from companion.telemetry.config import MqttConfig
 
 pytestmark = pytest.mark.timeout(90)

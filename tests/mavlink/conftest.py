@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from companion.loopback.autopilot import free_udp_port
 from companion.mavlink._pymavlink import mavlink
-from companion.sim.autopilot import free_udp_port
 
 
 @pytest.fixture

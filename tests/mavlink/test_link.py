@@ -13,13 +13,13 @@ from collections.abc import AsyncIterator, Callable
 import numpy as np
 import pytest
 
+from companion.loopback.autopilot import ScaledClock, SimAutopilot, StationarySource
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import LinkClosed, LinkEvent, LinkItem, LinkOptions, MavlinkLink
 from companion.mavlink.output import AutopilotOutput
 from companion.nav.earth import G0_MPS2
 from companion.nav.rotations import euler_to_quat
-from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
 from companion.types import GnssFix, ImuSample, NavState
 
 pytestmark = pytest.mark.timeout(60)

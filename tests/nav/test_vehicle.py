@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from companion.core.initializer import InitConfig
+from companion.core.pipeline import Pipeline
 from companion.nav import earth
 from companion.nav.aiding import geodetic_offset_ned_m
 from companion.nav.aiding.vehicle import (
@@ -25,8 +27,6 @@ from companion.nav.filter import NavFilter
 from companion.nav.params import NavParams
 from companion.nav.rotations import euler_to_quat, quat_mult, quat_normalize, rotvec_to_quat
 from companion.nav.strapdown import Strapdown
-from companion.service.config import InitConfig
-from companion.service.pipeline import Pipeline
 from companion.types import ImuSample
 
 PARAMS = NavParams(vehicle_nhc=True, vehicle_zupt=True, vehicle_zaru=True,

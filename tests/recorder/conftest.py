@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from companion.nav.params import NavParams
-from companion.recorder import RecorderConfig
+from companion.recorder.config import RecorderConfig
 from companion.sim import sensors
 from companion.sim.run import Scenario, simulate
 from companion.sim.trajectory import generate, turn_flight

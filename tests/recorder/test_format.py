@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from companion.recorder import Recorder, RecordingReader, is_recording
 from companion.recorder.format import (
     HEADER,
     MAGIC,
@@ -22,8 +21,9 @@ from companion.recorder.format import (
     same_floats,
     same_state,
 )
-from companion.service.pipeline import Event
-from companion.types import Frame, GnssFix, ImuSample, SpeedSample, VisionFix
+from companion.recorder.recorder import Recorder
+from companion.replay.reader import RecordingReader, is_recording
+from companion.types import Event, Frame, GnssFix, ImuSample, SpeedSample, VisionFix
 
 
 def _write_all(cfg, make_state) -> tuple[Recorder, dict]:

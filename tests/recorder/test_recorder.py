@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.recorder import Recorder, RecorderConfig, RecordingReader
+from companion.config import ConfigError
+from companion.recorder.config import RecorderConfig
 from companion.recorder.format import RecordType
+from companion.recorder.recorder import Recorder
 from companion.recorder.storage import open_segment_file, segment_files, session_dirs
-from companion.service.config import ConfigError
-from companion.service.pipeline import Event
-from companion.types import ImuSample
+from companion.replay.reader import RecordingReader
+from companion.types import Event, ImuSample
 
 MB = 1024 * 1024
 
@@ -240,7 +241,7 @@ def test_state_and_frame_decimation(small_cfg, make_state):
 
 
 def test_recording_frame_source_records_in_passing(small_cfg):
-    from companion.recorder import RecordingFrameSource
+    from companion.service.recording_source import RecordingFrameSource
     from companion.types import Frame
 
     class _Frames:
@@ -267,7 +268,7 @@ def test_recording_frame_source_records_in_passing(small_cfg):
     reader = RecordingReader(rec.session_dir)
     assert [r.payload.t_s for r in reader.records((RecordType.FRAME_TIME,))] == got
     assert [r.payload.t_s for r in reader.records((RecordType.FRAME_JPEG,))] == [0.0, 1.1]
-    from companion.recorder import export_frames
+    from companion.replay.export import export_frames
     from companion.service.camera import DirectorySource, MonotonicClock
 
     out = small_cfg.directory + "-frames"
@@ -280,7 +281,8 @@ def test_recording_frame_source_records_in_passing(small_cfg):
 
 _KILLED_WRITER = """
 import sys, time
-from companion.recorder import Recorder, RecorderConfig
+from companion.recorder.config import RecorderConfig
+from companion.recorder.recorder import Recorder
 rec = Recorder(RecorderConfig(directory=sys.argv[1], segment_mb=0.2, budget_mb=64,
                               min_free_mb=0, flush_s=0.05))
 assert rec.start()

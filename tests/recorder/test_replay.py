@@ -8,19 +8,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from companion.recorder import (
-    Recorder,
-    RecordingReader,
+from companion.core.initializer import InitConfig
+from companion.core.pipeline import Pipeline, PipelineOptions, replay
+from companion.recorder.format import RecordType, same_state
+from companion.recorder.meta import pipeline_meta
+from companion.recorder.recorder import Recorder
+from companion.replay.reader import RecordingReader, is_recording
+from companion.replay.recording import (
     check_replay,
-    is_recording,
-    pipeline_meta,
+    pipeline_events,
+    pipeline_from_meta,
     recorded_states,
     replay_recording,
 )
-from companion.recorder.format import RecordType, same_state
-from companion.recorder.replay import pipeline_events, pipeline_from_meta
-from companion.service.config import InitConfig
-from companion.service.pipeline import Pipeline, PipelineOptions, replay
 from companion.sim.run import epochs
 from companion.types import GnssFix, VisionFix
 
@@ -64,7 +64,7 @@ def fly(data, params, cfg, diverged_sigma_m=1000.0, reboot_at_s=None, reposition
 @pytest.fixture(scope="module")
 def recording(flight_data, tmp_path_factory):
     params, data = flight_data
-    from companion.recorder import RecorderConfig
+    from companion.recorder.config import RecorderConfig
 
     cfg = RecorderConfig(directory=str(tmp_path_factory.mktemp("rec")), segment_mb=1.0,
                          budget_mb=16.0, min_free_mb=0.0, state_rate_hz=10.0)
@@ -140,9 +140,9 @@ def test_damaged_recording_replays_up_to_the_damage(recording, tmp_path):
 
 
 def test_recording_as_log_data_for_the_replay_cli(recording):
-    from companion.recorder import read_recording_log
     from companion.replay.compare import compare, summarize
     from companion.replay.estimates import Estimates
+    from companion.replay.recording_log import read_recording_log
 
     session, _, _ = recording
     data = read_recording_log(session)

@@ -14,22 +14,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from companion.recorder import (
-    Recorder,
-    RecorderConfig,
-    RecordingReader,
+from companion.loopback.autopilot import ScaledClock, SimAutopilot, StationarySource
+from companion.loopback.flight import free_udp_port
+from companion.recorder.config import RecorderConfig
+from companion.recorder.format import RecordType, same_floats, same_state
+from companion.recorder.recorder import Recorder
+from companion.replay.reader import RecordingReader
+from companion.replay.recording import (
     check_replay,
     decode_raw,
+    decode_raw_records,
     recorded_states,
     replay_raw,
 )
-from companion.recorder.format import RecordType, same_floats, same_state
-from companion.recorder.replay import decode_raw_records
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
 from companion.service.service import Service, ServiceObserver, link_options
-from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
-from companion.sim.loopback import free_udp_port
 from companion.types import GnssFix, ImuSample, NavState, VisionFix
 
 NAV_OUTPUTS = 60  # outputs (20 Hz) after the start: 3 s of navigation

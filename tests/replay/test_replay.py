@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from companion.cli import main
+from companion.core.initializer import InitConfig
 from companion.logs import read_log
 from companion.logs.model import Reference
 from companion.replay.compare import compare, summarize, wrap_deg
 from companion.replay.estimates import COLUMNS, Estimates, euler_sigma_rad
 from companion.replay.runner import choose_init, run_replay
-from companion.service.config import InitConfig
 
 LAT0, LON0, H0 = 47.0, 8.0, 500.0
 G0 = 9.80665
@@ -188,9 +188,11 @@ def test_progress_bar_only_on_a_terminal() -> None:
 def test_recording_replays_exactly_through_the_cli(tmp_path: Path,
                                                    capsys: pytest.CaptureFixture) -> None:
     """A recording made as ``companion run`` makes one replays to its own estimates."""
+    from companion.core.pipeline import Pipeline, PipelineOptions
     from companion.nav.params import NavParams
-    from companion.recorder import Recorder, RecorderConfig, pipeline_meta
-    from companion.service.pipeline import Pipeline, PipelineOptions
+    from companion.recorder.config import RecorderConfig
+    from companion.recorder.meta import pipeline_meta
+    from companion.recorder.recorder import Recorder
 
     imu, gnss = _moving_csv(tmp_path, seconds=6.0)
     data = read_log(imu, gnss_csv=gnss)

@@ -10,13 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.service.config import (
-    ConfigError,
-    ServiceConfig,
-    config_from_dict,
-    default_toml,
-    load_config,
-)
+from companion.config import ConfigError
+from companion.service.config import ServiceConfig, config_from_dict, default_toml, load_config
 
 
 def test_print_default_round_trips(tmp_path):

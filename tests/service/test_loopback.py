@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from companion.loopback.flight import MAP_DIR, SIM_IMAGE_DIR, LoopbackPlan, fly_loopback
 from companion.sim import sensors
-from companion.sim.loopback import MAP_DIR, SIM_IMAGE_DIR, LoopbackPlan, fly_loopback
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -8,12 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from companion.core.initializer import InitConfig
+from companion.core.pipeline import Pipeline, PipelineOptions, replay
+from companion.loopback.scoring import Truth
 from companion.nav.params import NavParams
-from companion.service.config import InitConfig
-from companion.service.pipeline import Pipeline, PipelineOptions, replay
 from companion.sim import sensors
 from companion.sim.run import Scenario, epochs, simulate
-from companion.sim.scoring import Truth
 from companion.sim.trajectory import Flight, Straight, generate, turn_flight
 from companion.types import GnssFix, ImuSample
 

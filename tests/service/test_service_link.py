@@ -19,10 +19,10 @@ from pathlib import Path
 
 import pytest
 
+from companion.loopback.autopilot import ScaledClock, SimAutopilot, StationarySource
+from companion.loopback.flight import free_udp_port
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
-from companion.sim.autopilot import ScaledClock, SimAutopilot, StationarySource
-from companion.sim.loopback import free_udp_port
 
 pytestmark = pytest.mark.timeout(90)
 REPO = Path(__file__).resolve().parents[2]

@@ -7,7 +7,8 @@ import sys
 
 import pytest
 
-from companion.service.config import ConfigError, ServiceConfig, config_from_dict, mqtt_config
+from companion.config import ConfigError
+from companion.service.config import ServiceConfig, config_from_dict, mqtt_config
 from companion.service.observers import FanOut
 from companion.telemetry import topics
 

@@ -1,6 +1,6 @@
 """The SITL loopback flight behind ``companion sim``.
 
-A simulated autopilot (``companion.sim.autopilot``) flies a seeded racetrack over the shipped map
+A simulated autopilot (``companion.loopback.autopilot``) flies a seeded racetrack over the shipped map
 at 750 m above ground with Table 1 IMU and GNSS errors, a 60 s GNSS-denied segment (no fixes) and
 a slow spoofing ramp (1 m/s, position and velocity consistent). A simulated camera renders frames
 from the 2017 NAIP image (the map is 2020). The service runs exactly as ``companion run`` does
@@ -29,22 +29,22 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from companion.core.pipeline import Pipeline, PipelineOptions, replay
+from companion.loopback.autopilot import ScaledClock, SimAutopilot, free_udp_port
+from companion.loopback.scoring import Truth
 from companion.nav.earth import G0_MPS2
 from companion.nav.params import NavParams
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
 from companion.service.health import Health
-from companion.service.pipeline import Event, Pipeline, PipelineOptions, replay
 from companion.service.service import Service, ServiceObserver
 from companion.shipped import shipped
 from companion.sim import sensors
-from companion.sim.autopilot import ScaledClock, SimAutopilot, free_udp_port
 from companion.sim.run import Scenario, SensorData, simulate
-from companion.sim.scoring import Truth
 from companion.sim.source import TrajectorySource
 from companion.sim.trajectory import Flight, Straight, Turn
 from companion.telemetry.config import MqttConfig
-from companion.types import GnssFix, NavState, VisionFix
+from companion.types import Event, GnssFix, NavState, VisionFix
 
 MAP_DIR = shipped("maps", "naip2020")
 SIM_IMAGE_DIR = shipped("maps", "sim", "naip2017")

@@ -11,20 +11,38 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from companion.config import option
 from companion.nav.align import align_from_gnss, align_static, heading_from_course
 from companion.nav.earth import gravity_mps2
 from companion.nav.filter import NavFilter
-from companion.service.config import InitConfig
 from companion.types import GnssFix, ImuSample
 
 ATTITUDE_MAX_AGE_S = 1.0  # an ATTITUDE older than this is not used to start
 REST_GYRO_RADPS = 0.02  # mean |gyro| below this (and accel steady): at rest
 REST_ACCEL_STD_MPS2 = 0.2
 REST_MAX_SPEED_MPS = 0.5
+
+@dataclass(frozen=True)
+class InitConfig:
+    mode: str = option(
+        "auto",
+        "filter start: gnss = in flight from a good GNSS fix (attitude from the autopilot's "
+        "ATTITUDE, else level with heading from course); static = coarse alignment at rest; "
+        "auto = static if the vehicle is at rest, else gnss",
+        choices=("auto", "gnss", "static"),
+    )
+    static_s: float = option(2.0, "averaging time of the static alignment", gt=0)
+    heading_deg: float = option(float("nan"),
+                                "heading for static alignment when nothing better is known "
+                                "(nan = use the autopilot's ATTITUDE yaw)")
+    max_sigma_h_m: float = option(10.0, "a fix worse than this (horizontal 1-sigma) cannot start "
+                                        "the filter; the service waits, saying why", gt=0)
+    min_fix_type: int = option(3, "GPS fix type needed to start (3 = 3D)", min=2, max=6)
+    min_speed_mps: float = option(3.0, "ground speed above which GNSS course gives heading", gt=0)
 
 
 class Initializer:

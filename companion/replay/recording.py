@@ -24,12 +24,15 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from companion.config import section_from_dict
+from companion.core.initializer import InitConfig
+from companion.core.pipeline import Pipeline, PipelineOptions
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude
 from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions
@@ -43,22 +46,14 @@ from companion.recorder.format import (
     RecordType,
     same_state,
 )
-from companion.recorder.reader import Damage, RecordingReader
-from companion.service.config import InitConfig, section_from_dict
-from companion.service.pipeline import Event, Pipeline, PipelineOptions
-from companion.types import GnssFix, ImuSample, NavState
+from companion.replay.reader import Damage, RecordingReader
+from companion.types import Event, GnssFix, ImuSample, NavState
 
 PIPELINE_TYPES = (*EVENT_TYPES.values(), RecordType.EV_VISION)  # EV_VISION: older files
 
 
-# ----- configuration in META --------------------------------------------------------------------
-def pipeline_meta(pipeline: Pipeline) -> dict[str, Any]:
-    """What ``Recorder.start(meta=...)`` should carry so a replay builds the same pipeline."""
-    options = {k: v for k, v in asdict(pipeline.options).items() if k != "record"}
-    return {"pipeline": {"nav": pipeline.params.to_dict(), "init": asdict(pipeline.init_cfg),
-                         "options": options}}
 
-
+# ----- configuration in META (written by companion.recorder.meta) --------------------------------
 def pipeline_from_meta(meta: dict[str, Any]) -> Pipeline:
     """A fresh, non-recording pipeline configured as the recorded one was."""
     try:
@@ -152,7 +147,7 @@ def recorded_states(path: str | Path) -> list[NavState]:
 
 
 def pipeline_events(path: str | Path) -> Iterator[Event]:
-    """The recorded pipeline inputs in order (``companion.service.pipeline.replay`` takes them)."""
+    """The recorded pipeline inputs in order (``companion.core.pipeline.replay`` takes them)."""
     for rec in RecordingReader(path).records(PIPELINE_TYPES):
         yield rec.payload
 

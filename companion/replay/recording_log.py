@@ -12,9 +12,9 @@ import numpy as np
 
 from companion.logs.model import AttitudeSample, LogData, ParseIssue
 from companion.recorder.format import RecordType
-from companion.recorder.reader import RecordingReader
-from companion.recorder.replay import PIPELINE_TYPES
 from companion.replay.estimates import Estimates
+from companion.replay.reader import RecordingReader
+from companion.replay.recording import PIPELINE_TYPES
 
 
 def read_recording_log(path: str | Path) -> LogData:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from companion.recorder.format import RecordType
-from companion.recorder.reader import RecordingReader
+from companion.replay.reader import RecordingReader
 
 
 def export_frames(path: str | Path, out_dir: str | Path, camera_id: str | None = None) -> int:

@@ -18,29 +18,20 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+from companion.core.initializer import InitConfig, Initializer
 from companion.nav import earth
 from companion.nav.aiding import offset_ne_m
 from companion.nav.aiding.vehicle import ConstraintScheduler, VehicleDecision
 from companion.nav.filter import NavFilter
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
-from companion.service.config import InitConfig
-from companion.service.initializer import Initializer
-from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
+from companion.types import Event, GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 
 GNSS_HOLD_MAX_S = 1.0  # a fix further than this ahead of the IMU is fused at once (clock trouble)
 GNSS_UNBLOCK_FIXES = 10  # consecutive fixes consistent with the solution before GNSS is trusted
 GNSS_AGREE_D2 = float(chi2.ppf(0.999, 2))
 REPOSITION_VEL_VAR_M2PS2 = 1.0  # velocity variance added on a reposition (the INS drifted)
 
-
-@dataclass(slots=True)
-class Event:
-    """One pipeline input, as recorded for replay: imu, gnss, attitude, vision, reset, and the
-    service's vision-based decisions reposition, block_gnss and unblock_gnss."""
-
-    kind: str
-    payload: Any
 
 
 # the methods whose calls are recorded as events (and so may be replayed)
