@@ -1,11 +1,11 @@
 """The SITL loopback flight behind ``companion sim``.
 
-A simulated autopilot (``companion.loopback.autopilot``) flies a seeded racetrack over the shipped map
-at 750 m above ground with Table 1 IMU and GNSS errors, a 60 s GNSS-denied segment (no fixes) and
-a slow spoofing ramp (1 m/s, position and velocity consistent). A simulated camera renders frames
-from the 2017 NAIP image (the map is 2020). The service runs exactly as ``companion run`` does
-(same ``Service``; only the connection string, the camera source and the clock differ: everything
-runs ``speedup`` times faster than real time on one shared clock).
+A simulated autopilot (``companion.loopback.autopilot``) flies a seeded racetrack over the shipped
+map at 750 m above ground with Table 1 IMU and GNSS errors, a 60 s GNSS-denied segment (no fixes)
+and a slow spoofing ramp (1 m/s, position and velocity consistent). A simulated camera renders
+frames from the 2017 NAIP image (the map is 2020). The service runs exactly as ``companion run``
+does (same ``Service``; only the connection string, the camera source and the clock differ:
+everything runs ``speedup`` times faster than real time on one shared clock).
 
 Scoring: positions as the autopilot received them (VISION_POSITION_ESTIMATE decoded through its
 EKF origin) against truth at the time of the state each message carries; velocity and attitude
@@ -249,7 +249,7 @@ class SimCamera:
 
 
 @dataclass
-class Recorder(ServiceObserver):
+class ServiceLog(ServiceObserver):
     """What the service did, on the companion clock."""
 
     states: list[NavState] = field(default_factory=list)
@@ -293,7 +293,7 @@ class Progress:
 
 async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,
               camera: SimCamera | None, progress: Progress | None, mqtt: MqttConfig | None = None,
-              record_dir: str | None = None) -> tuple[Service, SimAutopilot, Recorder, float]:
+              record_dir: str | None = None) -> tuple[Service, SimAutopilot, ServiceLog, float]:
     """Run autopilot + service until the flight ends; return them for scoring.
 
     ``mqtt`` publishes telemetry as ``companion run --mqtt`` does; ``record_dir`` records the
@@ -303,9 +303,9 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledC
     cfg = service_config(plan, port)
     if record_dir:
         cfg = replace(cfg, recorder=replace(cfg.recorder, enabled=True, directory=record_dir))
-    recorder = Recorder()
+    observed = ServiceLog()
     frames = ScheduledFrameSource(camera, clock) if camera is not None else None
-    service = Service(cfg, clock=clock, frame_source=frames, observer=recorder, record=True,
+    service = Service(cfg, clock=clock, frame_source=frames, observer=observed, record=True,
                       mqtt=mqtt)
     task = asyncio.create_task(service.run())
     await asyncio.sleep(0.2)  # the link is bound before the autopilot sends
@@ -318,7 +318,7 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledC
     try:
         while (t_src := clock.now() - t0_s) < truth.end_s + 0.5 and not task.done():
             if progress is not None:
-                progress.show(t_src, status_text(service, recorder, truth, t0_s))
+                progress.show(t_src, status_text(service, observed, truth, t0_s))
             await asyncio.sleep(0.25)
     finally:
         service.request_stop()
@@ -328,14 +328,14 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledC
             camera.close()
         if progress is not None:
             progress.done()
-    return service, autopilot, recorder, t0_s
+    return service, autopilot, observed, t0_s
 
 
-def status_text(service: Service, recorder: Recorder, truth: Truth, t0_s: float) -> str:
+def status_text(service: Service, observed: ServiceLog, truth: Truth, t0_s: float) -> str:
     h = service.health.current
     err = ""
-    if recorder.states:
-        s = recorder.states[-1]
+    if observed.states:
+        s = observed.states[-1]
         e = truth.horizontal_error_m(s.t_s - t0_s, s.lat_deg, s.lon_deg)
         err = f" err={e:5.1f} m" if math.isfinite(e) else ""
     fixes = service.pipeline.counters["vision_accepted"]
@@ -381,7 +381,7 @@ def offline_errors(service: Service, truth: Truth, t0_s: float, events: Iterable
 
 
 def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAutopilot,
-          recorder: Recorder, t0_s: float, wall_s: float, camera_skipped: int = 0
+          observed: ServiceLog, t0_s: float, wall_s: float, camera_skipped: int = 0
           ) -> dict[str, Any]:
     """The summary figures (keys as documented in docs/service.md)."""
     vpe = [v for v in autopilot.state.vpe if math.isfinite(v.lat_deg)]
@@ -391,7 +391,7 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
                       for t, v in zip(t_vpe, vpe, strict=True)])
     ok = np.isfinite(e_vpe)
     t_vpe, e_vpe = t_vpe[ok], e_vpe[ok]
-    states = recorder.states
+    states = observed.states
     t_st = np.array([s.t_s - t0_s for s in states])
     vel_err = np.array([truth.velocity_error_mps(t, s.vel_ned_mps) for t, s in zip(t_st, states,
                                                                                   strict=True)])
@@ -403,7 +403,7 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         use_vision=False, diverged_sigma_m=cfg.health.diverged_sigma_m))
     spoof_delay = math.nan
     false_spoof = 0
-    for t, h in recorder.health_changes:
+    for t, h in observed.health_changes:
         if h.gnss != "spoof_suspected":
             continue
         t_src = t - t0_s
@@ -412,8 +412,8 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
             break
         false_spoof += 1
     fix_err = [truth.horizontal_error_m(f.t_s - t0_s, f.lat_deg, f.lon_deg)
-               for f, _ in recorder.fixes if f.ok]
-    ground_err = [e for f, _ in recorder.fixes if f.ok
+               for f, _ in observed.fixes if f.ok]
+    ground_err = [e for f, _ in observed.fixes if f.ok
                   and math.isfinite(e := truth.ground_point_error_m(f, f.t_s - t0_s))]
     summary = service.summary()
     imu_rx = sum(v for k, v in service.link.counters.items()
@@ -461,7 +461,7 @@ class LoopbackRun:
     result: dict[str, Any]
     service: Service
     autopilot: SimAutopilot
-    recorder: Recorder
+    observed: ServiceLog
     truth: Truth
     t0_s: float
 
@@ -481,16 +481,16 @@ def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
     wall0 = time.monotonic()
     clock = ScaledClock(plan.speedup)
     camera = SimCamera(truth, plan.camera_fps, plan.seed, clock) if plan.camera else None
-    service, autopilot, recorder, t0_s = asyncio.run(
+    service, autopilot, observed, t0_s = asyncio.run(
         fly(plan, data, truth, clock, camera, progress, mqtt, record_dir))
     wall_s = time.monotonic() - wall0
-    result = score(plan, truth, service, autopilot, recorder, t0_s, wall_s,
+    result = score(plan, truth, service, autopilot, observed, t0_s, wall_s,
                    camera.skipped if camera is not None else 0)
     if service.recorder is not None:
         result["recording"] = str(service.recorder.session_dir or service.recorder.status)
     if service.telemetry is not None:
         result["telemetry_published"] = sum(service.telemetry.stats.published.values())
-    return LoopbackRun(result, service, autopilot, recorder, truth, t0_s)
+    return LoopbackRun(result, service, autopilot, observed, truth, t0_s)
 
 
 def run_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr, *,

@@ -1,31 +1,20 @@
-"""Fixtures for the integration tests: a real Mosquitto (the telemetry tests' ``Broker``) and a
+"""Fixtures for the integration tests: a real Mosquitto (``support.brokers``) and a
 subscriber running in its own process, since ``fly_loopback`` blocks the test's thread."""
 
 from __future__ import annotations
 
 import asyncio
-import importlib.util
 import multiprocessing
 import queue
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import aiomqtt
 import pytest
+from support.brokers import Broker
 
 from companion.telemetry.config import parse_mqtt_url
 from companion.telemetry.schema import decode_message
-
-_spec = importlib.util.spec_from_file_location(
-    "telemetry_conftest", Path(__file__).resolve().parents[1] / "telemetry" / "conftest.py")
-_telemetry = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_telemetry)
-Broker = _telemetry.Broker
-MOSQUITTO = _telemetry.MOSQUITTO
-
-
-broker = _telemetry.broker  # the same real-Mosquitto fixture
 
 
 def _collect(host: str, port: int, out: multiprocessing.Queue, ready) -> None:

@@ -50,9 +50,9 @@ def test_loopback_publishes_schema_valid_telemetry(broker, collector):
     # bursts on the loop, so the limiter keeps somewhat fewer than a quarter)
     stats = run.service.telemetry.stats
     assert len(states) == stats.enqueued["state"] == stats.published["state"]
-    assert 0.7 * len(run.recorder.states) / 4 <= len(states) <= len(run.recorder.states) / 4 + 2
+    assert 0.7 * len(run.observed.states) / 4 <= len(states) <= len(run.observed.states) / 4 + 2
     fixes = collector.of("fix")
-    assert len(fixes) == len(run.recorder.fixes) > 0
+    assert len(fixes) == len(run.observed.fixes) > 0
     assert run.service.telemetry.stats.reconnects == 0
 
 
@@ -87,7 +87,7 @@ def test_broker_outage_does_not_touch_navigation(broker, collector):
     assert len(vpe_t) > 300 and gaps.max() < 10 * OUTPUT_PERIOD_S, (
         f"VPE gap {gaps[worst]:.3f} s at sim t={vpe_t[worst] - vpe_t[0]:.2f} s; outage {outage}")
     # output decimated on IMU time: one state per period over the whole flight, outage or not
-    t = np.array([s.t_s for s in run.recorder.states])
+    t = np.array([s.t_s for s in run.observed.states])
     expected = (t[-1] - t[0]) / OUTPUT_PERIOD_S + 1
     assert abs(len(t) - expected) <= 2, (len(t), expected)
     assert run.result["vpe_received"] >= 0.98 * run.result["vpe_sent"]

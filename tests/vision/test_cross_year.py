@@ -6,13 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from support.maps import SHARED
 
 from companion.sim.camera import Photometric, render_view
 from companion.types import Frame
 from companion.vision.mapstore import MapStore
 from companion.vision.matcher import SceneMatcher
-
-from .conftest import SHARED
 
 NAIP = SHARED / "naip"
 pytestmark = pytest.mark.skipif(not NAIP.is_dir(), reason=f"{NAIP} absent (project-internal data)")

@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 import rasterio
 from rasterio.transform import from_origin
+from support.maps import ROOT
 
 from companion.vision.mapstore import MapStore
-
-from .conftest import ROOT
 
 
 def _make_tiles_module():

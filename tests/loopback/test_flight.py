@@ -46,7 +46,7 @@ def test_short_flight_with_camera():
     matched = worker.counters["matched"] + worker.counters["no_fix"]
     assert matched > 0, worker.counters
     # a fix is stamped at capture: its time lies in the flight, before its delivery
-    for fix, _ in run.recorder.fixes:
+    for fix, _ in run.observed.fixes:
         assert 0.0 < fix.t_s - run.t0_s < plan.duration_s
     # the ground point the filter fuses is metres from where the true optical axis meets the
     # ground (the camera fix itself carries the prior's tilt error besides)

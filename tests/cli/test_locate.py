@@ -8,11 +8,10 @@ import math
 import cv2
 import numpy as np
 import pytest
+from support.maps import ROOT
 
 from companion.cli import main
 from companion.sim.camera import Photometric, render_view
-
-from .conftest import ROOT
 
 MAP = str(ROOT / "maps" / "naip2020")
 CALIB = str(ROOT / "maps" / "sim_camera_640x480.yaml")

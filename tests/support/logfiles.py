@@ -1,4 +1,5 @@
-"""Shared inputs for the replay tests: paths to the real fixtures and small generated logs."""
+"""Shared inputs for the log-reader and replay tests: paths to the real fixtures, small
+generated logs."""
 
 from __future__ import annotations
 
