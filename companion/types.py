@@ -7,7 +7,8 @@ Conventions used everywhere in companion:
 * ``lat_deg``/``lon_deg`` geodetic degrees, ``height_m`` ellipsoidal height above WGS-84
   (GNSS MSL altitudes are converted at the I/O edge with a configured geoid undulation);
 * quaternions are scalar-first ``[w, x, y, z]`` and ``q_nb`` rotates body vectors into NED;
-* Euler angles are ZYX (yaw, pitch, roll), radians unless the name says ``_deg``.
+* Euler angles are stored ``[roll, pitch, yaw]`` and applied in the ZYX sequence (yaw about z
+  first, then pitch, then roll), radians unless the name says ``_deg``.
 """
 
 from __future__ import annotations

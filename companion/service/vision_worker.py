@@ -5,17 +5,30 @@ One worker thread takes the newest captured frame, drops it if it is already old
 prior, runs the matcher and delivers the VisionFix (stamped with the capture time, so the filter
 fuses it at that time) through a thread-safe callback. OpenCV releases the GIL in its heavy calls,
 so the loop keeps running while a frame is matched.
+
+Beside the worker, the glue between the service and the matcher: ``StateHistory`` (the priors, by
+time), ``build_matcher`` (the matcher ``[vision]``/``[camera]`` describe) and
+``with_tilt_uncertainty`` (the fix's covariance as the service's consistency checks see it).
 """
 
 from __future__ import annotations
 
+import bisect
 import logging
+import math
 import threading
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from companion.service.camera import CaptureThread, Clock
+from companion.service.config import ServiceConfig
 from companion.service.logsetup import event
+from companion.shipped import shipped
 from companion.types import Frame, NavState, VisionFix
 
 log = logging.getLogger(__name__)
@@ -83,3 +96,102 @@ class VisionWorker:
         self.counters["matched" if fix.ok else "no_fix"] += 1
         self.deliver(fix, prior)
         return fix
+
+
+class StateHistory:
+    """Recent output states by time, readable from the vision thread."""
+
+    def __init__(self, horizon_s: float) -> None:
+        self.horizon_s = horizon_s
+        self._t: deque[float] = deque()
+        self._states: deque[NavState] = deque()
+        self._lock = threading.Lock()
+
+    def add(self, state: NavState) -> None:
+        with self._lock:
+            self._t.append(state.t_s)
+            self._states.append(state)
+            while self._t and self._t[0] < state.t_s - self.horizon_s:
+                self._t.popleft()
+                self._states.popleft()
+
+    def clear(self) -> None:
+        with self._lock:
+            self._t.clear()
+            self._states.clear()
+
+    def at(self, t_s: float) -> NavState | None:
+        """The state nearest to ``t_s``, or None if none within one output period or so."""
+        with self._lock:
+            if not self._t:
+                return None
+            i = bisect.bisect_left(self._t, t_s)
+            best = min((j for j in (i - 1, i) if 0 <= j < len(self._t)),
+                       key=lambda j: abs(self._t[j] - t_s))
+            state = self._states[best]
+        return state if abs(state.t_s - t_s) <= 0.5 else None
+
+
+def build_matcher(cfg: ServiceConfig) -> Matcher:
+    """The scene matcher for ``[vision]``/``[camera]``, adapted to (frame, prior state)."""
+    from companion.nav.rotations import euler_to_dcm
+    from companion.vision.camera import C_BC_DOWN, load_calibration
+    from companion.vision.mapstore import MapStore
+    from companion.vision.matcher import MatcherConfig, SceneMatcher
+
+    calibration = cfg.camera.calibration or str(default_calibration())
+    mount = None
+    if any(cfg.camera.mount_rpy_deg):  # a rotation of the camera in the body frame
+        mount = euler_to_dcm(*(math.radians(a) for a in cfg.camera.mount_rpy_deg)) @ C_BC_DOWN
+    camera = load_calibration(calibration, mount)
+    matcher = SceneMatcher(MapStore.open(cfg.vision.map or shipped("maps", "naip2020")), camera,
+                           MatcherConfig.from_dict(cfg.vision.matcher))
+    ground_m = ground_height_m(cfg)
+    min_agl_m = cfg.vision.min_height_agl_m
+    floor_m2 = cfg.vision.min_prior_sigma_m**2
+
+    def match(frame: Any, prior: NavState) -> VisionFix:
+        agl_m = prior.height_m - ground_m
+        if agl_m < min_agl_m:
+            return VisionFix(t_s=frame.t_s, ok=False, reason="too_low")
+        search_cov = np.array(prior.cov[:2, :2]) + np.eye(2) * floor_m2
+        fix = matcher.match(frame, prior.euler_rad, agl_m, prior.lat_deg, prior.lon_deg,
+                            search_cov)
+        fix.ground_height_m = ground_m  # the flat ground the line of sight ends on
+        return fix
+
+    return match
+
+
+def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float,
+                          floor_rad2: float = 0.0) -> VisionFix:
+    """A copy of the fix whose north/east covariance includes the prior's tilt uncertainty.
+
+    The matcher orthorectifies with the INS attitude; a tilt error phi = (phi_N, phi_E) moves
+    the ground point under a down-looking camera by agl * (phi_E, -phi_N) (small angles), an
+    error the matcher's own covariance cannot see: at 750 m, 1 deg is 13 m. The filter models
+    it through its measurement matrix (``companion.nav.aiding.optical``); the service's consistency
+    checks, which compare the fix with the prior or with GNSS directly, add it here as noise
+    (J P_att J^T, tilt variances floored at ``floor_rad2``).
+    """
+    fix = replace(fix)
+    if not fix.ok or not np.all(np.isfinite(fix.cov_neh)):
+        return fix
+    j = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]) * agl_m
+    p_att = np.array(prior.cov[6:9, 6:9], dtype=float)
+    for i in (0, 1):
+        p_att[i, i] = max(p_att[i, i], floor_rad2)
+    cov = fix.cov_neh.copy()
+    cov[:2, :2] += j @ p_att @ j.T
+    fix.cov_neh = cov
+    return fix
+
+
+def ground_height_m(cfg: ServiceConfig) -> float:
+    """The flat-ground model's height (``vision.ground_height_m``; 0 when not given)."""
+    return cfg.vision.ground_height_m if math.isfinite(cfg.vision.ground_height_m) else 0.0
+
+
+def default_calibration() -> Path:
+    """The shipped sim camera calibration (``maps/sim_camera_640x480.yaml``)."""
+    return shipped("maps", "sim_camera_640x480.yaml")

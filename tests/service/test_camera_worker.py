@@ -149,7 +149,7 @@ def test_service_matcher_hands_the_filter_a_ground_point_it_agrees_with():
     from companion.nav.params import NavParams
     from companion.nav.rotations import euler_to_quat
     from companion.service.config import ServiceConfig
-    from companion.service.service import build_matcher
+    from companion.service.vision_worker import build_matcher
     from companion.sim.camera import Photometric, render_view
     from companion.vision.camera import load_calibration
     from companion.vision.mapstore import MapStore
