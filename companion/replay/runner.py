@@ -27,6 +27,8 @@ from companion.nav.aiding.vehicle import VehicleDecision
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
 from companion.replay.estimates import Estimates
+from companion.replay.reader import RecordingReader
+from companion.replay.recording import pipeline_from_meta, replay_recording
 from companion.types import Event, GnssFix, NavState
 
 KIND_ORDER = {"imu": 0, "attitude": 1, "gnss": 2, "speed": 3}
@@ -202,9 +204,6 @@ def replay_recorded(path: str, data: LogData) -> ReplayResult:
     """A ``companion run`` recording (``companion.recorder``) replayed exactly: every recorded
     pipeline input (vision fixes, resets, repositions included) through a pipeline built from the
     recorded configuration, states where the recording stored one."""
-    from companion.replay.reader import RecordingReader
-    from companion.replay.recording import pipeline_from_meta, replay_recording
-
     base = pipeline_from_meta(RecordingReader(path).meta())
     pipe = RecordingPipeline(base.params, base.init_cfg, base.options)
     wall0, cpu0 = time.perf_counter(), time.process_time()

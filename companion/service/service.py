@@ -36,6 +36,8 @@ from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
 from companion.mavlink.output import AutopilotOutput
+from companion.recorder.meta import pipeline_meta
+from companion.recorder.recorder import Recorder
 from companion.service import sdnotify
 from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
 from companion.service.config import ServiceConfig, mqtt_config
@@ -48,6 +50,7 @@ from companion.service.crosscheck import (
 from companion.service.health import Health, HealthMonitor
 from companion.service.logsetup import event
 from companion.service.observers import FanOut
+from companion.service.recording_source import RecordingFrameSource
 from companion.service.vision_worker import (
     Matcher,
     StateHistory,
@@ -145,11 +148,8 @@ class Service:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.recorder = self._build_recorder(record) if cfg.recorder.enabled else None
 
-    def _build_recorder(self, keep_events: bool) -> Any:
+    def _build_recorder(self, keep_events: bool) -> Recorder:
         """The flight recorder tapped into every input (docs/recorder.md, "Wiring")."""
-        from companion.recorder.recorder import Recorder
-        from companion.service.recording_source import RecordingFrameSource
-
         recorder = Recorder(self.cfg.recorder, clock=self.clock.now,
                             on_event=self._recorder_event)
         self.pipeline.options.record = True
@@ -253,8 +253,6 @@ class Service:
 
     def _recording_meta(self) -> dict[str, Any]:
         """What a replay needs to rebuild this pipeline and, from raw bytes, this link."""
-        from companion.recorder.meta import pipeline_meta
-
         return {**pipeline_meta(self.pipeline), "link": asdict(self.cfg.link)}
 
     def _recorder_event(self, kind: str, detail: str) -> None:
