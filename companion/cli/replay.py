@@ -11,6 +11,8 @@ import logging
 import sys
 from pathlib import Path
 
+from companion.cli.paths import output_problem
+
 log = logging.getLogger("companion.replay")
 
 
@@ -64,6 +66,11 @@ def handler(args: argparse.Namespace) -> int:
     if args.gnss is not None and args.format not in ("auto", "csv"):
         print("companion replay: --gnss goes with the CSV format", file=sys.stderr)
         return 2
+    for option, problem in (("--out", output_problem(args.out)),
+                            ("--report", output_problem(args.report, folder=True))):
+        if problem:
+            print(f"companion replay: {option}: {problem}", file=sys.stderr)
+            return 2
     try:
         cfg = load_config(args.config)
     except ConfigError as exc:

@@ -6,7 +6,9 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
+from companion.cli.paths import output_problem
 from companion.cli.run import add_telemetry_options
 
 # (key, label, format) of the summary table
@@ -70,6 +72,10 @@ def handler(args: argparse.Namespace) -> int:
 
     if not (args.duration > 0 and args.speedup > 0 and args.imu_rate > 0):
         print("companion sim: --duration, --speedup and --imu-rate must be > 0", file=sys.stderr)
+        return 2
+    problem = output_problem(Path(args.json)) if args.json else None
+    if problem:
+        print(f"companion sim: --json: {problem}", file=sys.stderr)
         return 2
     try:
         mqtt = mqtt_config(ServiceConfig(), args.mqtt) if args.mqtt else None
