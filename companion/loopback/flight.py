@@ -1,11 +1,11 @@
 """The SITL loopback flight behind ``companion sim``.
 
-A simulated autopilot (``companion.loopback.autopilot``) flies a seeded racetrack over the shipped map
-at 750 m above ground with Table 1 IMU and GNSS errors, a 60 s GNSS-denied segment (no fixes) and
-a slow spoofing ramp (1 m/s, position and velocity consistent). A simulated camera renders frames
-from the 2017 NAIP image (the map is 2020). The service runs exactly as ``companion run`` does
-(same ``Service``; only the connection string, the camera source and the clock differ: everything
-runs ``speedup`` times faster than real time on one shared clock).
+A simulated autopilot (``companion.loopback.autopilot``) flies a seeded racetrack over the shipped
+map at 750 m above ground with Table 1 IMU and GNSS errors, a 60 s GNSS-denied segment (no fixes)
+and a slow spoofing ramp (1 m/s, position and velocity consistent). A simulated camera renders
+frames from the 2017 NAIP image (the map is 2020). The service runs exactly as ``companion run``
+does (same ``Service``; only the connection string, the camera source and the clock differ:
+everything runs ``speedup`` times faster than real time on one shared clock).
 
 Scoring: positions as the autopilot received them (VISION_POSITION_ESTIMATE decoded through its
 EKF origin) against truth at the time of the state each message carries; velocity and attitude
