@@ -22,7 +22,8 @@ import numpy as np
 
 from companion.loopback.autopilot import ScaledClock, SimAutopilot, StationarySource, free_udp_port
 from companion.mavlink.decode import GlobalOrigin
-from companion.mavlink.link import LinkOptions, MavlinkLink
+from companion.mavlink.link import MavlinkLink
+from companion.mavlink.options import LinkOptions
 from companion.mavlink.output import VpeEncoder
 from companion.types import ImuSample, NavState
 

@@ -30,8 +30,9 @@ from companion.nav.rotations import euler_to_dcm
 from companion.sim.camera import Photometric, render_view
 from companion.types import Frame
 from companion.vision.camera import CameraModel, load_calibration
+from companion.vision.config import MatcherConfig
 from companion.vision.mapstore import MapStore
-from companion.vision.matcher import MatcherConfig, SceneMatcher
+from companion.vision.matcher import SceneMatcher
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT / ".." / "shared" / "data"

@@ -49,8 +49,9 @@ def run(args: argparse.Namespace) -> int:
 
     from companion.types import Frame
     from companion.vision.camera import load_calibration
+    from companion.vision.config import MatcherConfig
     from companion.vision.mapstore import MapStore
-    from companion.vision.matcher import MatcherConfig, SceneMatcher
+    from companion.vision.matcher import SceneMatcher
 
     try:
         roll, pitch, yaw = (math.radians(v) for v in _floats(args.attitude, 3, "--attitude"))

@@ -37,10 +37,7 @@ def apply_record(cfg, directory: str | None):
 
 def apply_overrides(cfg, args: argparse.Namespace):
     """Command-line options over the file: each maps to one configuration key."""
-    if args.connect:
-        from companion.mavlink.connection import check_connection_string
-
-        check_connection_string(args.connect)
+    if args.connect:  # checked by LinkOptions, naming link.connect
         cfg = replace(cfg, link=replace(cfg.link, connect=args.connect))
     if args.camera:
         cfg = replace(cfg, camera=replace(cfg.camera, source=args.camera))

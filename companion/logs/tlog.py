@@ -27,8 +27,9 @@ from companion.logs.model import (
 )
 from companion.mavlink._pymavlink import mavutil
 from companion.mavlink.decode import AutopilotAttitude
-from companion.mavlink.link import LinkEvent, LinkOptions
+from companion.mavlink.link import LinkEvent
 from companion.mavlink.offline import OfflineLink
+from companion.mavlink.options import LinkOptions
 from companion.types import GnssFix, ImuSample
 
 MAX_LISTED_BAD = 5

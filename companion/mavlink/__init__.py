@@ -9,9 +9,9 @@ from companion.mavlink.link import (
     LinkClosed,
     LinkEvent,
     LinkItem,
-    LinkOptions,
     MavlinkLink,
 )
+from companion.mavlink.options import LinkOptions
 from companion.mavlink.output import AutopilotOutput, VpeEncoder
 
 __all__ = [

@@ -16,7 +16,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import ClassVar
 
 from companion.mavlink import connection
@@ -26,7 +26,6 @@ from companion.mavlink.decode import (
     AutopilotAttitude,
     GlobalOrigin,
     GnssOptions,
-    ImuLimits,
     Rejected,
     decode_attitude,
     decode_global_origin,
@@ -34,7 +33,8 @@ from companion.mavlink.decode import (
     decode_imu,
     gps_time_boot_s,
 )
-from companion.mavlink.streams import IMU_CANDIDATES, StreamPlan
+from companion.mavlink.options import LinkOptions
+from companion.mavlink.streams import StreamPlan
 from companion.mavlink.timesync import TimeMapper
 from companion.types import GnssFix, ImuSample
 
@@ -67,41 +67,6 @@ _CLOSED = object()  # queued by close() to end iteration
 
 class LinkClosed(Exception):
     """``MavlinkLink.get`` after ``close()``."""
-
-
-@dataclass(frozen=True)
-class LinkOptions:
-    """Link settings; the first eleven names match the service's ``[link]`` section."""
-
-    connect: str = "udpin:0.0.0.0:14550"
-    baud: int = 921600
-    system_id: int = 0  # 0 = learn from the autopilot's HEARTBEAT
-    component_id: int = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
-    imu_rate_hz: float = 200.0
-    gnss_rate_hz: float = 5.0
-    attitude_rate_hz: float = 10.0
-    geoid_undulation_m: float = 0.0
-    signing_key_file: str = ""
-    timeout_s: float = 3.0  # no autopilot HEARTBEAT for this long = link lost
-    reconnect_s: float = 1.0
-    system_time_rate_hz: float = 1.0
-    autopilot_component: int = 1  # MAV_COMP_ID_AUTOPILOT1: other components' HEARTBEATs ignored
-    imu_candidates: tuple[str, ...] = IMU_CANDIDATES
-    uere_m: float = 3.0
-    reboot_threshold_s: float = 1.0
-    imu_gap_s: float = 0.1
-    imu_switch_s: float = 1.0  # the used IMU message silent this long: take another
-    stall_s: float = 2.0  # no IMU this long while HEARTBEATs arrive: request streams again
-    timesync_period_s: float = 1.0
-    queue_size: int = 4096
-    imu_limits: ImuLimits = field(default_factory=ImuLimits)
-
-    def __post_init__(self) -> None:
-        connection.check_connection_string(self.connect)
-        if not 0 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
-            raise ValueError("system_id must be 0..255 and component_id 1..255")
-        if min(self.imu_rate_hz, self.gnss_rate_hz, self.attitude_rate_hz) <= 0:
-            raise ValueError("stream rates must be positive")
 
 
 class MavlinkLink:

@@ -9,7 +9,8 @@ believed only for requests the log shows being sent (``sent_timesync``).
 
 from __future__ import annotations
 
-from companion.mavlink.link import LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.link import LinkItem, MavlinkLink
+from companion.mavlink.options import LinkOptions
 
 
 class OfflineLink(MavlinkLink):

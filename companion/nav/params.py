@@ -17,166 +17,202 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from companion.config import ConfigError, check_section, option
 from companion.nav.earth import G0_MPS2
 
 DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
 DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
-_NON_NEGATIVE = ("cov_interval_s", "gnss_error_tau_s")
-_SIGNED = ("vehicle_imu_mount_rpy_rad",)  # any finite value (lever arms too, by prefix)
-_SWITCHES = ("vehicle_nhc", "vehicle_zupt", "vehicle_zaru", "vehicle_speed_scale_state",
-             "gnss_error_states")
+_GROUND_ONLY = "ground vehicles only (handling, drive tests), never in flight: "
 
 
 @dataclass
 class NavParams:
-    """Tuning of the 15-state error-state filter; ``NavParams()`` is Table 1 of the paper."""
+    """Tuning of the 15-state error-state filter; ``NavParams()`` is Table 1 of the paper.
+
+    Every field is an option of the configuration kit: its documentation and range are in its
+    metadata (a vector's range holds for each component; lever arms and mounting angles are
+    any finite value), so ``companion config --print-default`` documents the ``[nav]`` table.
+    """
 
     # measurement noise (Table 1, v1..v7)
-    gnss_pos_var_ned_m2: tuple[float, float, float] = (25.0, 36.0, 100.0)
-    gnss_vel_var_m2ps2: float = 2.5e-3
-    optical_heading_var_rad2: float = 1.225e-5
-    optical_pos_var_m2: float = 25.0  # used only when a VisionFix carries no finite covariance
-    baro_var_m2: float = 4.0
+    gnss_pos_var_ned_m2: tuple[float, float, float] = option(
+        (25.0, 36.0, 100.0), "GNSS position noise variance north, east, down (m^2; Table 1 "
+                             "v1-v3), where the receiver reports no finite sigma", gt=0)
+    gnss_vel_var_m2ps2: float = option(2.5e-3, "GNSS velocity noise variance per axis ((m/s)^2; "
+                                               "Table 1), where the receiver reports no finite "
+                                               "sigma", gt=0)
+    optical_heading_var_rad2: float = option(1.225e-5, "optical heading noise variance (rad^2; "
+                                                       "Table 1 v7), for a vision fix that carries "
+                                                       "no finite covariance", gt=0)
+    optical_pos_var_m2: float = option(25.0, "optical position noise variance per horizontal axis "
+                                             "(m^2), for a vision fix that carries no finite "
+                                             "covariance", gt=0)
+    baro_var_m2: float = option(4.0, "barometric height noise variance (m^2; Table 1); a baro "
+                                     "height is fused with the variance it comes with "
+                                     "(NavFilter.update_baro), so the filter does not read this",
+                                gt=0)
     # IMU white noise as PSDs (Table 1 q_eta, see module docstring)
-    accel_noise_psd: float = 9e-6
-    gyro_noise_psd: float = 6e-8
+    accel_noise_psd: float = option(9e-6, "accelerometer white noise PSD ((m/s^2)^2/Hz; Table 1 "
+                                          "q_eta): per-sample variance psd / dt, 0.18 m/s/sqrt(h) "
+                                          "VRW", gt=0)
+    gyro_noise_psd: float = option(6e-8, "gyro white noise PSD (rad^2/s; Table 1 q_eta): 0.84 "
+                                         "deg/sqrt(h) ARW", gt=0)
     # Gauss-Markov bias / drift (Table 1)
-    accel_bias_var_m2ps4: float = 1e-4
-    accel_bias_tau_s: float = 1e4
-    gyro_bias_var_rad2ps2: float = 1.3e5 * DEG_PER_H_TO_RADPS**2
-    gyro_bias_tau_s: float = 2000.0
-    # discretisation of the error model ("euler" is paper eq. 8; see docs/filter.md)
-    discretization: str = "taylor2"
-    cov_interval_s: float = 0.05  # P propagated at this interval (0: each IMU sample)
-    # innovation gate: chi-square probability per measurement type
-    gate_probability: float = 0.9995
-    # lever arms, body FRD, m (from the IMU to the antenna / camera centre)
-    lever_arm_gnss_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    lever_arm_camera_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_bias_var_m2ps4: float = option(1e-4, "accelerometer bias steady-state variance "
+                                               "((m/s^2)^2; Table 1), first-order Gauss-Markov",
+                                         gt=0)
+    accel_bias_tau_s: float = option(1e4, "accelerometer bias correlation time (s; Table 1)",
+                                     gt=0)
+    gyro_bias_var_rad2ps2: float = option(1.3e5 * DEG_PER_H_TO_RADPS**2,
+                                          "gyro drift steady-state variance ((rad/s)^2; Table 1's "
+                                          "1.3e5 (deg/h)^2), first-order Gauss-Markov", gt=0)
+    gyro_bias_tau_s: float = option(2000.0, "gyro drift correlation time (s; Table 1)", gt=0)
+    # discretisation of the error model (see docs/filter.md)
+    discretization: str = option("taylor2", "discretisation of the error model: euler = paper "
+                                            "eq. 8 (Phi = I + F dt), taylor2 adds the second-order "
+                                            "terms, vanloan is exact for a constant F",
+                                 choices=DISCRETIZATIONS)
+    cov_interval_s: float = option(0.05, "the covariance is propagated at this interval (s; 0 = "
+                                         "at every IMU sample)", min=0)
+    gate_probability: float = option(0.9995, "innovation gate: chi-square probability that a "
+                                             "consistent measurement passes (per measurement "
+                                             "type)", gt=0.5, lt=1)
+    # lever arms, body FRD
+    lever_arm_gnss_body_m: tuple[float, float, float] = option(
+        (0.0, 0.0, 0.0), "lever arm from the IMU to the GNSS antenna, body FRD (m)", finite=True)
+    lever_arm_camera_body_m: tuple[float, float, float] = option(
+        (0.0, 0.0, 0.0), "lever arm from the IMU to the camera centre, body FRD (m)", finite=True)
     # initial 1-sigma uncertainties
-    init_pos_sigma_ned_m: tuple[float, float, float] = (5.0, 6.0, 10.0)
-    init_vel_sigma_mps: float = 0.1
-    init_level_sigma_rad: float = 0.01
-    init_heading_sigma_rad: float = 0.1
-    init_accel_bias_sigma_mps2: float = 1e-2
-    init_gyro_bias_sigma_radps: float = 360.0 * DEG_PER_H_TO_RADPS
+    init_pos_sigma_ned_m: tuple[float, float, float] = option(
+        (5.0, 6.0, 10.0), "initial position 1-sigma north, east, down (m)", gt=0)
+    init_vel_sigma_mps: float = option(0.1, "initial velocity 1-sigma per axis (m/s)", gt=0)
+    init_level_sigma_rad: float = option(0.01, "initial roll and pitch 1-sigma (rad)", gt=0)
+    init_heading_sigma_rad: float = option(0.1, "initial heading 1-sigma (rad)", gt=0)
+    init_accel_bias_sigma_mps2: float = option(1e-2, "initial accelerometer bias 1-sigma (m/s^2)",
+                                               gt=0)
+    init_gyro_bias_sigma_radps: float = option(360.0 * DEG_PER_H_TO_RADPS,
+                                               "initial gyro bias 1-sigma (rad/s; 360 deg/h)",
+                                               gt=0)
     # input limits
-    max_imu_gap_s: float = 0.1
-    max_accel_mps2: float = 16.0 * G0_MPS2
-    max_gyro_radps: float = 35.0
-    max_delay_s: float = 0.5  # history kept for late measurements
-    max_pos_sigma_m: float = 1e5  # diverged beyond this
+    max_imu_gap_s: float = option(0.1, "a longer IMU gap resets the time base (the gap is "
+                                       "coasted); a measurement further ahead of the INS is "
+                                       "rejected (s)", gt=0)
+    max_accel_mps2: float = option(16.0 * G0_MPS2, "IMU samples with a specific force component "
+                                                   "above this are rejected (m/s^2; 16 g)", gt=0)
+    max_gyro_radps: float = option(35.0, "IMU samples with an angular rate component above this "
+                                         "are rejected (rad/s; about 2000 deg/s)", gt=0)
+    max_delay_s: float = option(0.5, "history kept for late measurements (s): a later one is "
+                                     "fused at its time and the filter re-run, an older one "
+                                     "rejected", gt=0)
+    max_pos_sigma_m: float = option(1e5, "position 1-sigma above this: the filter has diverged "
+                                         "(m)", gt=0)
     # GNSS integrity monitor (companion.nav.integrity)
-    integrity_window: int = 10  # GNSS epochs in the windowed NIS test
-    integrity_false_alarm: float = 1e-6  # per-epoch probability of the windowed test
-    integrity_reject_limit: int = 5  # consecutive gate rejections that flag spoofing
-    integrity_recover_epochs: int = 10  # consistent epochs needed to trust GNSS again
-    integrity_lost_s: float = 2.0  # no fix for this long: "lost"
-    integrity_max_sigma_h_m: float = 10.0  # receiver sigma above this: "degraded"
-    # largest unmodelled INS upset between two fixes (1 sigma, added to P at the onset of an
-    # inconsistency to tell a step/spoof from INS drift) and the largest P scale a drift
-    # re-admission may apply (companion.nav.integrity)
-    integrity_disturbance_att_rad: float = math.radians(0.5)
-    integrity_disturbance_vel_mps: float = 0.1
-    integrity_max_inflation: float = 100.0
-    # correlation time of the GNSS position error (0: white, Table 1); the integrity sums then
-    # use the scaled chi-square of correlated terms (docs/filter.md)
-    gnss_error_tau_s: float = 0.0
-    # opt-in: the correlated GNSS position error as 3 first-order Gauss-Markov states (NED) of
-    # steady-state sigma below and correlation time gnss_error_tau_s (> 0), fused with the
-    # receiver's white noise only (fix sigmas or gnss_pos_var_ned_m2); docs/filter.md
-    gnss_error_states: bool = False
-    gnss_error_sigma_ned_m: tuple[float, float, float] = (2.0, 2.0, 4.0)
-    # ground-vehicle constraints (companion.nav.aiding.vehicle, docs/filter.md): wheeled
-    # ground handling and drive tests only, never in flight; all off by default
-    vehicle_nhc: bool = False  # zero lateral and vertical velocity of the constrained point
-    vehicle_zupt: bool = False  # zero velocity when the IMU says the vehicle is at rest
-    vehicle_zaru: bool = False  # zero angular rate (gyro bias) at rest
-    vehicle_update_interval_s: float = 0.1  # constraint rate, and the IMU averaging interval
-    # white-equivalent 1-sigma at that rate: ~0.1 m/s of slip/suspension motion correlated over
-    # ~1 s is sigma sqrt((1 + phi) / (1 - phi)) = 0.44 m/s at 10 Hz, phi = exp(-0.1 / 1)
-    vehicle_nhc_lateral_sigma_mps: float = 0.5
-    vehicle_nhc_vertical_sigma_mps: float = 0.5
-    vehicle_zupt_sigma_mps: float = 0.02  # body shake of a vehicle at rest with its engine on
-    # gyro noise of a 0.1 s mean at rest, per body axis: engine vibration differs by axis (the
-    # drive's roof IMU: 0.13, 0.21, 0.04 deg/s), so one number would be wrong on two of them
-    vehicle_zaru_sigma_body_radps: tuple[float, float, float] = (0.01, 0.01, 0.01)
-    # wheel speed (NavFilter.update_speed): measured = (1 + k) v_forward, k an extra
-    # Gauss-Markov state when on (a tyre's radius error: steady 1-sigma, slow drift); off, the
-    # sample sigmas must carry the scale error
-    vehicle_speed_scale_state: bool = False
-    vehicle_speed_scale_sigma: float = 0.01
-    vehicle_speed_scale_tau_s: float = 3600.0
-    # IMU mounting angles relative to the vehicle (ZYX roll, pitch, yaw; C_vb) and the lever arm
-    # from the IMU to the point without side-slip (rear-axle centre), body FRD
-    vehicle_imu_mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    lever_arm_nhc_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    # stationarity: spread of the interval means over the window below both thresholds
-    vehicle_rest_window_s: float = 1.0
-    vehicle_rest_accel_std_mps2: float = 0.04
-    vehicle_rest_gyro_std_radps: float = math.radians(0.25)
+    integrity_window: int = option(10, "GNSS epochs in the integrity monitor's windowed NIS test",
+                                   gt=0)
+    integrity_false_alarm: float = option(1e-6, "per-epoch false-alarm probability of the "
+                                                "windowed NIS test", gt=0, lt=0.5)
+    integrity_reject_limit: int = option(5, "consecutive gate rejections that flag GNSS spoofing",
+                                         gt=0)
+    integrity_recover_epochs: int = option(10, "consistent epochs needed to trust GNSS again",
+                                           gt=0)
+    integrity_lost_s: float = option(2.0, "no usable GNSS fix for this long: GNSS 'lost' (s)",
+                                     gt=0)
+    integrity_max_sigma_h_m: float = option(10.0, "receiver horizontal sigma above this: GNSS "
+                                                  "'degraded' (m)", gt=0)
+    integrity_disturbance_att_rad: float = option(
+        math.radians(0.5), "largest unmodelled INS attitude upset between two fixes (1-sigma, "
+                           "rad): added to P at the onset of an inconsistency, it tells a GNSS "
+                           "step or spoof from INS drift", gt=0)
+    integrity_disturbance_vel_mps: float = option(0.1, "the same upset's velocity (1-sigma, m/s)",
+                                                  gt=0)
+    integrity_max_inflation: float = option(100.0, "largest covariance scale a re-admission of "
+                                                   "GNSS after INS drift may apply", gt=0)
+    # correlated GNSS error (docs/filter.md)
+    gnss_error_tau_s: float = option(0.0, "correlation time of the GNSS position error (s; 0 = "
+                                          "white, Table 1); the integrity sums then use the "
+                                          "scaled chi-square of correlated terms", min=0)
+    gnss_error_states: bool = option(False, "model that correlated error as 3 first-order "
+                                            "Gauss-Markov states (NED) of the sigma below and "
+                                            "correlation time gnss_error_tau_s (> 0), fused with "
+                                            "the receiver's white noise only (fix sigmas or "
+                                            "gnss_pos_var_ned_m2)")
+    gnss_error_sigma_ned_m: tuple[float, float, float] = option(
+        (2.0, 2.0, 4.0), "steady-state 1-sigma of those GNSS error states north, east, down (m)",
+        gt=0)
+    # ground-vehicle constraints (companion.nav.aiding.vehicle, docs/filter.md); all off
+    vehicle_nhc: bool = option(False, _GROUND_ONLY + "zero lateral and vertical velocity of the "
+                                                     "constrained point (non-holonomic)")
+    vehicle_zupt: bool = option(False, _GROUND_ONLY + "zero velocity when the IMU says the "
+                                                      "vehicle is at rest")
+    vehicle_zaru: bool = option(False, _GROUND_ONLY + "zero angular rate (the gyro bias) at rest")
+    vehicle_update_interval_s: float = option(0.1, "interval of the vehicle constraints, and the "
+                                                   "IMU averaging interval (s)", gt=0)
+    vehicle_nhc_lateral_sigma_mps: float = option(
+        0.5, "lateral constraint 1-sigma at that interval (m/s): white-equivalent of ~0.1 m/s of "
+             "slip correlated over ~1 s, sigma sqrt((1 + phi) / (1 - phi)) = 0.44 m/s at 10 Hz, "
+             "phi = exp(-0.1 / 1)", gt=0)
+    vehicle_nhc_vertical_sigma_mps: float = option(0.5, "vertical constraint 1-sigma at that "
+                                                        "interval (m/s; suspension motion)", gt=0)
+    vehicle_zupt_sigma_mps: float = option(0.02, "zero-velocity 1-sigma (m/s): body shake of a "
+                                                 "vehicle at rest with its engine on", gt=0)
+    vehicle_zaru_sigma_body_radps: tuple[float, float, float] = option(
+        (0.01, 0.01, 0.01), "zero-rate 1-sigma per body axis (rad/s): gyro noise of an interval "
+                            "mean at rest; engine vibration differs by axis (the drive's roof IMU: "
+                            "0.13, 0.21, 0.04 deg/s)", gt=0)
+    vehicle_speed_scale_state: bool = option(
+        False, "wheel speed (NavFilter.update_speed), measured = (1 + k) v_forward: estimate k as "
+               "an extra Gauss-Markov state; off, the samples' sigmas must carry the scale error")
+    vehicle_speed_scale_sigma: float = option(0.01, "steady-state 1-sigma of k (a tyre's radius "
+                                                    "error)", gt=0)
+    vehicle_speed_scale_tau_s: float = option(3600.0, "correlation time of k (s; a slow drift)",
+                                              gt=0)
+    vehicle_imu_mount_rpy_rad: tuple[float, float, float] = option(
+        (0.0, 0.0, 0.0), "IMU mounting angles relative to the vehicle, ZYX roll, pitch, yaw (rad; "
+                         "C_vb)", finite=True)
+    lever_arm_nhc_body_m: tuple[float, float, float] = option(
+        (0.0, 0.0, 0.0), "lever arm from the IMU to the point without side-slip (rear-axle "
+                         "centre), body FRD (m)", finite=True)
+    vehicle_rest_window_s: float = option(1.0, "rest detection window (s), at least two "
+                                               "constraint intervals", gt=0)
+    vehicle_rest_accel_std_mps2: float = option(0.04, "at rest: the spread of the interval-mean "
+                                                      "specific forces over the window is below "
+                                                      "this on every axis (m/s^2)", gt=0)
+    vehicle_rest_gyro_std_radps: float = option(math.radians(0.25), "and that of the "
+                                                                    "interval-mean angular rates "
+                                                                    "below this (rad/s)", gt=0)
 
     def __post_init__(self) -> None:
         self.validate()
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad field and why."""
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "discretization":
-                if value not in DISCRETIZATIONS:
-                    raise ValueError(f"{f.name}: {value!r} is not one of {DISCRETIZATIONS}")
-                continue
-            if f.name in _SWITCHES:
-                if not isinstance(value, bool):
-                    raise ValueError(f"{f.name}: {value!r} must be true or false")
-                continue
-            values = value if isinstance(value, tuple) else (value,)
-            if isinstance(value, tuple) and len(value) != 3:
-                raise ValueError(f"{f.name}: needs 3 values, got {len(value)}")
-            for v in values:
-                if isinstance(v, bool) or not isinstance(v, int | float):
-                    raise ValueError(f"{f.name}: {v!r} is not a number")
-                if not math.isfinite(v):
-                    raise ValueError(f"{f.name}: {v!r} is not finite")
-                if f.name.startswith("lever_arm") or f.name in _SIGNED + _NON_NEGATIVE:
-                    if f.name in _NON_NEGATIVE and v < 0.0:
-                        raise ValueError(f"{f.name}: {v!r} must be >= 0")
-                    continue
-                if v <= 0.0:
-                    raise ValueError(f"{f.name}: {v!r} must be > 0")
-        if not 0.5 < self.gate_probability < 1.0:
-            raise ValueError(f"gate_probability: {self.gate_probability!r} must be in (0.5, 1)")
-        if not 0.0 < self.integrity_false_alarm < 0.5:
-            raise ValueError(
-                f"integrity_false_alarm: {self.integrity_false_alarm!r} must be in (0, 0.5)"
-            )
+        """Raise ConfigError naming the first bad field (relative to ``[nav]``) and why."""
+        check_section("", self)
         if self.vehicle_rest_window_s < 2.0 * self.vehicle_update_interval_s:
-            raise ValueError(
-                f"vehicle_rest_window_s: {self.vehicle_rest_window_s!r} must span at least two "
-                f"constraint intervals ({self.vehicle_update_interval_s!r} s)"
+            raise ConfigError(
+                "vehicle_rest_window_s",
+                f"{self.vehicle_rest_window_s!r} must span at least two constraint intervals "
+                f"({self.vehicle_update_interval_s!r} s)",
             )
         if self.gnss_error_states and self.gnss_error_tau_s <= 0.0:
-            raise ValueError(
-                f"gnss_error_tau_s: {self.gnss_error_tau_s!r} must be > 0 with gnss_error_states"
-            )
-        for name in ("integrity_window", "integrity_reject_limit", "integrity_recover_epochs"):
-            if not isinstance(getattr(self, name), int):
-                raise ValueError(f"{name}: {getattr(self, name)!r} must be an integer")
+            raise ConfigError("gnss_error_tau_s",
+                              f"{self.gnss_error_tau_s!r} must be > 0 with gnss_error_states")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NavParams:
-        """Build from a plain mapping (e.g. a TOML table); unknown keys are errors."""
+        """Build from a plain mapping (e.g. a TOML table); unknown keys are errors.
+
+        Errors are ``ConfigError`` naming the key within the table (the service prefixes
+        ``nav.``)."""
         known = {f.name: f for f in fields(cls)}
         kwargs: dict[str, Any] = {}
         for key, value in d.items():
             if key not in known:
-                raise ValueError(f"{key}: unknown navigation parameter")
+                raise ConfigError(key, "unknown navigation parameter")
             if isinstance(getattr(cls, key, None), tuple):
                 try:
                     value = tuple(float(v) for v in value)
                 except (TypeError, ValueError) as exc:
-                    raise ValueError(f"{key}: {value!r} is not a list of 3 numbers") from exc
+                    raise ConfigError(key, f"{value!r} is not a list of 3 numbers") from exc
             kwargs[key] = value
         return cls(**kwargs)
 

@@ -1,9 +1,8 @@
-"""The ``[recorder]`` settings: one validated, documented dataclass.
+"""The ``[recorder]`` settings: the recorder's own section of the configuration kit.
 
-Field metadata carries each option's documentation and range in the same form as the service's
-own sections (``companion.service.config``), so the lead can list ``RecorderConfig`` in the
-service's ``SECTIONS`` and ``companion config --print-default`` documents it. This module
-imports nothing of the service at import time, so ``companion.service.config`` can import it.
+Field metadata carries each option's documentation and range (``companion.config``);
+``ServiceConfig.recorder`` is this class, so ``companion config --print-default`` documents it.
+This module imports nothing of the service, so ``companion.service.config`` can import it.
 """
 
 from __future__ import annotations

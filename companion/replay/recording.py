@@ -35,8 +35,9 @@ from companion.core.initializer import InitConfig
 from companion.core.pipeline import Pipeline, PipelineOptions
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude
-from companion.mavlink.link import LinkEvent, LinkItem, LinkOptions
+from companion.mavlink.link import LinkEvent, LinkItem
 from companion.mavlink.offline import OfflineLink
+from companion.mavlink.options import LinkOptions
 from companion.nav.aiding import offset_ne_m
 from companion.nav.params import NavParams
 from companion.recorder.format import (
@@ -156,8 +157,8 @@ def pipeline_events(path: str | Path) -> Iterator[Event]:
 def link_options_from_meta(meta: dict[str, Any]) -> LinkOptions:
     """The link settings recorded in META (``"link"``: the ``[link]`` section), else defaults."""
     try:
-        return LinkOptions(**meta.get("link", {}))
-    except (TypeError, ValueError) as exc:
+        return section_from_dict("link", LinkOptions, meta.get("link", {}))
+    except ValueError as exc:
         raise FormatError(f"META record has unusable link settings ({exc})") from exc
 
 

@@ -1,50 +1,30 @@
 """The service's one configuration object, read from one TOML file and validated up front.
 
-Every option lives in a frozen section dataclass whose field metadata carries its documentation,
-so ``companion config --print-default`` (``default_toml()``) prints every default with its meaning
-and can never drift from the code. Errors raise ``ConfigError`` naming the dotted key and why.
-The ``[nav]`` table is handed to ``NavParams.from_dict`` and ``[vision.matcher]`` to the matcher's
-own validated config, so each part keeps its own rules.
+``ServiceConfig`` is a section of the configuration kit (``companion.config``) whose fields are
+the file's tables; each part owns its own section: ``[link]`` is the link's ``LinkOptions``,
+``[init]`` the initializer's ``InitConfig``, ``[nav]`` the filter's ``NavParams`` (read by its
+``from_dict``), ``[vision.matcher]`` the matcher's ``MatcherConfig``, ``[telemetry.mqtt]`` the
+publisher's ``MqttConfig`` (read by its ``from_dict``, ``url`` included) and ``[recorder]`` the
+recorder's ``RecorderConfig``; the rest of the service's own options are the sections below.
+Every field's metadata carries its documentation, so ``companion config --print-default``
+(``default_toml()``) prints every default with its meaning and can never drift from the code.
+Errors raise ``ConfigError`` naming the dotted key and why.
 """
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, option, section_from_dict, section_toml, toml_value
+from companion.config import ConfigError, option, section_from_dict, section_toml, table
 from companion.core.initializer import InitConfig
+from companion.mavlink.options import LinkOptions
 from companion.nav.params import NavParams
 from companion.recorder.config import RecorderConfig
 from companion.telemetry.config import MqttConfig
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    connect: str = option(
-        "udpin:0.0.0.0:14550",
-        "MAVLink connection string: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
-        "tcpin:HOST:PORT, or a serial device path (baud below)",
-    )
-    baud: int = option(921600, "serial baud rate (serial devices only)", gt=0)
-    system_id: int = option(0, "vehicle system id; 0 = learn it from the autopilot's HEARTBEAT",
-                            min=0, max=255)
-    component_id: int = option(197, "our component id (197 = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)",
-                               min=1, max=255)
-    imu_rate_hz: float = option(200.0, "IMU stream rate requested from the autopilot", gt=0, max=1000)
-    gnss_rate_hz: float = option(5.0, "GPS_RAW_INT stream rate requested", gt=0, max=50)
-    attitude_rate_hz: float = option(10.0, "ATTITUDE stream rate requested (initial attitude)",
-                                     gt=0, max=400)
-    geoid_undulation_m: float = option(
-        0.0, "geoid height N (m): ellipsoidal height = GPS_RAW_INT MSL altitude + N"
-    )
-    signing_key_file: str = option("", "file with a 32-byte MAVLink 2 signing key (hex or raw); "
-                                       "empty = unsigned")
-    timeout_s: float = option(3.0, "no message for this long = link lost; reconnect", gt=0)
-    reconnect_s: float = option(1.0, "delay between reconnection attempts", gt=0)
-
+from companion.vision.config import MatcherConfig
 
 
 @dataclass(frozen=True)
@@ -87,10 +67,7 @@ class VisionConfig:
               "3x this around the estimate, so an overconfident filter cannot narrow the search "
               "away from the truth", gt=0)
     stale_s: float = option(10.0, "no accepted fix for this long: vision health 'stale'", gt=0)
-    matcher: dict[str, Any] = field(
-        default_factory=dict,
-        metadata={"doc": "matcher options (see docs/vision.md); empty = defaults"},
-    )
+    matcher: MatcherConfig = table(MatcherConfig, "scene matcher tuning (see docs/vision.md)")
 
 
 @dataclass(frozen=True)
@@ -119,6 +96,11 @@ class HealthConfig:
     diverged_sigma_m: float = option(1000.0, "filter horizontal 1-sigma above this: diverged",
                                      gt=0)
 
+    def __post_init__(self) -> None:
+        if self.ekf_source_set_gnss == self.ekf_source_set_vision:
+            raise ConfigError("health.ekf_source_set_vision",
+                              "must differ from ekf_source_set_gnss")
+
 
 @dataclass(frozen=True)
 class LoggingConfig:
@@ -132,87 +114,46 @@ class LoggingConfig:
 class TelemetryConfig:
     enabled: bool = option(False, "publish MQTT telemetry (state, fixes, health, events); "
                                   "--mqtt URL turns it on")
-    mqtt: dict[str, Any] = field(
-        default_factory=dict,
-        metadata={"doc": "broker and publisher options: url, vehicle, password_file, ca_file, "
-                         "state_rate_hz, ... (see docs/telemetry.md); empty = defaults"},
+    mqtt: MqttConfig = table(
+        MqttConfig,
+        "broker and publisher (see docs/telemetry.md), defaults commented out: set only what you "
+        "need. url = \"mqtt://[user[:pass]@]host[:port]\" (or mqtts://, TLS) fills host, port, "
+        "tls, username and password; a key of those given beside it overrides it",
+        parse=MqttConfig.from_dict, commented=True,
     )
-
-
-SECTIONS: dict[str, type] = {
-    "link": LinkConfig,
-    "init": InitConfig,
-    "camera": CameraConfig,
-    "vision": VisionConfig,
-    "output": OutputConfig,
-    "health": HealthConfig,
-    "logging": LoggingConfig,
-    "telemetry": TelemetryConfig,
-    "recorder": RecorderConfig,
-}
 
 
 @dataclass(frozen=True)
 class ServiceConfig:
-    link: LinkConfig = field(default_factory=LinkConfig)
-    init: InitConfig = field(default_factory=InitConfig)
-    nav: NavParams = field(default_factory=NavParams)
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    vision: VisionConfig = field(default_factory=VisionConfig)
-    output: OutputConfig = field(default_factory=OutputConfig)
-    health: HealthConfig = field(default_factory=HealthConfig)
-    logging: LoggingConfig = field(default_factory=LoggingConfig)
-    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
-    recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    """The whole file, one table per part."""
 
-
-
-
-
-
-
-
-def _nav_from_dict(data: Any) -> NavParams:
-    if not isinstance(data, dict):
-        raise ConfigError("nav", "must be a table")
-    try:
-        return NavParams.from_dict(data)
-    except (ValueError, TypeError) as exc:
-        key, _, reason = str(exc).partition(": ")
-        raise ConfigError(f"nav.{key}", reason or str(exc)) from exc
+    link: LinkOptions = table(LinkOptions, "MAVLink connection to the autopilot")
+    init: InitConfig = table(InitConfig, "filter start")
+    nav: NavParams = table(NavParams, "navigation filter tuning: paper Table 1 (see "
+                                      "docs/filter.md); SI units", parse=NavParams.from_dict)
+    camera: CameraConfig = table(CameraConfig, "the camera: frame source, calibration, mounting")
+    vision: VisionConfig = table(VisionConfig, "map matching")
+    output: OutputConfig = table(OutputConfig, "navigation solution sent to the autopilot")
+    health: HealthConfig = table(HealthConfig, "health reporting and the EKF source switch")
+    logging: LoggingConfig = table(LoggingConfig, "log output")
+    telemetry: TelemetryConfig = table(TelemetryConfig, "MQTT telemetry to the ground")
+    recorder: RecorderConfig = table(RecorderConfig, "flight recorder (see docs/recorder.md)")
 
 
 def config_from_dict(data: dict[str, Any]) -> ServiceConfig:
     """Validate a parsed TOML document into a ``ServiceConfig``; missing keys take defaults."""
-    for key in data:
-        if key not in SECTIONS and key != "nav":
-            raise ConfigError(key, f"unknown section (known: nav, {', '.join(SECTIONS)})")
-    kwargs: dict[str, Any] = {"nav": _nav_from_dict(data.get("nav", {}))}
-    for name, cls in SECTIONS.items():
-        kwargs[name] = section_from_dict(name, cls, data.get(name, {}))
-    cfg = ServiceConfig(**kwargs)
-    mqtt_config(cfg)  # a telemetry typo fails at load, not silently in flight
-    if cfg.health.ekf_source_set_gnss == cfg.health.ekf_source_set_vision:
-        raise ConfigError("health.ekf_source_set_vision", "must differ from ekf_source_set_gnss")
-    return cfg
+    return section_from_dict("", ServiceConfig, data)
 
 
 def mqtt_config(cfg: ServiceConfig, url: str | None = None) -> MqttConfig | None:
     """The publisher's configuration from ``[telemetry]``, the broker of ``url`` (``--mqtt``)
     over it; None when telemetry is off and no ``url`` is given."""
-    try:
-        mqtt = MqttConfig.from_dict(cfg.telemetry.mqtt)
-    except ValueError as exc:
-        key, _, reason = str(exc).partition(": ")
-        if key.startswith("mqtt url"):  # parse_mqtt_url names the URL, not the key
-            key, reason = "url", str(exc)
-        raise ConfigError(f"telemetry.mqtt.{key}", reason or str(exc)) from exc
     if url is not None:
         try:
-            return mqtt.with_url(url)
+            return cfg.telemetry.mqtt.with_url(url)
         except ValueError as exc:
             raise ConfigError("--mqtt", str(exc)) from exc
-    return mqtt if cfg.telemetry.enabled else None
+    return cfg.telemetry.mqtt if cfg.telemetry.enabled else None
 
 
 def load_config(path: str | Path | None) -> ServiceConfig:
@@ -229,25 +170,12 @@ def load_config(path: str | Path | None) -> ServiceConfig:
     return config_from_dict(data)
 
 
-
-
-
-
-
-
 def default_toml() -> str:
     """A complete, commented default configuration that ``load_config`` parses back."""
     out = [
         "# companion service configuration (every key optional; these are the defaults).",
         "# Units are in the key names; heights are WGS-84 ellipsoidal.",
         "",
+        *section_toml("", ServiceConfig),
     ]
-    for name in ("link", "init"):
-        out += section_toml(name, SECTIONS[name])
-    out += ["# navigation filter tuning: paper Table 1 (see docs/filter.md); SI units", "[nav]"]
-    out += [f"{k} = {toml_value(v)}" for k, v in NavParams().to_dict().items()]
-    out.append("")
-    for name, cls in SECTIONS.items():
-        if name not in ("link", "init"):
-            out += section_toml(name, cls)
     return "\n".join(out).rstrip() + "\n"

@@ -29,17 +29,18 @@ import signal
 import threading
 import time
 from collections import Counter, deque
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from companion import __version__
+from companion.config import section_values
 from companion.core.pipeline import Pipeline, PipelineOptions
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
-from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
+from companion.mavlink.link import LinkEvent, MavlinkLink
 from companion.mavlink.output import AutopilotOutput
 from companion.service import sdnotify
 from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
@@ -120,17 +121,12 @@ class StateHistory:
         return state if abs(state.t_s - t_s) <= 0.5 else None
 
 
-def link_options(cfg: ServiceConfig) -> LinkOptions:
-    """The link's options from the ``[link]`` section (same names)."""
-    return LinkOptions(**asdict(cfg.link))
-
-
 def build_matcher(cfg: ServiceConfig) -> Matcher:
     """The scene matcher for ``[vision]``/``[camera]``, adapted to (frame, prior state)."""
     from companion.nav.rotations import euler_to_dcm
     from companion.vision.camera import C_BC_DOWN, load_calibration
     from companion.vision.mapstore import MapStore
-    from companion.vision.matcher import MatcherConfig, SceneMatcher
+    from companion.vision.matcher import SceneMatcher
 
     calibration = cfg.camera.calibration or str(default_calibration())
     mount = None
@@ -138,7 +134,7 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
         mount = euler_to_dcm(*(math.radians(a) for a in cfg.camera.mount_rpy_deg)) @ C_BC_DOWN
     camera = load_calibration(calibration, mount)
     matcher = SceneMatcher(MapStore.open(cfg.vision.map or shipped("maps", "naip2020")), camera,
-                           MatcherConfig.from_dict(cfg.vision.matcher))
+                           cfg.vision.matcher)
     ground_m = ground_height_m(cfg)
     min_agl_m = cfg.vision.min_height_agl_m
     floor_m2 = cfg.vision.min_prior_sigma_m**2
@@ -216,7 +212,7 @@ class Service:
         observers = [o for o in (observer, self._telemetry_observer) if o is not None]
         self.observer: Any = (FanOut(*observers) if len(observers) > 1 else
                               observers[0] if observers else ServiceObserver())
-        self.link = MavlinkLink(link_options(cfg), clock=self.clock.now)
+        self.link = MavlinkLink(cfg.link, clock=self.clock.now)
         self.output = (None if cfg.output.message == "none" else
                        AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m))
         vision_on = cfg.vision.enabled and frame_source is not None
@@ -353,7 +349,7 @@ class Service:
         """What a replay needs to rebuild this pipeline and, from raw bytes, this link."""
         from companion.recorder.meta import pipeline_meta
 
-        return {**pipeline_meta(self.pipeline), "link": asdict(self.cfg.link)}
+        return {**pipeline_meta(self.pipeline), "link": section_values(self.cfg.link)}
 
     def _recorder_event(self, kind: str, detail: str) -> None:
         """The recorder's writer thread: hand the event over to the loop."""

@@ -1,9 +1,10 @@
-"""MQTT telemetry configuration: a broker URL parser and one validated, frozen dataclass.
+"""MQTT telemetry configuration: a broker URL parser and one validated, frozen section.
 
-The service's ``--mqtt URL`` option goes through :func:`parse_mqtt_url`; the ``[telemetry]``
-table of the TOML file goes through :meth:`MqttConfig.from_dict`. Both reject bad input with a
-``ValueError`` naming the key, so a typo fails at start-up instead of silently disabling
-telemetry in flight.
+The service's ``--mqtt URL`` option goes through :func:`parse_mqtt_url` (a ``ValueError`` naming
+the URL); the ``[telemetry.mqtt]`` table of the TOML file goes through
+:meth:`MqttConfig.from_dict`, whose ``ConfigError`` names the key within the table, so a typo
+fails at start-up instead of silently disabling telemetry in flight. ``MqttConfig`` is a section
+of the configuration kit (``companion.config``): every field carries its documentation.
 """
 
 from __future__ import annotations
@@ -12,10 +13,12 @@ import math
 import re
 import socket
 import ssl
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, get_type_hints
 from urllib.parse import unquote, urlsplit
+
+from companion.config import ConfigError, check_type, option
 
 DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
 # A topic level may not hold the MQTT wildcards or separator (MQTT 3.1.1 section 4.7).
@@ -23,9 +26,9 @@ _LEVEL_RE = re.compile(r"^[^/+#\s]+$")
 
 
 def topic_level(value: str, key: str) -> str:
-    """Return ``value`` if it is usable as one MQTT topic level, else raise ValueError."""
+    """Return ``value`` if it is usable as one MQTT topic level, else raise ConfigError."""
     if not isinstance(value, str) or not _LEVEL_RE.match(value):
-        raise ValueError(f"{key}: {value!r} must be one non-empty topic level (no / + # space)")
+        raise ConfigError(key, f"{value!r} must be one non-empty topic level (no / + # space)")
     return value
 
 
@@ -72,27 +75,33 @@ def parse_mqtt_url(url: str) -> BrokerUrl:
 class MqttConfig:
     """Where and how the publisher talks to its broker; every field is checked in ``validate``."""
 
-    host: str = "127.0.0.1"
-    port: int = 1883
-    tls: bool = False
-    ca_file: str = ""  # empty with tls = the system trust store
-    cert_file: str = ""  # client certificate (mutual TLS), with key_file
-    key_file: str = ""
-    tls_insecure: bool = False  # skip host-name verification (test brokers only)
-    username: str = ""
-    password: str = ""
-    password_file: str = ""  # read at connect time; keeps the secret out of the TOML file
-    vehicle: str = ""  # topic level companion/<vehicle>/...; empty = the host name
-    topic_prefix: str = "companion"
-    client_id: str = ""  # empty = "companion-<vehicle>"
-    keepalive_s: int = 15
-    connect_timeout_s: float = 5.0
-    state_rate_hz: float = 5.0  # the state topic is limited to this rate inside the publisher
-    health_period_s: float = 1.0  # unchanged health is republished at most this often
-    queue_size: int = 256  # state+fix messages buffered while the broker is away
-    event_queue_size: int = 128  # events are buffered separately so a state flood never drops them
-    backoff_min_s: float = 0.5
-    backoff_max_s: float = 30.0
+    host: str = option("127.0.0.1", "broker host name or address")
+    port: int = option(1883, "broker port (1883 plain, 8883 TLS)")
+    tls: bool = option(False, "TLS to the broker (certificate and host name verified)")
+    ca_file: str = option("", "CA bundle verifying the broker; empty with tls = the system's")
+    cert_file: str = option("", "client certificate for mutual TLS (with key_file)")
+    key_file: str = option("", "the client certificate's private key")
+    tls_insecure: bool = option(False, "skip the host-name check (test brokers only)")
+    username: str = option("", "broker user name")
+    password: str = option("", "broker password (password_file keeps it out of this file)")
+    password_file: str = option("", "file holding the password, read at each connection "
+                                    "(trailing newline stripped)")
+    vehicle: str = option("", "topic level companion/<vehicle>/... (no / + # or spaces); "
+                              "empty = the host name")
+    topic_prefix: str = option("companion", "first topic level(s)")
+    client_id: str = option("", "MQTT client id; empty = companion-<vehicle>")
+    keepalive_s: int = option(15, "MQTT keepalive (s): a dead link is noticed and the Will "
+                                  "fires within 1.5 x this")
+    connect_timeout_s: float = option(5.0, "connect and QoS-1 acknowledgement timeout (s)")
+    state_rate_hz: float = option(5.0, "rate limit of the state topic")
+    health_period_s: float = option(1.0, "unchanged health is republished at most this often (s)")
+    queue_size: int = option(256, "state and fix messages buffered while the broker is away "
+                                  "(oldest dropped)")
+    event_queue_size: int = option(128, "events buffered apart from them, so a state flood never "
+                                        "drops one")
+    backoff_min_s: float = option(0.5, "reconnection delay after the n-th failure in a row: "
+                                       "uniform in [min/2, min(max, min x 2^n)] (s)")
+    backoff_max_s: float = option(30.0, "cap of the reconnection delay (s)")
 
     def __post_init__(self) -> None:
         if not self.vehicle:
@@ -102,50 +111,55 @@ class MqttConfig:
         self.validate()
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad field and why."""
+        """Raise ConfigError naming the first bad field and why."""
         if not self.host or any(c.isspace() for c in self.host):
-            raise ValueError(f"host: {self.host!r} is not a host name")
+            raise ConfigError("host", f"{self.host!r} is not a host name")
         if not 1 <= self.port <= 65535:
-            raise ValueError(f"port: {self.port} is not in 1..65535")
+            raise ConfigError("port", f"{self.port} is not in 1..65535")
         topic_level(self.vehicle, "vehicle")
         for level in self.topic_prefix.split("/"):
             topic_level(level, "topic_prefix")
         if not 5 <= self.keepalive_s <= 3600:
-            raise ValueError(f"keepalive_s: {self.keepalive_s} is not in 5..3600")
+            raise ConfigError("keepalive_s", f"{self.keepalive_s} is not in 5..3600")
         for name in ("connect_timeout_s", "state_rate_hz", "health_period_s", "backoff_min_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: {value} must be a finite number > 0")
+                raise ConfigError(name, f"{value} must be a finite number > 0")
         if not (math.isfinite(self.backoff_max_s) and self.backoff_max_s >= self.backoff_min_s):
-            raise ValueError(f"backoff_max_s: {self.backoff_max_s} must be >= backoff_min_s")
+            raise ConfigError("backoff_max_s", f"{self.backoff_max_s} must be >= backoff_min_s")
         for name in ("queue_size", "event_queue_size"):
             if not 1 <= getattr(self, name) <= 100_000:
-                raise ValueError(f"{name}: {getattr(self, name)} is not in 1..100000")
+                raise ConfigError(name, f"{getattr(self, name)} is not in 1..100000")
         if bool(self.cert_file) != bool(self.key_file):
-            raise ValueError("cert_file/key_file: give both for a client certificate, or neither")
+            raise ConfigError("cert_file/key_file",
+                              "give both for a client certificate, or neither")
         if (self.ca_file or self.cert_file or self.tls_insecure) and not self.tls:
-            raise ValueError("tls: ca_file, cert_file and tls_insecure need tls = true (mqtts://)")
+            raise ConfigError("tls",
+                              "ca_file, cert_file and tls_insecure need tls = true (mqtts://)")
         if self.password and self.password_file:
-            raise ValueError("password/password_file: give one, not both")
+            raise ConfigError("password/password_file", "give one, not both")
         if (self.password or self.password_file) and not self.username:
-            raise ValueError("username: a password needs a username")
+            raise ConfigError("username", "a password needs a username")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> MqttConfig:
-        """Build from a TOML table; ``url`` (optional) fills host/port/tls/credentials first."""
+        """Build from a TOML table; ``url`` (optional) fills host/port/tls/credentials first.
+        Errors are ``ConfigError`` naming the key within the table."""
         data = dict(data)
-        known = {f.name: f for f in fields(cls)}
+        hints = get_type_hints(cls)
         merged: dict[str, Any] = {}
         url = data.pop("url", None)
         if url is not None:
-            if not isinstance(url, str):
-                raise ValueError(f"url: {url!r} is not a string")
-            merged.update(_url_fields(parse_mqtt_url(url)))
+            url = check_type("url", url, str)
+            try:
+                merged.update(_url_fields(parse_mqtt_url(url)))
+            except ValueError as exc:  # parse_mqtt_url names the URL, not the key
+                raise ConfigError("url", str(exc)) from exc
         for key, value in data.items():
-            if key not in known:
-                names = ", ".join(["url", *known])
-                raise ValueError(f"{key}: unknown telemetry option (known: {names})")
-            merged[key] = _check_type(key, value, type(getattr(cls, key)))
+            if key not in hints:
+                names = ", ".join(["url", *hints])
+                raise ConfigError(key, f"unknown telemetry option (known: {names})")
+            merged[key] = check_type(key, value, hints[key])
         return cls(**merged)
 
     def with_url(self, url: str) -> MqttConfig:
@@ -187,13 +201,3 @@ def _url_fields(broker: BrokerUrl) -> dict[str, Any]:
         out["password"] = broker.password
     return out
 
-
-def _check_type(key: str, value: Any, kind: type) -> Any:
-    """TOML values arrive typed; accept ints for floats, refuse everything else that differs."""
-    if kind is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if kind is int and isinstance(value, bool):
-        raise ValueError(f"{key}: {value!r} is not an integer")
-    if not isinstance(value, kind):
-        raise ValueError(f"{key}: {value!r} is not of type {kind.__name__}")
-    return value

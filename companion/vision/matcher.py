@@ -26,7 +26,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -34,97 +34,13 @@ import numpy as np
 from companion.nav.rotations import euler_to_dcm, wrap_pi
 from companion.types import Frame, VisionFix
 from companion.vision.camera import CameraModel, Undistorter
+from companion.vision.config import MatcherConfig
 from companion.vision.mapstore import MapStore, MapWindow
 from companion.vision.orientation import correlate, orientation_field
 from companion.vision.ortho import TemplateGrid, orthorectify, template_grid
 
 log = logging.getLogger(__name__)
 _N_RIVALS = 4  # local maxima kept per score surface as rival candidates
-
-
-@dataclass(frozen=True)
-class MatcherConfig:
-    """Matcher tuning; every field is validated by :meth:`from_dict` / construction."""
-
-    coarse_template_px: int = 140  # longest template side at the coarse level
-    fine_template_px: int = 280  # longest template side at the fine level
-    search_sigma: float = 3.0  # search half-width in prior sigmas
-    max_search_px: int = 200  # largest search half-width, coarse pixels (bounds the time)
-    heading_search_deg: float = 6.0  # INS yaw uncertainty searched (+/-)
-    height_search_frac: float = 0.0  # relative height-above-ground uncertainty searched (+/-)
-    heading_step_px: float = 1.5  # yaw step: template edge moves at most this many pixels
-    blur_sigma_px: float = 0.7  # smoothing before gradients, matching-level pixels
-    saturation: float = 1.0  # edge-weight knee, multiple of the median gradient
-    min_overlap: float = 0.15  # share of the template that must fall on valid map
-    min_frame_texture: float = 0.02  # mean edge energy of the orthorectified frame
-    min_map_valid: float = 0.05  # share of the search window with map data
-    min_peak: float = 0.14  # normalised orientation correlation accepted without verification
-    min_verified_peak: float = 0.10  # weaker peaks down to this are verified at the fine level
-    max_peak_ratio: float = 0.75  # coarse second-best / best above this: verify at the fine level
-    max_fine_peak_ratio: float = 0.75  # fine-level rival / best above this is ambiguous
-    min_fine_retention: float = 0.65  # verified fixes: fine-level / coarse best score at least
-    max_verified_rivals: int = 2  # more coarse rivals than this above max_peak_ratio: ambiguous
-    exclusion_px: float = 4.0  # radius around the best peak not counted as a rival
-    stable_px: float = 2.0  # the peak may move this far between adjacent heading hypotheses
-    max_tilt_deg: float = 35.0
-    cov_scale: float = 0.2  # calibrates the curvature covariance (see docs/vision.md)
-    # INS roll/pitch error: moves the fix by h*sigma. 0 by default because the service adds the
-    # filter's own attitude covariance (service.with_tilt_uncertainty); set it when standalone.
-    attitude_sigma_deg: float = 0.0
-    map_sigma_m: float = 0.0  # the map's own georeferencing error (from its accuracy statement)
-    min_sigma_px: float = 0.3  # floor on the position sigma, fine-level pixels
-    min_sigma_heading_deg: float = 0.1
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
-                raise ValueError(f"matcher.{f.name} must be a finite number, got {v!r}")
-        if self.max_search_px < 1:
-            raise ValueError("matcher.max_search_px must be >= 1")
-        if self.min_verified_peak > self.min_peak:
-            raise ValueError("matcher.min_verified_peak must be <= min_peak")
-        if self.max_verified_rivals < 0:
-            raise ValueError("matcher.max_verified_rivals must be >= 0")
-        if self.coarse_template_px < 32 or self.fine_template_px < self.coarse_template_px:
-            raise ValueError("need 32 <= coarse_template_px <= fine_template_px")
-        if self.attitude_sigma_deg < 0 or self.map_sigma_m < 0:
-            raise ValueError("matcher.attitude_sigma_deg and map_sigma_m must be >= 0")
-        positive = ("search_sigma", "heading_step_px", "cov_scale", "min_sigma_px",
-                    "min_sigma_heading_deg", "saturation", "exclusion_px", "stable_px")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"matcher.{name} must be > 0")
-        unit = ("min_overlap", "min_frame_texture", "min_map_valid", "min_peak", "max_peak_ratio",
-                "max_fine_peak_ratio", "min_verified_peak", "min_fine_retention")
-        for name in unit:
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"matcher.{name} must be in [0, 1]")
-        if not 0.0 <= self.height_search_frac <= 0.5:
-            raise ValueError("matcher.height_search_frac must be in [0, 0.5]")
-        if not 0.0 <= self.heading_search_deg <= 45.0:
-            raise ValueError("matcher.heading_search_deg must be in [0, 45]")
-        if not 0.0 < self.max_tilt_deg < 80.0:
-            raise ValueError("matcher.max_tilt_deg must be in (0, 80)")
-        if self.blur_sigma_px < 0:
-            raise ValueError("matcher.blur_sigma_px must be >= 0")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> MatcherConfig:
-        """Build from a mapping (e.g. a TOML table); unknown keys are an error."""
-        known = {f.name: f.type for f in fields(cls)}
-        unknown = set(d) - set(known)
-        if unknown:
-            raise ValueError(f"unknown matcher setting(s): {sorted(unknown)}")
-        kwargs = {}
-        for k, v in d.items():
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise ValueError(f"matcher.{k} must be a number, got {v!r}")
-            kwargs[k] = int(v) if known[k] in (int, "int") else float(v)
-        return cls(**kwargs)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class NoFix(Exception):

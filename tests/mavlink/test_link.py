@@ -16,7 +16,8 @@ import pytest
 from companion.loopback.autopilot import ScaledClock, SimAutopilot, StationarySource
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
-from companion.mavlink.link import LinkClosed, LinkEvent, LinkItem, LinkOptions, MavlinkLink
+from companion.mavlink.link import LinkClosed, LinkEvent, LinkItem, MavlinkLink
+from companion.mavlink.options import LinkOptions
 from companion.mavlink.output import AutopilotOutput
 from companion.nav.earth import G0_MPS2
 from companion.nav.rotations import euler_to_quat

@@ -13,7 +13,8 @@ import pytest
 
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import GlobalOrigin
-from companion.mavlink.link import LinkOptions, MavlinkLink
+from companion.mavlink.link import MavlinkLink
+from companion.mavlink.options import LinkOptions
 from companion.mavlink.output import VpeEncoder, ardupilot_errors
 from companion.types import NavState
 

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.config import ConfigError
 from companion.nav.align import (
     align_from_gnss,
     align_static,
@@ -51,8 +52,9 @@ def test_dict_round_trip() -> None:
     ],
 )
 def test_from_dict_error_names_the_key(d: dict, key: str) -> None:
-    with pytest.raises(ValueError, match=rf"^{key}: "):
+    with pytest.raises(ValueError, match=rf"^{key}: ") as info:
         NavParams.from_dict(d)
+    assert isinstance(info.value, ConfigError) and info.value.key == key  # relative to [nav]
 
 
 def test_level_from_accel_recovers_roll_pitch() -> None:

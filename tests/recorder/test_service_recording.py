@@ -29,7 +29,7 @@ from companion.replay.recording import (
 )
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
-from companion.service.service import Service, ServiceObserver, link_options
+from companion.service.service import Service, ServiceObserver
 from companion.types import GnssFix, ImuSample, NavState, VisionFix
 
 NAV_OUTPUTS = 60  # outputs (20 Hz) after the start: 3 s of navigation
@@ -121,7 +121,7 @@ def test_raw_path_needs_our_recorded_timesync_requests(flown):
     service, recorder = flown
     assert service.link.mapper.timesync.latest() is not None  # the live link used TIMESYNC
     items = decode_raw_records((rec.payload for rec in RecordingReader(
-        recorder.session_dir).records((RecordType.MAV_RX,))), link_options(service.cfg))
+        recorder.session_dir).records((RecordType.MAV_RX,))), service.cfg.link)
     rx_only = [item.t_s for _, item in items if isinstance(item, ImuSample)]
     recorded = [r.payload.payload.t_s for r in RecordingReader(recorder.session_dir).records(
         (RecordType.EV_IMU,))]
@@ -131,7 +131,7 @@ def test_raw_path_needs_our_recorded_timesync_requests(flown):
 def test_replay_from_raw_bytes_is_exact_too(flown):
     service, recorder = flown
     recorded = recorded_states(recorder.session_dir)
-    raw = replay_raw(recorder.session_dir, options=link_options(service.cfg))  # the same
+    raw = replay_raw(recorder.session_dir, options=service.cfg.link)  # the same
     assert len(raw) == len(recorded)
     # vision fixes and resets put back where the live pipeline got them: identical
     assert all(same_state(a, b) for a, b in zip(raw, recorded, strict=True))

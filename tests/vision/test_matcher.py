@@ -9,7 +9,8 @@ import pytest
 
 from companion.sim.camera import Photometric, render_view
 from companion.types import Frame
-from companion.vision.matcher import MatcherConfig, SceneMatcher
+from companion.vision.config import MatcherConfig
+from companion.vision.matcher import SceneMatcher
 
 ATT = (math.radians(3.0), math.radians(-2.0), math.radians(40.0))
 H_M = 900.0
