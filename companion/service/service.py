@@ -27,14 +27,14 @@ import math
 import signal
 import time
 from collections import Counter
-from dataclasses import asdict
 from typing import Any
 
 from companion import __version__
+from companion.config import section_values
 from companion.core.pipeline import Pipeline, PipelineOptions
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
-from companion.mavlink.link import LinkEvent, LinkOptions, MavlinkLink
+from companion.mavlink.link import LinkEvent, MavlinkLink
 from companion.mavlink.output import AutopilotOutput
 from companion.recorder.meta import pipeline_meta
 from companion.recorder.recorder import Recorder
@@ -90,9 +90,6 @@ class ServiceObserver:
     def vision(self, fix: VisionFix, accepted: bool) -> None: ...
 
 
-def link_options(cfg: ServiceConfig) -> LinkOptions:
-    """The link's options from the ``[link]`` section (same names)."""
-    return LinkOptions(**asdict(cfg.link))
 
 
 class Service:
@@ -121,7 +118,7 @@ class Service:
         observers = [o for o in (observer, self._telemetry_observer) if o is not None]
         self.observer: Any = (FanOut(*observers) if len(observers) > 1 else
                               observers[0] if observers else ServiceObserver())
-        self.link = MavlinkLink(link_options(cfg), clock=self.clock.now)
+        self.link = MavlinkLink(cfg.link, clock=self.clock.now)
         self.output = (None if cfg.output.message == "none" else
                        AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m))
         vision_on = cfg.vision.enabled and frame_source is not None
@@ -253,7 +250,7 @@ class Service:
 
     def _recording_meta(self) -> dict[str, Any]:
         """What a replay needs to rebuild this pipeline and, from raw bytes, this link."""
-        return {**pipeline_meta(self.pipeline), "link": asdict(self.cfg.link)}
+        return {**pipeline_meta(self.pipeline), "link": section_values(self.cfg.link)}
 
     def _recorder_event(self, kind: str, detail: str) -> None:
         """The recorder's writer thread: hand the event over to the loop."""

@@ -137,7 +137,7 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
     from companion.nav.rotations import euler_to_dcm
     from companion.vision.camera import C_BC_DOWN, load_calibration
     from companion.vision.mapstore import MapStore
-    from companion.vision.matcher import MatcherConfig, SceneMatcher
+    from companion.vision.matcher import SceneMatcher
 
     calibration = cfg.camera.calibration or str(default_calibration())
     mount = None
@@ -145,7 +145,7 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
         mount = euler_to_dcm(*(math.radians(a) for a in cfg.camera.mount_rpy_deg)) @ C_BC_DOWN
     camera = load_calibration(calibration, mount)
     matcher = SceneMatcher(MapStore.open(cfg.vision.map or shipped("maps", "naip2020")), camera,
-                           MatcherConfig.from_dict(cfg.vision.matcher))
+                           cfg.vision.matcher)
     ground_m = ground_height_m(cfg)
     min_agl_m = cfg.vision.min_height_agl_m
     floor_m2 = cfg.vision.min_prior_sigma_m**2
