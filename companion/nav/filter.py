@@ -29,16 +29,17 @@ others; ``state().cov`` stays the 15x15 INS block. A wheel speed's scale error
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 from collections import Counter, deque
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from companion.nav import earth
-from companion.nav.aiding import Measurement, baro, gnss, optical, vehicle
+from companion.nav.aiding import Measurement, Model, Nominal, Rejected, baro, gnss, optical, vehicle
+from companion.nav.aiding.vehicle import SpeedMeasurement
 from companion.nav.errormodel import (
     ATT,
     N_STATES,
@@ -67,6 +68,13 @@ __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 log = logging.getLogger(__name__)
 _EPS_T = 1e-6
 GNSS_ERR = slice(N_STATES, N_STATES + 3)  # the GNSS error states of the augmented P
+# the sources fused as one model's measurement, by kind
+_MODELS: dict[str, Model] = {
+    "vision": optical.vision_model,
+    "heading": optical.heading_model,
+    "baro": baro.height_model,
+    "speed": vehicle.speed_model,
+}
 
 
 class NavFilter:
@@ -95,7 +103,6 @@ class NavFilter:
         self._replaying = False
         self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
         self._dist0 = _embed(disturbance_covariance(self.params), self._n)  # integrity D0
-        self._c_vb = vehicle.mount_dcm(self.params)  # IMU body -> vehicle frame
 
     # ------------------------------------------------------------------ set-up
     def initialize(
@@ -343,9 +350,12 @@ class NavFilter:
     # ------------------------------------------------------------------ updates
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
         """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate."""
-        reason = gnss.check_fix(fix) if self.initialized else "not_initialized"
-        if reason:
-            return self._rejected("gnss", reason)
+        if not self.initialized:
+            return self._rejected("gnss", "not_initialized")
+        try:
+            gnss.check_fix(fix)
+        except Rejected as e:
+            return self._rejected("gnss", e.reason)
         return self._fuse("gnss", fix.t_s, fix)
 
     def confirm_gnss(self) -> None:
@@ -365,19 +375,19 @@ class NavFilter:
         """Fuse an absolute heading (the paper's optical v7 measurement)."""
         if not self.initialized:
             return self._rejected("heading", "not_initialized")
-        return self._fuse("heading", t_s, (heading_rad, var_rad2))
+        return self._fuse("heading", t_s, optical.HeadingSample(t_s, heading_rad, var_rad2))
 
     def update_baro(self, t_s: float, height_m: float, var_m2: float) -> UpdateResult:
         """Fuse a barometric height, already referenced to the ellipsoid."""
         if not self.initialized:
             return self._rejected("baro", "not_initialized")
-        return self._fuse("baro", t_s, (height_m, var_m2))
+        return self._fuse("baro", t_s, baro.HeightSample(t_s, height_m, var_m2))
 
     def update_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
-        """Apply the enabled ground-vehicle constraints for one epoch (``vehicle`` module): at
-        rest ZUPT (else NHC, valid at rest too) and ZARU; moving, NHC. Each constraint is
-        gated and counted on its own (``nhc_accepted``, ``zupt_gate``, ...). Nothing enabled
-        applies: not accepted, reason ``vehicle_none``, not counted."""
+        """Apply the enabled ground-vehicle constraints for one epoch
+        (``vehicle.constraint_models``). Each constraint is gated and counted on its own
+        (``nhc_accepted``, ``zupt_gate``, ...). Nothing enabled applies: not accepted, reason
+        ``vehicle_none``, not counted."""
         if not self.initialized:
             return self._rejected("vehicle", "not_initialized")
         return self._fuse("vehicle", decision.t_s, decision)
@@ -390,24 +400,13 @@ class NavFilter:
             return self._rejected("speed", "not_initialized")
         return self._fuse("speed", t_s, SpeedSample(t_s, speed_mps, sigma_mps))
 
-    def _vehicle_parts(self, decision: vehicle.VehicleDecision
-                       ) -> list[Callable[[], Measurement]]:
-        p = self.params
-        parts: list[Callable[[], Measurement]] = []
-        if decision.stationary and p.vehicle_zupt:
-            parts.append(lambda: vehicle.zupt_model(self.ins, p))
-        elif p.vehicle_nhc:
-            parts.append(lambda: vehicle.nhc_model(self.ins, self._c_vb, p))
-        if decision.stationary and p.vehicle_zaru:
-            parts.append(lambda: vehicle.zaru_model(
-                self.ins, np.asarray(decision.gyro_mean_body_radps), self.bg, p))
-        return parts
-
     def _apply_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
         """Each constraint fused in turn, built from the state the previous one corrected
         (independent measurements: sequential updates equal one batch)."""
-        results = [self._gated_update(m.kind, [m])
-                   for m in (build() for build in self._vehicle_parts(decision))]
+        results = []
+        for model in vehicle.constraint_models(decision, self.params):
+            m = model(self._nominal(), decision, self.params)
+            results.append(self._gated_update(m.kind, [m]))
         if not results:
             return UpdateResult(False, math.nan, 0, "vehicle_none")
         return UpdateResult(any(r.accepted for r in results), sum(r.nis for r in results),
@@ -467,19 +466,23 @@ class NavFilter:
         elif kind == "vehicle":
             result = self._apply_vehicle(payload)
         else:
-            model = {
-                "vision": lambda: optical.vision_model(self.ins, payload, self.params),
-                "heading": lambda: optical.heading_model(self.ins, *payload),
-                "baro": lambda: baro.height_model(self.ins, *payload),
-                "speed": lambda: self._speed_measurement(payload),
-            }[kind]()
-            if kind in ("vision", "speed") and not isinstance(model, str):
-                self._align_to_stamp([model], payload.t_s)
-            result = self._rejected(kind, model) if isinstance(model, str) else \
-                self._gated_update(kind, [model])
-            if kind == "vision" and result.accepted:
-                self.integrity.note_independent_fix()
+            result = self._apply_model(kind, payload)
         self._record((kind, t_s, payload, allowed))
+        return result
+
+    def _nominal(self) -> Nominal:
+        return Nominal(self.ins, self.bg, self.speed_scale)
+
+    def _apply_model(self, kind: str, z: Any) -> UpdateResult:
+        try:
+            m = self._with_speed_scale(_MODELS[kind](self._nominal(), z, self.params))
+        except Rejected as e:
+            return self._rejected(kind, e.reason)
+        if kind in ("vision", "speed"):
+            self._align_to_stamp([m], z.t_s)
+        result = self._gated_update(kind, [m])
+        if kind == "vision" and result.accepted:
+            self.integrity.note_independent_fix()
         return result
 
     def _apply_gnss(self, fix: GnssFix, decision: tuple[bool, float] | None
@@ -488,10 +491,9 @@ class NavFilter:
 
         ``decision`` = (fix allowed, P scale of a re-admission: 0 when not re-admitted).
         """
-        parts = [self._with_gnss_error(gnss.position_model(self.ins, fix, self.params))]
-        vel = gnss.velocity_model(self.ins, fix, self.params)
-        if vel is not None:
-            parts.append(vel)
+        parts = [self._with_gnss_error(gnss.position_model(self._nominal(), fix, self.params))]
+        with contextlib.suppress(Rejected):  # a fix without a usable velocity: position only
+            parts.append(gnss.velocity_model(self._nominal(), fix, self.params))
         self._align_to_stamp(parts, fix.t_s)
         self._pad(parts)
         stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
@@ -517,16 +519,11 @@ class NavFilter:
             return self._rejected("gnss", "integrity", innov), decision
         return self._gated_update("gnss", parts, stats), decision
 
-    def _speed_measurement(self, sample: SpeedSample) -> Measurement | str:
-        """The wheel speed with the scale estimate, and its H column on the scale state."""
-        built = vehicle.speed_model(self.ins, self._c_vb, sample.speed_mps, sample.sigma_mps,
-                                    self.params, self.speed_scale)
-        if isinstance(built, str):
-            return built
-        m, v_forward_mps = built
-        if self._k is not None:
+    def _with_speed_scale(self, m: Measurement) -> Measurement:
+        """A wheel speed's H column on its scale state: the predicted forward speed."""
+        if self._k is not None and isinstance(m, SpeedMeasurement):
             m.h = _embed(m.h, self._n, rows=False)
-            m.h[0, self._k] = v_forward_mps
+            m.h[0, self._k] = m.v_forward_mps
         return m
 
     def _with_gnss_error(self, m: Measurement) -> Measurement:

@@ -11,7 +11,7 @@ import pytest
 import scipy.stats
 
 from companion.nav import earth
-from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.aiding import Measurement, Nominal, geodetic_offset_ned_m
 from companion.nav.aiding.vehicle import (
     ConstraintScheduler,
     VehicleDecision,
@@ -27,7 +27,7 @@ from companion.nav.rotations import euler_to_quat, quat_mult, quat_normalize, ro
 from companion.nav.strapdown import Strapdown
 from companion.service.config import InitConfig
 from companion.service.pipeline import Pipeline
-from companion.types import ImuSample
+from companion.types import ImuSample, SpeedSample
 
 PARAMS = NavParams(vehicle_nhc=True, vehicle_zupt=True, vehicle_zaru=True,
                    vehicle_imu_mount_rpy_rad=(0.02, -0.1, 0.05),
@@ -52,21 +52,22 @@ def _perturbed(ins: Strapdown, dx: np.ndarray) -> tuple[Strapdown, tuple]:
 @pytest.mark.parametrize("model", ["nhc", "zupt", "zaru", "speed"])
 def test_h_matches_finite_differences(model: str) -> None:
     ins = _ins()
-    c_vb = mount_dcm(PARAMS)
-    gyro = np.array([0.01, -0.02, 0.03])
+    gyro = (0.01, -0.02, 0.03)
+    decision = VehicleDecision(0.0, True, gyro)
+    speed = SpeedSample(0.0, 0.0, 0.1)
+
+    def build(x: Strapdown, bg: tuple) -> Measurement:
+        nominal = Nominal(x, bg, speed_scale=0.02)  # a 2 % wheel-speed scale error
+        if model == "speed":
+            return speed_model(nominal, speed, PARAMS)
+        return {"nhc": nhc_model, "zupt": zupt_model, "zaru": zaru_model}[model](
+            nominal, decision, PARAMS)
 
     def predicted(x: Strapdown, bg: tuple) -> np.ndarray:
-        if model == "nhc":
-            return -nhc_model(x, c_vb, PARAMS).innovation
-        if model == "zupt":
-            return -zupt_model(x, PARAMS).innovation
-        if model == "speed":  # innovation = measured - predicted, with a 2 % scale error
-            return -speed_model(x, c_vb, 0.0, 0.1, PARAMS, 0.02)[0].innovation
-        return gyro - zaru_model(x, gyro, bg, PARAMS).innovation
+        # innovation = measured - predicted; the ZARU's measurement is the mean gyro
+        return (np.asarray(gyro) if model == "zaru" else 0.0) - build(x, bg).innovation
 
-    m = {"nhc": lambda: nhc_model(ins, c_vb, PARAMS), "zupt": lambda: zupt_model(ins, PARAMS),
-         "zaru": lambda: zaru_model(ins, gyro, (0.0, 0.0, 0.0), PARAMS),
-         "speed": lambda: speed_model(ins, c_vb, 0.0, 0.1, PARAMS, 0.02)[0]}[model]()
+    m = build(ins, (0.0, 0.0, 0.0))
     base = predicted(ins, (0.0, 0.0, 0.0))
     for i in (*range(3, 9), *range(12, 15)):
         eps = 1e-6 if i < 6 else 1e-7
@@ -86,9 +87,11 @@ def test_nhc_of_a_vehicle_moving_along_its_axis_is_zero() -> None:
     v_body = c_vb.T @ np.array([12.0, 0.0, 0.0])
     ins.v = list(ins.c_nb() @ v_body)
     p = replace(PARAMS, lever_arm_nhc_body_m=(0.0, 0.0, 0.0))
-    np.testing.assert_allclose(nhc_model(ins, c_vb, p).innovation, 0.0, atol=1e-12)
+    d = VehicleDecision(0.0, False, (0.0, 0.0, 0.0))
+    np.testing.assert_allclose(nhc_model(Nominal(ins), d, p).innovation, 0.0, atol=1e-12)
     ins.v = list(ins.c_nb() @ (c_vb.T @ np.array([12.0, 0.4, 0.0])))
-    np.testing.assert_allclose(nhc_model(ins, c_vb, p).innovation, [-0.4, 0.0], atol=1e-12)
+    np.testing.assert_allclose(nhc_model(Nominal(ins), d, p).innovation, [-0.4, 0.0],
+                               atol=1e-12)
 
 
 def _imu(t: float, accel, gyro) -> ImuSample:
@@ -222,10 +225,11 @@ def test_speed_scale_state_is_consistent_over_monte_carlo(flight_120s) -> None:
 
 def test_speed_scale_column_is_the_forward_speed() -> None:
     """d(predicted speed)/dk of s = (1 + k) v_x is v_x, what speed_model returns for it."""
-    ins, c_vb = _ins(), mount_dcm(PARAMS)
+    ins, z = _ins(), SpeedSample(0.0, 3.0, 0.1)
     k, eps = 0.02, 1e-7
-    m0, v_x = speed_model(ins, c_vb, 3.0, 0.1, PARAMS, k)
-    m1, _ = speed_model(ins, c_vb, 3.0, 0.1, PARAMS, k + eps)
+    m0 = speed_model(Nominal(ins, speed_scale=k), z, PARAMS)
+    m1 = speed_model(Nominal(ins, speed_scale=k + eps), z, PARAMS)
+    v_x = m0.v_forward_mps
     assert (m0.innovation[0] - m1.innovation[0]) / eps == pytest.approx(v_x, rel=1e-6)
     assert m0.innovation[0] == pytest.approx(3.0 - 1.02 * v_x, rel=1e-12)
 

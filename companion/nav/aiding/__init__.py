@@ -1,18 +1,24 @@
-"""Measurement models of the aiding sources: one module per source (GNSS, optical, baro).
+"""Measurement models of the aiding sources: one module per source (GNSS, optical, baro, vehicle).
 
-Each model maps a measurement and the nominal INS state to a :class:`Measurement`
-(innovation nu = z - h(x_est), H with nu ~ H dx + noise, R) or returns a rejection reason.
-The error state is that of :mod:`companion.nav.errormodel` (true minus estimate).
+Every model has one signature, ``model(x, z, params) -> Measurement``: the nominal state ``x``
+it linearises about, the measurement ``z`` (a typed sample carrying its stamp ``t_s``) and the
+parameters. It returns the innovation nu = z - h(x_est), H with nu ~ H dx + noise, and R over
+the 15 INS error states of :mod:`companion.nav.errormodel` (true minus estimate), or raises
+:class:`Rejected` with the reason, which the filter counts under that name.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from companion.nav import earth
+from companion.nav.params import NavParams
+from companion.nav.strapdown import Strapdown
 
 
 @dataclass(slots=True)
@@ -21,6 +27,27 @@ class Measurement:
     innovation: np.ndarray
     h: np.ndarray
     r: np.ndarray
+
+
+class Rejected(Exception):
+    """The measurement cannot be used (bad input or geometry); ``reason`` is its counter key."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class Nominal:
+    """The estimated state a model linearises about: the INS, and the estimates beyond it that
+    a measurement also depends on (ZARU on the gyro bias, a wheel speed on its scale error)."""
+
+    ins: Strapdown
+    gyro_bias_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    speed_scale: float = 0.0
+
+
+Model = Callable[[Nominal, Any, NavParams], Measurement]
 
 
 def geodetic_offset_ned_m(

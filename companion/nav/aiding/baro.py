@@ -7,19 +7,29 @@ calibrated against GNSS at the I/O edge).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from companion.nav.aiding import Measurement, valid_variance
+from companion.nav.aiding import Measurement, Nominal, Rejected, valid_variance
 from companion.nav.errormodel import N_STATES
-from companion.nav.strapdown import Strapdown
+from companion.nav.params import NavParams
 
 
-def height_model(ins: Strapdown, height_m: float, var_m2: float) -> Measurement | str:
-    if not math.isfinite(height_m) or abs(height_m) > 1e5:
-        return "baro_not_finite"
-    if not valid_variance(var_m2):
-        return "baro_bad_variance"
+@dataclass(frozen=True, slots=True)
+class HeightSample:
+    """A barometric height (ellipsoidal, m) and its variance at ``t_s``."""
+
+    t_s: float
+    height_m: float
+    var_m2: float
+
+
+def height_model(x: Nominal, z: HeightSample, params: NavParams) -> Measurement:
+    if not math.isfinite(z.height_m) or abs(z.height_m) > 1e5:
+        raise Rejected("baro_not_finite")
+    if not valid_variance(z.var_m2):
+        raise Rejected("baro_bad_variance")
     h = np.zeros((1, N_STATES))
     h[0, 2] = -1.0
-    return Measurement("baro", np.array([height_m - ins.h]), h, np.array([[var_m2]]))
+    return Measurement("baro", np.array([z.height_m - x.ins.h]), h, np.array([[z.var_m2]]))

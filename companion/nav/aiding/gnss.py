@@ -12,28 +12,33 @@ import math
 
 import numpy as np
 
-from companion.nav.aiding import Measurement, geodetic_offset_ned_m, valid_variance
+from companion.nav.aiding import (
+    Measurement,
+    Nominal,
+    Rejected,
+    geodetic_offset_ned_m,
+    valid_variance,
+)
 from companion.nav.errormodel import ATT, BG, N_STATES, POS, VEL
 from companion.nav.params import NavParams
 from companion.nav.rotations import skew
-from companion.nav.strapdown import Strapdown
 from companion.types import GnssFix
 
 
-def check_fix(fix: GnssFix) -> str:
-    """Reason a fix cannot be used at all, or empty."""
+def check_fix(fix: GnssFix) -> None:
+    """Reject a fix that cannot be used at all (before the filter looks up its time)."""
     if fix.fix_type < 3:
-        return "gnss_no_3d_fix"
+        raise Rejected("gnss_no_3d_fix")
     if not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)
             and math.isfinite(fix.height_m)):
-        return "gnss_not_finite"
+        raise Rejected("gnss_not_finite")
     if abs(fix.lat_deg) > 90.0 or abs(fix.lon_deg) > 180.0 or abs(fix.height_m) > 1e5:
-        return "gnss_out_of_range"
-    return ""
+        raise Rejected("gnss_out_of_range")
 
 
-def position_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measurement:
+def position_model(x: Nominal, fix: GnssFix, params: NavParams) -> Measurement:
     """Antenna position innovation (NED m); receiver sigmas override Table 1 when finite."""
+    ins = x.ins
     c = ins.c_nb()
     lever_ned = c @ np.asarray(params.lever_arm_gnss_body_m)
     meas_ned = geodetic_offset_ned_m(
@@ -51,16 +56,18 @@ def position_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measureme
     return Measurement("gnss_pos", meas_ned - lever_ned, h, np.diag(var))
 
 
-def velocity_model(ins: Strapdown, fix: GnssFix, params: NavParams) -> Measurement | None:
+def velocity_model(x: Nominal, fix: GnssFix, params: NavParams) -> Measurement:
     """Antenna velocity innovation (NED m/s) of the finite components (a receiver reporting
-    only ground speed and course, e.g. MAVLink GPS_RAW_INT, gives north and east), or None
-    when the fix has no usable velocity."""
+    only ground speed and course, e.g. MAVLink GPS_RAW_INT, gives north and east); Rejected
+    when the fix has no usable velocity (the filter then fuses the position alone)."""
     vel = np.asarray(fix.vel_ned_mps, dtype=float)
     if vel.shape != (3,):
-        return None
+        raise Rejected("gnss_vel_unusable")
     rows = np.flatnonzero(np.isfinite(vel))
     if len(rows) < 2 or np.abs(vel[rows]).max() > 1e3 or (len(rows) == 2 and 2 in rows):
-        return None  # fuse N+E or N+E+D; a lone or vertical-only pair is not a receiver output
+        # fuse N+E or N+E+D; a lone or vertical-only pair is not a receiver output
+        raise Rejected("gnss_vel_unusable")
+    ins = x.ins
     c = ins.c_nb()
     lever = np.asarray(params.lever_arm_gnss_body_m)
     v_lever_ned = c @ (skew(np.asarray(ins.w_body)) @ lever)  # C (w x l); np.cross is slow

@@ -19,10 +19,17 @@ eq. 2.23); it reduces to phi_z in level flight.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from companion.nav.aiding import Measurement, geodetic_offset_ned_m, valid_variance
+from companion.nav.aiding import (
+    Measurement,
+    Nominal,
+    Rejected,
+    geodetic_offset_ned_m,
+    valid_variance,
+)
 from companion.nav.errormodel import ATT, N_STATES, POS
 from companion.nav.params import NavParams
 from companion.nav.rotations import skew, wrap_pi
@@ -30,6 +37,15 @@ from companion.nav.strapdown import Strapdown
 from companion.types import VisionFix
 
 MIN_AXIS_DOWN = 0.3  # optical axis within ~72 deg of the vertical: flat-ground geometry holds
+
+
+@dataclass(frozen=True, slots=True)
+class HeadingSample:
+    """An absolute body yaw (rad) and its variance at ``t_s`` (the paper's v7)."""
+
+    t_s: float
+    heading_rad: float
+    var_rad2: float
 
 
 def heading_row(c_nb: np.ndarray) -> np.ndarray:
@@ -41,36 +57,39 @@ def heading_row(c_nb: np.ndarray) -> np.ndarray:
     return h
 
 
-def _heading(c_nb: np.ndarray, heading_rad: float) -> tuple[float, np.ndarray] | str:
-    """Innovation and H row of a body yaw, or the reason at a near-vertical body x axis."""
+def _heading(c_nb: np.ndarray, heading_rad: float) -> tuple[float, np.ndarray]:
+    """Innovation and H row of a body yaw (Rejected at a near-vertical body x axis)."""
     if c_nb[0, 0] ** 2 + c_nb[1, 0] ** 2 < 1e-6:
-        return "heading_singular_pitch"
+        raise Rejected("heading_singular_pitch")
     return wrap_pi(heading_rad - math.atan2(c_nb[1, 0], c_nb[0, 0])), heading_row(c_nb)
 
 
-def heading_model(ins: Strapdown, heading_rad: float, var_rad2: float) -> Measurement | str:
-    if not math.isfinite(heading_rad):
-        return "heading_not_finite"
-    if not valid_variance(var_rad2):
-        return "heading_bad_variance"
-    heading = _heading(ins.c_nb(), heading_rad)
-    if isinstance(heading, str):
-        return heading
-    innov, row = heading
-    return Measurement("heading", np.array([innov]), row, np.array([[var_rad2]]))
+def heading_model(x: Nominal, z: HeadingSample, params: NavParams) -> Measurement:
+    if not math.isfinite(z.heading_rad):
+        raise Rejected("heading_not_finite")
+    if not valid_variance(z.var_rad2):
+        raise Rejected("heading_bad_variance")
+    innov, row = _heading(x.ins.c_nb(), z.heading_rad)
+    return Measurement("heading", np.array([innov]), row, np.array([[z.var_rad2]]))
 
 
-def vision_model(ins: Strapdown, fix: VisionFix, params: NavParams) -> Measurement | str:
-    """Camera north/east (and heading when finite) with the fix's 3x3 covariance."""
+def check_fix(fix: VisionFix) -> None:
+    """Reject a frame the matcher found no fix in (before the filter looks up its time)."""
     if not fix.ok:
-        return "vision_no_fix"
+        raise Rejected("vision_no_fix")
+
+
+def vision_model(x: Nominal, fix: VisionFix, params: NavParams) -> Measurement:
+    """Camera north/east (and heading when finite) with the fix's 3x3 covariance."""
+    check_fix(fix)
     if not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
-        return "vision_not_finite"
+        raise Rejected("vision_not_finite")
     if abs(fix.lat_deg) > 90.0 or abs(fix.lon_deg) > 180.0:
-        return "vision_out_of_range"
+        raise Rejected("vision_out_of_range")
     cov = np.asarray(fix.cov_neh, dtype=float)
     if cov.shape != (3, 3):
-        return "vision_bad_covariance"
+        raise Rejected("vision_bad_covariance")
+    ins = x.ins
     c = ins.c_nb()
     lever_ned = c @ np.asarray(params.lever_arm_camera_body_m)
     meas_ned = geodetic_offset_ned_m(
@@ -83,7 +102,7 @@ def vision_model(ins: Strapdown, fix: VisionFix, params: NavParams) -> Measureme
         r = np.diag([params.optical_pos_var_m2] * 2 + [params.optical_heading_var_rad2])[:n, :n]
     r = 0.5 * (r + r.T)
     if np.linalg.eigvalsh(r).min() <= 0.0:
-        return "vision_bad_covariance"
+        raise Rejected("vision_bad_covariance")
     h = np.zeros((n, N_STATES))
     h[0:2, POS] = np.eye(3)[0:2]
     h[0:2, ATT] = -skew(lever_ned)[0:2]
@@ -91,22 +110,16 @@ def vision_model(ins: Strapdown, fix: VisionFix, params: NavParams) -> Measureme
     innov[0:2] = (meas_ned - lever_ned)[0:2]
     los = np.asarray(fix.los_ned_m, dtype=float)
     if np.all(np.isfinite(los)) and math.isfinite(fix.ground_height_m):
-        ground = _ground_point(ins, c, fix, lever_ned)
-        if isinstance(ground, str):
-            return ground
-        g_pred, h_ground = ground
+        g_pred, h_ground = _ground_point(ins, c, fix, lever_ned)
         innov[0:2] = meas_ned[0:2] + los[0:2] - g_pred
         h[0:2] = h_ground
     if use_heading:
-        heading = _heading(c, fix.heading_rad)
-        if isinstance(heading, str):
-            return heading
-        innov[2], h[2:3] = heading
+        innov[2], h[2:3] = _heading(c, fix.heading_rad)
     return Measurement("vision", innov, h, r)
 
 
 def _ground_point(ins: Strapdown, c_nb: np.ndarray, fix: VisionFix, lever_ned: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray] | str:
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Predicted ground point on the optical axis (north, east from the INS, m) and its 2x15 H.
 
     G = lever + agl d_h / d_D, with d = C_nb los_body and agl = h - lever_D - h_ground. For the
@@ -114,13 +127,13 @@ def _ground_point(ins: Strapdown, c_nb: np.ndarray, fix: VisionFix, lever_ned: n
     """
     axis_body = np.asarray(fix.los_body, dtype=float)
     if not (np.all(np.isfinite(axis_body)) and abs(np.linalg.norm(axis_body) - 1.0) < 1e-6):
-        return "vision_bad_line_of_sight"
+        raise Rejected("vision_bad_line_of_sight")
     d = c_nb @ axis_body
     if d[2] < MIN_AXIS_DOWN:
-        return "vision_axis_near_horizontal"
+        raise Rejected("vision_axis_near_horizontal")
     agl = ins.h - lever_ned[2] - fix.ground_height_m
     if agl <= 0.0:
-        return "vision_camera_below_ground"
+        raise Rejected("vision_camera_below_ground")
     slope = d[0:2] / d[2]
     h = np.zeros((2, N_STATES))
     h[:, POS] = np.eye(3)[0:2]

@@ -46,12 +46,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.nav import earth
-from companion.nav.aiding import Measurement
+from companion.nav.aiding import Measurement, Model, Nominal, Rejected
 from companion.nav.errormodel import ATT, BG, N_STATES, VEL
 from companion.nav.params import NavParams
 from companion.nav.rotations import euler_to_dcm, skew
 from companion.nav.strapdown import Strapdown
-from companion.types import ImuSample
+from companion.types import ImuSample, SpeedSample
 
 MAX_SPEED_MPS = 100.0  # a wheel speed above this is a broken sensor, not a car
 
@@ -61,9 +61,9 @@ def mount_dcm(params: NavParams) -> np.ndarray:
     return euler_to_dcm(*params.vehicle_imu_mount_rpy_rad)
 
 
-def _vehicle_velocity(ins: Strapdown, c_vb: np.ndarray, params: NavParams
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def _vehicle_velocity(ins: Strapdown, params: NavParams) -> tuple[np.ndarray, np.ndarray]:
     """The no-slip point's velocity in the vehicle frame and its 3 x N H (module docstring)."""
+    c_vb = mount_dcm(params)
     c_bn = ins.c_nb().T
     v_n = ins.vel_ned()
     lever_b = np.asarray(params.lever_arm_nhc_body_m, dtype=float)
@@ -77,42 +77,49 @@ def _vehicle_velocity(ins: Strapdown, c_vb: np.ndarray, params: NavParams
     return v_v, h
 
 
-def nhc_model(ins: Strapdown, c_vb: np.ndarray, params: NavParams) -> Measurement:
+def nhc_model(x: Nominal, z: VehicleDecision, params: NavParams) -> Measurement:
     """Zero lateral and vertical velocity of the constrained point (module docstring)."""
-    v_v, h = _vehicle_velocity(ins, c_vb, params)
+    v_v, h = _vehicle_velocity(x.ins, params)
     r = np.diag([params.vehicle_nhc_lateral_sigma_mps**2, params.vehicle_nhc_vertical_sigma_mps**2])
     return Measurement("nhc", -v_v[1:], h[1:], r)
 
 
-def speed_model(ins: Strapdown, c_vb: np.ndarray, speed_mps: float, sigma_mps: float,
-                params: NavParams, scale: float = 0.0) -> tuple[Measurement, float] | str:
+@dataclass(slots=True)
+class SpeedMeasurement(Measurement):
+    """A wheel speed's measurement with the predicted true forward speed v_v,x: the H column of
+    its scale error k, placed by ``companion.nav.augmented`` when k is a state."""
+
+    v_forward_mps: float = 0.0
+
+
+def speed_model(x: Nominal, z: SpeedSample, params: NavParams) -> SpeedMeasurement:
     """Measured forward speed of the constrained point (odometer or wheel speed), signed, with
-    the scale error estimate ``scale``; also the predicted true forward speed v_v,x (the H
-    column of a scale state)."""
-    if not math.isfinite(speed_mps) or abs(speed_mps) > MAX_SPEED_MPS:
-        return "speed_out_of_range"
-    if not (math.isfinite(sigma_mps) and sigma_mps > 0.0):
-        return "speed_bad_sigma"
-    v_v, h = _vehicle_velocity(ins, c_vb, params)
-    m = Measurement("speed", np.array([speed_mps - (1.0 + scale) * v_v[0]]),
-                    (1.0 + scale) * h[:1], np.array([[sigma_mps**2]]))
-    return m, float(v_v[0])
+    the scale error estimate ``x.speed_scale``."""
+    if not math.isfinite(z.speed_mps) or abs(z.speed_mps) > MAX_SPEED_MPS:
+        raise Rejected("speed_out_of_range")
+    if not (math.isfinite(z.sigma_mps) and z.sigma_mps > 0.0):
+        raise Rejected("speed_bad_sigma")
+    v_v, h = _vehicle_velocity(x.ins, params)
+    k = x.speed_scale
+    return SpeedMeasurement("speed", np.array([z.speed_mps - (1.0 + k) * v_v[0]]),
+                            (1.0 + k) * h[:1], np.array([[z.sigma_mps**2]]), float(v_v[0]))
 
 
-def zupt_model(ins: Strapdown, params: NavParams) -> Measurement:
+def zupt_model(x: Nominal, z: VehicleDecision, params: NavParams) -> Measurement:
     """Zero NED velocity at rest."""
     h = np.zeros((3, N_STATES))
     h[:, VEL] = np.eye(3)
-    return Measurement("zupt", -ins.vel_ned(), h, np.eye(3) * params.vehicle_zupt_sigma_mps**2)
+    return Measurement("zupt", -x.ins.vel_ned(), h, np.eye(3) * params.vehicle_zupt_sigma_mps**2)
 
 
-def zaru_model(ins: Strapdown, gyro_mean_body_radps: np.ndarray, gyro_bias_radps: tuple,
-               params: NavParams) -> Measurement:
+def zaru_model(x: Nominal, z: VehicleDecision, params: NavParams) -> Measurement:
     """Gyro bias from the mean raw rate at rest, less the Earth rate resolved in the body."""
+    ins = x.ins
     w_ie_b = ins.c_nb().T @ earth.earth_rate_ned_radps(ins.lat)
     h = np.zeros((3, N_STATES))
     h[:, BG] = np.eye(3)
-    innov = np.asarray(gyro_mean_body_radps, dtype=float) - w_ie_b - np.asarray(gyro_bias_radps)
+    innov = (np.asarray(z.gyro_mean_body_radps, dtype=float) - w_ie_b
+             - np.asarray(x.gyro_bias_radps))
     return Measurement("zaru", innov, h, np.diag(np.square(params.vehicle_zaru_sigma_body_radps)))
 
 
@@ -123,6 +130,19 @@ class VehicleDecision:
     t_s: float
     stationary: bool
     gyro_mean_body_radps: tuple[float, float, float]
+
+
+def constraint_models(decision: VehicleDecision, params: NavParams) -> list[Model]:
+    """The enabled constraints of one epoch, in the order they are fused: at rest ZUPT (else
+    NHC, valid at rest too) and ZARU; moving, NHC."""
+    models: list[Model] = []
+    if decision.stationary and params.vehicle_zupt:
+        models.append(zupt_model)
+    elif params.vehicle_nhc:
+        models.append(nhc_model)
+    if decision.stationary and params.vehicle_zaru:
+        models.append(zaru_model)
+    return models
 
 
 class ConstraintScheduler:
