@@ -15,16 +15,8 @@ the rest (IMU samples and the updates fused meanwhile, re-gated against the new 
 That is the filter the measurement would have had on time, to within one IMU interval of
 the stamp; the cost is one re-run of at most ``max_delay_s`` of IMU data per late fix.
 
-Correlated GNSS error (opt-in, ``params.gnss_error_states``): P grows to 18x18 with the GNSS
-position error b (NED) as first-order Gauss-Markov states, b' = -b / tau + w (state
-augmentation for coloured measurement noise: Brown & Hwang 2012; Groves 2013 ch. 14):
-Phi = blkdiag(Phi15, e^(-dt/tau) I), Qd = blkdiag(Qd15, sigma^2 (1 - e^(-2 dt/tau)) I).
-The GNSS position model becomes z = p + b + white, so its H gets +I on b and its innovation
-subtracts the estimate of b; every other model keeps its 15 columns (zero on b). The estimate
-of b is a nominal state, propagated by e^(-dt/tau) and corrected (closed loop) like the
-others; ``state().cov`` stays the 15x15 INS block. A wheel speed's scale error
-(``params.vehicle_speed_scale_state``) is augmented the same way, as the last state
-(``companion.nav.aiding.vehicle``).
+Optional augmented states, the correlated GNSS error and a wheel speed's scale error, are
+kept in ``companion.nav.augmented``; ``state().cov`` stays the 15x15 INS block.
 """
 
 from __future__ import annotations
@@ -39,7 +31,7 @@ import numpy as np
 
 from companion.nav import earth
 from companion.nav.aiding import Measurement, Model, Nominal, Rejected, baro, gnss, optical, vehicle
-from companion.nav.aiding.vehicle import SpeedMeasurement
+from companion.nav.augmented import AugmentedStates
 from companion.nav.errormodel import (
     ATT,
     N_STATES,
@@ -67,7 +59,6 @@ __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
 log = logging.getLogger(__name__)
 _EPS_T = 1e-6
-GNSS_ERR = slice(N_STATES, N_STATES + 3)  # the GNSS error states of the augmented P
 # the sources fused as one model's measurement, by kind
 _MODELS: dict[str, Model] = {
     "vision": optical.vision_model,
@@ -85,14 +76,9 @@ class NavFilter:
         self.integrity = GnssIntegrity(self.params)
         self._counters: Counter[str] = Counter()
         self._q = state_noise_psd(self.params)
-        self._ges = self.params.gnss_error_states
-        # augmented states after the 15: the GNSS error (3), then the wheel-speed scale (1)
-        self._n = N_STATES + 3 * self._ges + self.params.vehicle_speed_scale_state
-        self._k = self._n - 1 if self.params.vehicle_speed_scale_state else None
+        self._aug = AugmentedStates(self.params)
         self.ins: Strapdown | None = None
-        self.p = np.zeros((self._n, self._n))
-        self.gnss_err_ned_m = np.zeros(3)  # correlated GNSS error estimate (augmented only)
-        self.speed_scale = 0.0  # wheel-speed scale error k estimate (its state, when on)
+        self.p = np.zeros((self._aug.n, self._aug.n))
         self.ba = (0.0, 0.0, 0.0)
         self.bg = (0.0, 0.0, 0.0)
         self.t = math.nan
@@ -102,7 +88,7 @@ class NavFilter:
         self._diverged = False
         self._replaying = False
         self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
-        self._dist0 = _embed(disturbance_covariance(self.params), self._n)  # integrity D0
+        self._dist0 = self._aug.embed(disturbance_covariance(self.params))  # integrity D0
 
     # ------------------------------------------------------------------ set-up
     def initialize(
@@ -118,10 +104,8 @@ class NavFilter:
     ) -> None:
         """Start the INS at a known state; P0 from params unless ``p0`` (15x15) is given.
 
-        With GNSS error states their estimate starts at 0 with the steady-state variance S;
-        ``pos_from_gnss``: the start position is a GNSS fix, so its error holds -b: the
-        position block gets + S and the position/GNSS-error cross-covariance -S (without it a
-        start error of b would be taken for GNSS error and kept)."""
+        ``pos_from_gnss``: the start position is a GNSS fix (its cross-covariance with the
+        GNSS error states: ``AugmentedStates.start``)."""
         vals = [t_s, lat_rad, lon_rad, height_m, *np.asarray(vel_ned_mps, dtype=float),
                 *np.asarray(q_nb, dtype=float)]
         if len(vals) != 11 or not all(math.isfinite(v) for v in vals):
@@ -134,17 +118,7 @@ class NavFilter:
         p_ins = initial_covariance(self.params) if p0 is None else np.array(p0, dtype=float)
         if p_ins.shape != (N_STATES, N_STATES) or not np.isfinite(p_ins).all():
             raise ValueError("initialize: p0 must be a finite 15x15 matrix")
-        self.p = _embed(p_ins, self._n)
-        self.gnss_err_ned_m = np.zeros(3)
-        self.speed_scale = 0.0
-        if self._k is not None:
-            self.p[self._k, self._k] = self.params.vehicle_speed_scale_sigma**2
-        if self._ges:
-            s_b = np.diag(np.square(self.params.gnss_error_sigma_ned_m))
-            self.p[GNSS_ERR, GNSS_ERR] = s_b
-            if pos_from_gnss:
-                self.p[POS, POS] += s_b
-                self.p[POS, GNSS_ERR] = self.p[GNSS_ERR, POS] = -s_b
+        self.p = self._aug.start(p_ins, pos_from_gnss)
         self.ba = (0.0, 0.0, 0.0)
         self.bg = (0.0, 0.0, 0.0)
         self.t = float(t_s)
@@ -163,6 +137,16 @@ class NavFilter:
     @property
     def counters(self) -> dict[str, int]:
         return dict(self._counters)
+
+    @property
+    def gnss_err_ned_m(self) -> np.ndarray:
+        """Correlated GNSS error estimate, NED m (zero without GNSS error states)."""
+        return self._aug.estimate.gnss_err_ned_m
+
+    @property
+    def speed_scale(self) -> float:
+        """Wheel-speed scale error k estimate (zero without its state)."""
+        return self._aug.estimate.speed_scale
 
     def _count(self, key: str, detail: str = "") -> None:
         if not self._replaying:
@@ -290,20 +274,7 @@ class NavFilter:
         return discretize_q(f, self._q, dt, self.params.discretization)
 
     def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
-        phi, qd = self._transition(dt, f_ned)
-        # augmented states: first-order Gauss-Markov, Phi a = e^(-dt/tau), Qd S (1 - a^2)
-        phi, qd = _embed(phi, self._n), _embed(qd, self._n)
-        prm = self.params
-        if self._ges:
-            a = math.exp(-dt / prm.gnss_error_tau_s)
-            phi[GNSS_ERR, GNSS_ERR] = np.eye(3) * a
-            qd[GNSS_ERR, GNSS_ERR] = np.diag(np.square(prm.gnss_error_sigma_ned_m) * (1 - a * a))
-            self.gnss_err_ned_m = self.gnss_err_ned_m * a
-        if self._k is not None:
-            a = math.exp(-dt / prm.vehicle_speed_scale_tau_s)
-            phi[self._k, self._k] = a
-            qd[self._k, self._k] = prm.vehicle_speed_scale_sigma**2 * (1.0 - a * a)
-            self.speed_scale *= a
+        phi, qd = self._aug.propagate(*self._transition(dt, f_ned), dt)
         p = phi @ self.p @ phi.T + qd
         self.p = 0.5 * (p + p.T)
         self._check_health()
@@ -320,7 +291,7 @@ class NavFilter:
     # ------------------------------------------------------------------ history
     def _new_epoch(self) -> None:
         snap = (self.t, self.ins.snapshot(), self.ba, self.bg, self.p.copy(), self._last_p_t,
-                self._f_ned, self.gnss_err_ned_m, self.speed_scale)
+                self._f_ned, self._aug.estimate)
         self._epochs.append([self.t, snap, []])
         horizon = self.t - self.params.max_delay_s
         while len(self._epochs) > 1 and self._epochs[1][0] < horizon:
@@ -330,8 +301,8 @@ class NavFilter:
         self._epochs[-1][2].append(event)
 
     def _restore(self, snap: tuple) -> None:
-        (self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned, self.gnss_err_ned_m,
-         self.speed_scale) = snap
+        (self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned,
+         self._aug.estimate) = snap
         self.ins.restore(ins)
         self.p = p.copy()
         self._acc = [0.0, 0.0, 0.0]
@@ -405,7 +376,7 @@ class NavFilter:
         (independent measurements: sequential updates equal one batch)."""
         results = []
         for model in vehicle.constraint_models(decision, self.params):
-            m = model(self._nominal(), decision, self.params)
+            m = self._measure(model, decision)
             results.append(self._gated_update(m.kind, [m]))
         if not results:
             return UpdateResult(False, math.nan, 0, "vehicle_none")
@@ -470,12 +441,14 @@ class NavFilter:
         self._record((kind, t_s, payload, allowed))
         return result
 
-    def _nominal(self) -> Nominal:
-        return Nominal(self.ins, self.bg, self.speed_scale)
+    def _measure(self, model: Model, z: Any) -> Measurement:
+        """``model``'s measurement at the current nominal state, over all the states."""
+        x = Nominal(self.ins, self.bg, self._aug.estimate.speed_scale)
+        return self._aug.extend(model(x, z, self.params))
 
     def _apply_model(self, kind: str, z: Any) -> UpdateResult:
         try:
-            m = self._with_speed_scale(_MODELS[kind](self._nominal(), z, self.params))
+            m = self._measure(_MODELS[kind], z)
         except Rejected as e:
             return self._rejected(kind, e.reason)
         if kind in ("vision", "speed"):
@@ -491,11 +464,10 @@ class NavFilter:
 
         ``decision`` = (fix allowed, P scale of a re-admission: 0 when not re-admitted).
         """
-        parts = [self._with_gnss_error(gnss.position_model(self._nominal(), fix, self.params))]
+        parts = [self._measure(gnss.position_model, fix)]
         with contextlib.suppress(Rejected):  # a fix without a usable velocity: position only
-            parts.append(gnss.velocity_model(self._nominal(), fix, self.params))
+            parts.append(self._measure(gnss.velocity_model, fix))
         self._align_to_stamp(parts, fix.t_s)
-        self._pad(parts)
         stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
         if decision is None:
             nis = [(s[2] if s is not None else math.nan, len(m.innovation))
@@ -518,27 +490,6 @@ class NavFilter:
             innov = np.concatenate([m.innovation for m in parts])
             return self._rejected("gnss", "integrity", innov), decision
         return self._gated_update("gnss", parts, stats), decision
-
-    def _with_speed_scale(self, m: Measurement) -> Measurement:
-        """A wheel speed's H column on its scale state: the predicted forward speed."""
-        if self._k is not None and isinstance(m, SpeedMeasurement):
-            m.h = _embed(m.h, self._n, rows=False)
-            m.h[0, self._k] = m.v_forward_mps
-        return m
-
-    def _with_gnss_error(self, m: Measurement) -> Measurement:
-        """GNSS position as p + b + white: the innovation less the estimate of b, H + I on b."""
-        if not self._ges:
-            return m
-        h = _embed(m.h, self._n, rows=False)
-        h[:, GNSS_ERR] = np.eye(3)
-        return Measurement(m.kind, m.innovation - self.gnss_err_ned_m, h, m.r)
-
-    def _pad(self, parts: list[Measurement]) -> None:
-        """Zero columns on the augmented states for models written for the 15 INS states."""
-        for m in parts:
-            if m.h.shape[1] < self._n:
-                m.h = _embed(m.h, self._n, rows=False)
 
     def _align_to_stamp(self, parts: list[Measurement], t_m: float) -> None:
         """Predict position (and velocity) rows at the measurement's own stamp.
@@ -578,7 +529,6 @@ class NavFilter:
         A GNSS velocity upset (a bump the error model does not cover) then leaves the position
         fused, and a position glitch leaves the velocity.
         """
-        self._pad(parts)
         innov_all = np.concatenate([m.innovation for m in parts])
         if part_stats is None:
             part_stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
@@ -637,15 +587,12 @@ class NavFilter:
         ins.q = [float(v) for v in q]
         self.ba = tuple(self.ba[i] + float(dx[9 + i]) for i in range(3))
         self.bg = tuple(self.bg[i] + float(dx[12 + i]) for i in range(3))
-        if self._ges:
-            self.gnss_err_ned_m = self.gnss_err_ned_m + dx[GNSS_ERR]
-        if self._k is not None:
-            self.speed_scale += float(dx[self._k])
+        self._aug.correct(dx)
 
     # ------------------------------------------------------------------ output
     def covariance(self) -> np.ndarray:
         """15x15 INS P at the current time (pending interval propagated on a copy, schedule
-        unchanged); the GNSS error states are block-diagonal in Phi, so this is their block."""
+        unchanged); the augmented states are block-diagonal in Phi, so this is their block."""
         p_ins = self.p[:N_STATES, :N_STATES]
         if self._acc_dt <= 0.0:
             return p_ins.copy()
@@ -655,9 +602,7 @@ class NavFilter:
 
     def gnss_error_covariance(self) -> np.ndarray:
         """3x3 covariance of ``gnss_err_ned_m`` at the last covariance epoch (augmented only)."""
-        if not self._ges:
-            raise RuntimeError("gnss_error_covariance: params.gnss_error_states is off")
-        return self.p[GNSS_ERR, GNSS_ERR].copy()
+        return self._aug.gnss_error_covariance(self.p)
 
     def state(self) -> NavState:
         if self.ins is None:
@@ -696,16 +641,6 @@ def disturbance_covariance(params: NavParams) -> np.ndarray:
     d[ATT, ATT] = np.eye(3) * params.integrity_disturbance_att_rad**2
     d[VEL, VEL] = np.eye(3) * params.integrity_disturbance_vel_mps**2
     return d
-
-
-def _embed(m: np.ndarray, n: int, rows: bool = True) -> np.ndarray:
-    """``m`` in the top-left corner of zeros with ``n`` columns (and ``n`` rows if ``rows``);
-    ``m`` itself when it already has ``n`` columns."""
-    if m.shape[1] == n:
-        return m
-    out = np.zeros((n if rows else m.shape[0], n))
-    out[:m.shape[0], :m.shape[1]] = m
-    return out
 
 
 def _floats3(v: Any) -> list[float]:

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from companion.nav.filter import GNSS_ERR, NavFilter
+from companion.nav.augmented import GNSS_ERR
+from companion.nav.filter import NavFilter
 from companion.nav.kalman import inflate_leading
 from companion.nav.params import NavParams
 from companion.sim import sensors
