@@ -7,16 +7,10 @@ Updates (one small module per aiding source in ``companion.nav.aiding``): chi-sq
 Joseph form, then closed-loop feedback: the error estimate corrects the INS and biases and
 is reset to zero (the attitude reset Jacobian is taken as identity, a second-order effect).
 
-Delayed measurements: each covariance epoch stores a snapshot (nominal state, biases, P)
-followed by the raw IMU increments and updates applied after it, for ``max_delay_s``.
-A measurement stamped before the current time rewinds to the last snapshot at or before
-its stamp, re-runs the recorded IMU samples up to the stamp, fuses it there and re-runs
-the rest (IMU samples and the updates fused meanwhile, re-gated against the new state).
-That is the filter the measurement would have had on time, to within one IMU interval of
-the stamp; the cost is one re-run of at most ``max_delay_s`` of IMU data per late fix.
-
-Optional augmented states, the correlated GNSS error and a wheel speed's scale error, are
-kept in ``companion.nav.augmented``; ``state().cov`` stays the 15x15 INS block.
+Delayed measurements are fused at their own stamp by a rewind to a snapshot of the filter
+and a replay of what followed it (``companion.nav.history``). Optional augmented states, the
+correlated GNSS error and a wheel speed's scale error, are kept in
+``companion.nav.augmented``; ``state().cov`` stays the 15x15 INS block.
 """
 
 from __future__ import annotations
@@ -24,7 +18,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-from collections import Counter, deque
+from collections import Counter
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -41,6 +36,7 @@ from companion.nav.errormodel import (
     discretize_q,
     state_noise_psd,
 )
+from companion.nav.history import EPS_T, Event, History, ImuGap, ImuStep, Snapshot
 from companion.nav.integrity import GnssIntegrity
 from companion.nav.kalman import (
     PartResult,
@@ -58,7 +54,6 @@ from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
 log = logging.getLogger(__name__)
-_EPS_T = 1e-6
 # the sources fused as one model's measurement, by kind
 _MODELS: dict[str, Model] = {
     "vision": optical.vision_model,
@@ -66,6 +61,16 @@ _MODELS: dict[str, Model] = {
     "baro": baro.height_model,
     "speed": vehicle.speed_model,
 }
+
+
+@dataclass(frozen=True, slots=True)
+class Fused:
+    """A measurement as recorded in the history: re-applied (re-gated) on a replay."""
+
+    t_s: float  # filter time it was fused at
+    kind: str
+    z: Any  # GnssFix, VisionFix, HeadingSample, ...: ``z.t_s`` is its own stamp
+    decision: tuple[bool, float] | None = None  # GNSS: the integrity decision
 
 
 class NavFilter:
@@ -87,7 +92,7 @@ class NavFilter:
         self._f_ned = np.array([0.0, 0.0, -earth.GAMMA_E_MPS2])
         self._diverged = False
         self._replaying = False
-        self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
+        self._history = History(self.params.max_delay_s)
         self._dist0 = self._aug.embed(disturbance_covariance(self.params))  # integrity D0
 
     # ------------------------------------------------------------------ set-up
@@ -126,7 +131,7 @@ class NavFilter:
         self._acc_dt = 0.0
         self._last_p_t = self.t
         self._diverged = False
-        self._epochs.clear()
+        self._history.clear()
         self._new_epoch()
         self.integrity.set_time(self.t)
 
@@ -168,7 +173,8 @@ class NavFilter:
             return self._reject_imu("imu_bad_shape")
         if dt is None:
             return False
-        self._propagate(imu.t_s, (wx * dt, wy * dt, wz * dt), (ax * dt, ay * dt, az * dt), dt)
+        self._propagate(ImuStep(imu.t_s, (wx * dt, wy * dt, wz * dt),
+                                (ax * dt, ay * dt, az * dt), dt))
         return True
 
     def predict_increments(
@@ -185,7 +191,7 @@ class NavFilter:
             return self._reject_imu("imu_bad_shape")
         if dt is None:
             return False
-        self._propagate(t_s, (tx, ty, tz), (ux, uy, uz), dt)
+        self._propagate(ImuStep(t_s, (tx, ty, tz), (ux, uy, uz), dt))
         return True
 
     def _reject_imu(self, reason: str) -> bool:
@@ -223,23 +229,24 @@ class NavFilter:
         if gap > p.max_imu_gap_s:
             self._count("imu_gap_reset", f"gap {gap:.3f} s")
             log.warning("IMU gap of %.3f s at t=%.3f: time base reset", gap, t_s)
-            self._record(("gap", t_s, gap))
-            self._coast_gap(t_s, gap)
+            self._coast_gap(ImuGap(t_s, gap))
             return None
         return gap
 
-    def _coast_gap(self, t_s: float, gap: float) -> None:
+    def _coast_gap(self, gap: ImuGap) -> None:
         """Bridge an IMU outage: position dead-reckoned at constant velocity, P grown over it."""
+        self._history.record(gap)
         self._propagate_p()
-        self._propagate_p_over(gap, self._f_ned)
-        self.ins.coast(gap)
-        self.t = t_s
-        self._last_p_t = t_s
+        self._propagate_p_over(gap.gap_s, self._f_ned)
+        self.ins.coast(gap.gap_s)
+        self.t = gap.t_s
+        self._last_p_t = gap.t_s
         self._new_epoch()
 
-    def _propagate(self, t_s: float, dth: tuple, dv: tuple, dt: float) -> None:
+    def _propagate(self, step: ImuStep) -> None:
         """Bias-correct raw increments, integrate, accumulate for P (hot path)."""
-        self._record(("imu", t_s, dth, dv, dt))
+        self._history.record(step)
+        t_s, dth, dv, dt = step.t_s, step.dtheta, step.dvel, step.dt
         bg, ba = self.bg, self.ba
         fn, fe, fd = self.ins.step(
             (dth[0] - bg[0] * dt, dth[1] - bg[1] * dt, dth[2] - bg[2] * dt),
@@ -290,33 +297,34 @@ class NavFilter:
 
     # ------------------------------------------------------------------ history
     def _new_epoch(self) -> None:
-        snap = (self.t, self.ins.snapshot(), self.ba, self.bg, self.p.copy(), self._last_p_t,
-                self._f_ned, self._aug.estimate)
-        self._epochs.append([self.t, snap, []])
-        horizon = self.t - self.params.max_delay_s
-        while len(self._epochs) > 1 and self._epochs[1][0] < horizon:
-            self._epochs.popleft()
+        self._history.open_epoch(Snapshot(self.t, self.ins.snapshot(), self.ba, self.bg,
+                                          self.p.copy(), self._last_p_t, self._f_ned,
+                                          self._aug.estimate))
 
-    def _record(self, event: tuple) -> None:
-        self._epochs[-1][2].append(event)
-
-    def _restore(self, snap: tuple) -> None:
-        (self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned,
-         self._aug.estimate) = snap
-        self.ins.restore(ins)
-        self.p = p.copy()
+    def _restore(self, snap: Snapshot) -> None:
+        self.t = snap.t_s
+        self.ins.restore(snap.ins)
+        self.ba, self.bg = snap.ba, snap.bg
+        self.p = snap.p.copy()
+        self._last_p_t = snap.last_p_t_s
+        self._f_ned = snap.f_ned
+        self._aug.estimate = snap.augmented
         self._acc = [0.0, 0.0, 0.0]
         self._acc_dt = 0.0
 
-    def _replay(self, event: tuple) -> None:
-        kind = event[0]
-        if kind == "imu":
-            self._propagate(*event[1:])
-        elif kind == "gap":
-            self._record(event)
-            self._coast_gap(event[1], event[2])
-        else:
-            self._apply(*event)
+    def _replay(self, events: list[Event]) -> None:
+        """Re-apply recorded events (recorded anew, not counted again)."""
+        self._replaying = True
+        try:
+            for event in events:
+                if isinstance(event, ImuStep):
+                    self._propagate(event)
+                elif isinstance(event, ImuGap):
+                    self._coast_gap(event)
+                else:
+                    self._apply(event.kind, event.z, event.decision)
+        finally:
+            self._replaying = False
 
     # ------------------------------------------------------------------ updates
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
@@ -398,47 +406,31 @@ class NavFilter:
             return self._rejected(kind, "bad_time")
         if t_m > self.t + self.params.max_imu_gap_s:
             return self._rejected(kind, "from_future")
-        if t_m >= self.t - _EPS_T:
-            return self._apply(kind, self.t, payload, None)
-        start = None
-        for i in range(len(self._epochs) - 1, -1, -1):
-            if self._epochs[i][0] <= t_m + _EPS_T:
-                start = i
-                break
-        if start is None:
+        if t_m >= self.t - EPS_T:
+            return self._apply(kind, payload)
+        rewound = self._history.rewind(t_m)
+        if rewound is None:
             return self._rejected(kind, "too_late")
-        events = [ev for epoch in list(self._epochs)[start:] for ev in epoch[2]]
-        snap = self._epochs[start][1]
-        while len(self._epochs) > start:
-            self._epochs.pop()
-        self._restore(snap)
-        self._epochs.append([snap[0], snap, []])
-        self._replaying = True
-        try:
-            i = 0
-            while i < len(events) and events[i][1] <= t_m + _EPS_T:
-                self._replay(events[i])
-                i += 1
-            self._replaying = False
-            result = self._apply(kind, self.t, payload, None)
-            self._replaying = True
-            for ev in events[i:]:
-                self._replay(ev)
-        finally:
-            self._replaying = False
+        snapshot, before, after = rewound
+        self._restore(snapshot)
+        self._replay(before)
+        result = self._apply(kind, payload)
+        self._replay(after)
         self._count(f"{kind}_delayed")
         return result
 
-    def _apply(self, kind: str, t_s: float, payload: Any, allowed: Any) -> UpdateResult:
-        """Fuse at the current state. ``allowed`` is the integrity decision on a replay."""
+    def _apply(self, kind: str, z: Any, decision: tuple[bool, float] | None = None
+               ) -> UpdateResult:
+        """Fuse at the current state and record it. ``decision``: the GNSS integrity decision
+        on a replay."""
         self._propagate_p()
         if kind == "gnss":
-            result, allowed = self._apply_gnss(payload, allowed)
+            result, decision = self._apply_gnss(z, decision)
         elif kind == "vehicle":
-            result = self._apply_vehicle(payload)
+            result = self._apply_vehicle(z)
         else:
-            result = self._apply_model(kind, payload)
-        self._record((kind, t_s, payload, allowed))
+            result = self._apply_model(kind, z)
+        self._history.record(Fused(self.t, kind, z, decision))
         return result
 
     def _measure(self, model: Model, z: Any) -> Measurement:
