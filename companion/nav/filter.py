@@ -1,11 +1,13 @@
-"""15-state closed-loop error-state Kalman filter: INS + GNSS + optical (+ baro).
+"""15-state closed-loop error-state Kalman filter: INS + GNSS + optical (+ baro, vehicle).
 
 Prediction: the strapdown mechanization runs at IMU rate; the covariance is propagated
 every ``params.cov_interval_s`` (0: every sample) with F evaluated at the current nominal
 state and the interval's mean specific force, Phi and Qd from ``errormodel.discretize``.
-Updates (one small module per aiding source in ``companion.nav.aiding``): chi-square gate,
-Joseph form, then closed-loop feedback: the error estimate corrects the INS and biases and
-is reset to zero (the attitude reset Jacobian is taken as identity, a second-order effect).
+Updates (one small module per aiding source in ``companion.nav.aiding``, every model with one
+signature): the measurement is built at the nominal state, extended over the augmented states
+and predicted at its own stamp; then chi-square gate, Joseph form and closed-loop feedback:
+the error estimate corrects the INS and biases and is reset to zero (the attitude reset
+Jacobian is taken as identity, a second-order effect).
 
 Delayed measurements are fused at their own stamp by a rewind to a snapshot of the filter
 and a replay of what followed it (``companion.nav.history``). Optional augmented states, the
@@ -19,7 +21,9 @@ import contextlib
 import logging
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any
 
 import numpy as np
@@ -54,13 +58,35 @@ from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
 log = logging.getLogger(__name__)
-# the sources fused as one model's measurement, by kind
-_MODELS: dict[str, Model] = {
-    "vision": optical.vision_model,
-    "heading": optical.heading_model,
-    "baro": baro.height_model,
-    "speed": vehicle.speed_model,
+
+
+class Source(Enum):
+    """An aiding source; the value names it in results and counter keys."""
+
+    GNSS = "gnss"
+    VISION = "vision"
+    HEADING = "heading"
+    BARO = "baro"
+    VEHICLE = "vehicle"
+    SPEED = "speed"
+
+
+# sources fused as one model's measurement; GNSS (position and velocity parts, the integrity
+# monitor) and the vehicle constraints (fused in turn) have their own paths
+_MODELS: dict[Source, Model] = {
+    Source.VISION: optical.vision_model,
+    Source.HEADING: optical.heading_model,
+    Source.BARO: baro.height_model,
+    Source.SPEED: vehicle.speed_model,
 }
+
+
+@dataclass(frozen=True, slots=True)
+class Admission:
+    """The integrity monitor's decision on a GNSS fix, kept so that a replay repeats it."""
+
+    allowed: bool
+    inflation: float  # P scale of a re-admission; 0 when the fix does not re-admit GNSS
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,9 +94,9 @@ class Fused:
     """A measurement as recorded in the history: re-applied (re-gated) on a replay."""
 
     t_s: float  # filter time it was fused at
-    kind: str
+    source: Source
     z: Any  # GnssFix, VisionFix, HeadingSample, ...: ``z.t_s`` is its own stamp
-    decision: tuple[bool, float] | None = None  # GNSS: the integrity decision
+    admission: Admission | None = None  # GNSS only
 
 
 class NavFilter:
@@ -322,20 +348,14 @@ class NavFilter:
                 elif isinstance(event, ImuGap):
                     self._coast_gap(event)
                 else:
-                    self._apply(event.kind, event.z, event.decision)
+                    self._apply(event.source, event.z, event.admission)
         finally:
             self._replaying = False
 
     # ------------------------------------------------------------------ updates
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
         """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate."""
-        if not self.initialized:
-            return self._rejected("gnss", "not_initialized")
-        try:
-            gnss.check_fix(fix)
-        except Rejected as e:
-            return self._rejected("gnss", e.reason)
-        return self._fuse("gnss", fix.t_s, fix)
+        return self._fuse(Source.GNSS, fix, gnss.check_fix)
 
     def confirm_gnss(self) -> None:
         """An independent check (vision against GNSS directly) finds GNSS consistent again; the
@@ -344,40 +364,121 @@ class NavFilter:
 
     def update_vision(self, fix: VisionFix) -> UpdateResult:
         """Fuse a map-matching fix (north, east and heading when finite) at ``fix.t_s``."""
-        if not self.initialized:
-            return self._rejected("vision", "not_initialized")
-        if not fix.ok:
-            return self._rejected("vision", "vision_no_fix")
-        return self._fuse("vision", fix.t_s, fix)
+        return self._fuse(Source.VISION, fix, optical.check_fix)
 
     def update_heading(self, t_s: float, heading_rad: float, var_rad2: float) -> UpdateResult:
         """Fuse an absolute heading (the paper's optical v7 measurement)."""
-        if not self.initialized:
-            return self._rejected("heading", "not_initialized")
-        return self._fuse("heading", t_s, optical.HeadingSample(t_s, heading_rad, var_rad2))
+        return self._fuse(Source.HEADING, optical.HeadingSample(t_s, heading_rad, var_rad2))
 
     def update_baro(self, t_s: float, height_m: float, var_m2: float) -> UpdateResult:
         """Fuse a barometric height, already referenced to the ellipsoid."""
-        if not self.initialized:
-            return self._rejected("baro", "not_initialized")
-        return self._fuse("baro", t_s, baro.HeightSample(t_s, height_m, var_m2))
+        return self._fuse(Source.BARO, baro.HeightSample(t_s, height_m, var_m2))
 
     def update_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
         """Apply the enabled ground-vehicle constraints for one epoch
         (``vehicle.constraint_models``). Each constraint is gated and counted on its own
         (``nhc_accepted``, ``zupt_gate``, ...). Nothing enabled applies: not accepted, reason
         ``vehicle_none``, not counted."""
-        if not self.initialized:
-            return self._rejected("vehicle", "not_initialized")
-        return self._fuse("vehicle", decision.t_s, decision)
+        return self._fuse(Source.VEHICLE, decision)
 
     def update_speed(self, t_s: float, speed_mps: float, sigma_mps: float) -> UpdateResult:
         """Fuse a wheeled vehicle's measured forward speed (odometer, wheel speed) at ``t_s``:
         the no-slip point's velocity along the vehicle's x axis, signed, 1-sigma
         ``sigma_mps`` (``vehicle.speed_model``). Counted ``speed_accepted`` / ``speed_gate``."""
+        return self._fuse(Source.SPEED, SpeedSample(t_s, speed_mps, sigma_mps))
+
+    def _rejected(self, kind: str, reason: str, innov: np.ndarray | None = None
+                  ) -> UpdateResult:
+        self._count(reason if reason.startswith(kind) else f"{kind}_{reason}")
+        return UpdateResult(False, math.nan, 0, reason,
+                            innov if innov is not None else np.zeros(0))
+
+    def _fuse(self, source: Source, z: Any, check: Callable[[Any], None] | None = None
+              ) -> UpdateResult:
+        """Route measurement ``z`` to now, or to its own time in the history (delayed).
+        ``check`` rejects input that no state could use, before any rewind."""
+        kind = source.value
         if not self.initialized:
-            return self._rejected("speed", "not_initialized")
-        return self._fuse("speed", t_s, SpeedSample(t_s, speed_mps, sigma_mps))
+            return self._rejected(kind, "not_initialized")
+        if check is not None:
+            try:
+                check(z)
+            except Rejected as e:
+                return self._rejected(kind, e.reason)
+        t_m = z.t_s
+        if not math.isfinite(t_m):
+            return self._rejected(kind, "bad_time")
+        if t_m > self.t + self.params.max_imu_gap_s:
+            return self._rejected(kind, "from_future")
+        if t_m >= self.t - EPS_T:
+            return self._apply(source, z)
+        rewound = self._history.rewind(t_m)
+        if rewound is None:
+            return self._rejected(kind, "too_late")
+        snapshot, before, after = rewound
+        self._restore(snapshot)
+        self._replay(before)
+        result = self._apply(source, z)
+        self._replay(after)
+        self._count(f"{kind}_delayed")
+        return result
+
+    def _apply(self, source: Source, z: Any, admission: Admission | None = None
+               ) -> UpdateResult:
+        """Fuse at the current state and record it. ``admission``: the GNSS decision on a
+        replay."""
+        self._propagate_p()
+        if source is Source.GNSS:
+            result, admission = self._apply_gnss(z, admission)
+        elif source is Source.VEHICLE:
+            result = self._apply_vehicle(z)
+        else:
+            result = self._apply_model(source, z)
+        self._history.record(Fused(self.t, source, z, admission))
+        return result
+
+    def _measure(self, model: Model, z: Any) -> Measurement:
+        """``model``'s measurement at the current nominal state, over all the states."""
+        x = Nominal(self.ins, self.bg, self._aug.estimate.speed_scale)
+        return self._aug.extend(model(x, z, self.params))
+
+    def _apply_model(self, source: Source, z: Any) -> UpdateResult:
+        try:
+            m = self._measure(_MODELS[source], z)
+        except Rejected as e:
+            return self._rejected(source.value, e.reason)
+        self._align_to_stamp([m], z.t_s)
+        result = self._gated_update(source.value, [m])
+        if source is Source.VISION and result.accepted:
+            self.integrity.note_independent_fix()
+        return result
+
+    def _apply_gnss(self, fix: GnssFix, admission: Admission | None
+                    ) -> tuple[UpdateResult, Admission]:
+        """Integrity decision (kept on a replay), then each part gated and fused on its own."""
+        parts = [self._measure(gnss.position_model, fix)]
+        with contextlib.suppress(Rejected):  # a fix without a usable velocity: position only
+            parts.append(self._measure(gnss.velocity_model, fix))
+        self._align_to_stamp(parts, fix.t_s)
+        stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
+        if admission is None:
+            p_d = self.p + self._dist0  # could an unmodelled INS upset explain it?
+            nis_d = [_nis(innovation_stats(p_d, m.h, m.r, m.innovation), m) for m in parts]
+            allowed = self.integrity.assess(
+                fix.t_s, [_nis(s, m) for s, m in zip(stats, parts, strict=True)],
+                fix.sigma_h_m, nis_d)
+            admission = Admission(allowed, self.integrity.inflation
+                                  if self.integrity.readmitted else 0.0)
+        if admission.inflation > 0.0:
+            self._count("gnss_readmitted")
+            if admission.inflation > 1.0:  # drift: the INS covariance was too small for GNSS
+                self.p = inflate_leading(self.p, N_STATES, admission.inflation)
+                self._count("gnss_readmitted_inflated")
+                stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
+        if not admission.allowed:
+            innov = np.concatenate([m.innovation for m in parts])
+            return self._rejected("gnss", "integrity", innov), admission
+        return self._gated_update("gnss", parts, stats), admission
 
     def _apply_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
         """Each constraint fused in turn, built from the state the previous one corrected
@@ -394,95 +495,6 @@ class NavFilter:
                             np.concatenate([r.innovation for r in results]),
                             tuple(p for r in results for p in r.parts))
 
-    def _rejected(self, kind: str, reason: str, innov: np.ndarray | None = None,
-                  nis: float = math.nan, dof: int = 0) -> UpdateResult:
-        self._count(reason if reason.startswith(kind) else f"{kind}_{reason}")
-        return UpdateResult(False, nis, dof, reason,
-                            innov if innov is not None else np.zeros(0))
-
-    def _fuse(self, kind: str, t_m: float, payload: Any) -> UpdateResult:
-        """Route a measurement to now, or to its own time in the history (delayed)."""
-        if not math.isfinite(t_m):
-            return self._rejected(kind, "bad_time")
-        if t_m > self.t + self.params.max_imu_gap_s:
-            return self._rejected(kind, "from_future")
-        if t_m >= self.t - EPS_T:
-            return self._apply(kind, payload)
-        rewound = self._history.rewind(t_m)
-        if rewound is None:
-            return self._rejected(kind, "too_late")
-        snapshot, before, after = rewound
-        self._restore(snapshot)
-        self._replay(before)
-        result = self._apply(kind, payload)
-        self._replay(after)
-        self._count(f"{kind}_delayed")
-        return result
-
-    def _apply(self, kind: str, z: Any, decision: tuple[bool, float] | None = None
-               ) -> UpdateResult:
-        """Fuse at the current state and record it. ``decision``: the GNSS integrity decision
-        on a replay."""
-        self._propagate_p()
-        if kind == "gnss":
-            result, decision = self._apply_gnss(z, decision)
-        elif kind == "vehicle":
-            result = self._apply_vehicle(z)
-        else:
-            result = self._apply_model(kind, z)
-        self._history.record(Fused(self.t, kind, z, decision))
-        return result
-
-    def _measure(self, model: Model, z: Any) -> Measurement:
-        """``model``'s measurement at the current nominal state, over all the states."""
-        x = Nominal(self.ins, self.bg, self._aug.estimate.speed_scale)
-        return self._aug.extend(model(x, z, self.params))
-
-    def _apply_model(self, kind: str, z: Any) -> UpdateResult:
-        try:
-            m = self._measure(_MODELS[kind], z)
-        except Rejected as e:
-            return self._rejected(kind, e.reason)
-        if kind in ("vision", "speed"):
-            self._align_to_stamp([m], z.t_s)
-        result = self._gated_update(kind, [m])
-        if kind == "vision" and result.accepted:
-            self.integrity.note_independent_fix()
-        return result
-
-    def _apply_gnss(self, fix: GnssFix, decision: tuple[bool, float] | None
-                    ) -> tuple[UpdateResult, tuple[bool, float]]:
-        """Integrity decision (kept on a replay), then each part gated and fused on its own.
-
-        ``decision`` = (fix allowed, P scale of a re-admission: 0 when not re-admitted).
-        """
-        parts = [self._measure(gnss.position_model, fix)]
-        with contextlib.suppress(Rejected):  # a fix without a usable velocity: position only
-            parts.append(self._measure(gnss.velocity_model, fix))
-        self._align_to_stamp(parts, fix.t_s)
-        stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
-        if decision is None:
-            nis = [(s[2] if s is not None else math.nan, len(m.innovation))
-                   for s, m in zip(stats, parts, strict=True)]
-            p_d = self.p + self._dist0  # could an unmodelled INS upset explain it?
-            nis_d = []
-            for m in parts:
-                sd = innovation_stats(p_d, m.h, m.r, m.innovation)
-                nis_d.append((sd[2] if sd is not None else math.nan, len(m.innovation)))
-            allowed = self.integrity.assess(fix.t_s, nis, fix.sigma_h_m, nis_d)
-            decision = (allowed, self.integrity.inflation if self.integrity.readmitted else 0.0)
-        allowed, scale = decision
-        if scale > 0.0:
-            self._count("gnss_readmitted")
-            if scale > 1.0:  # drift: the INS covariance was too small to contain the GNSS
-                self.p = inflate_leading(self.p, N_STATES, scale)
-                self._count("gnss_readmitted_inflated")
-                stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
-        if not allowed:
-            innov = np.concatenate([m.innovation for m in parts])
-            return self._rejected("gnss", "integrity", innov), decision
-        return self._gated_update("gnss", parts, stats), decision
-
     def _align_to_stamp(self, parts: list[Measurement], t_m: float) -> None:
         """Predict position (and velocity) rows at the measurement's own stamp.
 
@@ -491,7 +503,7 @@ class NavFilter:
         so the innovation takes the INS position at t_m, p + v (t_m - t), velocity
         v + a (t_m - t), a = f + g from the last covariance interval (a wheel speed through its
         H's velocity columns), and for vision also the attitude turned by the body rate over
-        t_m - t (first order).
+        t_m - t (first order). Other kinds (heading, height) are fused at the IMU sample.
         """
         lead = t_m - self.t
         if lead == 0.0 or abs(lead) > self.params.max_imu_gap_s:
@@ -511,7 +523,7 @@ class NavFilter:
                     m.innovation = m.innovation - m.h[:, VEL] @ acc * lead
                 else:
                     m.innovation = m.innovation - acc[:len(m.innovation)] * lead
-            else:  # gnss_pos (N, E, D)
+            elif m.kind == "gnss_pos":  # N, E, D
                 m.innovation = m.innovation - v[:len(m.innovation)] * lead
 
     def _gated_update(self, kind: str, parts: list[Measurement],
@@ -641,6 +653,11 @@ def _floats3(v: Any) -> list[float]:
     if len(out) != 3:
         raise ValueError("needs 3 numbers")
     return out  # non-numbers raise TypeError in the finiteness check
+
+
+def _nis(stats: tuple | None, m: Measurement) -> tuple[float, int]:
+    """(NIS, dof) of a part for the integrity monitor; NaN when S is not positive definite."""
+    return (stats[2] if stats is not None else math.nan, len(m.innovation))
 
 
 def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
