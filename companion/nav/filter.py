@@ -1,44 +1,36 @@
-"""15-state closed-loop error-state Kalman filter: INS + GNSS + optical (+ baro).
+"""15-state closed-loop error-state Kalman filter: INS + GNSS + optical (+ baro, vehicle).
 
 Prediction: the strapdown mechanization runs at IMU rate; the covariance is propagated
 every ``params.cov_interval_s`` (0: every sample) with F evaluated at the current nominal
 state and the interval's mean specific force, Phi and Qd from ``errormodel.discretize``.
-Updates (one small module per aiding source in ``companion.nav.aiding``): chi-square gate,
-Joseph form, then closed-loop feedback: the error estimate corrects the INS and biases and
-is reset to zero (the attitude reset Jacobian is taken as identity, a second-order effect).
+Updates (one small module per aiding source in ``companion.nav.aiding``, every model with one
+signature): the measurement is built at the nominal state, extended over the augmented states
+and predicted at its own stamp; then chi-square gate, Joseph form and closed-loop feedback:
+the error estimate corrects the INS and biases and is reset to zero (the attitude reset
+Jacobian is taken as identity, a second-order effect).
 
-Delayed measurements: each covariance epoch stores a snapshot (nominal state, biases, P)
-followed by the raw IMU increments and updates applied after it, for ``max_delay_s``.
-A measurement stamped before the current time rewinds to the last snapshot at or before
-its stamp, re-runs the recorded IMU samples up to the stamp, fuses it there and re-runs
-the rest (IMU samples and the updates fused meanwhile, re-gated against the new state).
-That is the filter the measurement would have had on time, to within one IMU interval of
-the stamp; the cost is one re-run of at most ``max_delay_s`` of IMU data per late fix.
-
-Correlated GNSS error (opt-in, ``params.gnss_error_states``): P grows to 18x18 with the GNSS
-position error b (NED) as first-order Gauss-Markov states, b' = -b / tau + w (state
-augmentation for coloured measurement noise: Brown & Hwang 2012; Groves 2013 ch. 14):
-Phi = blkdiag(Phi15, e^(-dt/tau) I), Qd = blkdiag(Qd15, sigma^2 (1 - e^(-2 dt/tau)) I).
-The GNSS position model becomes z = p + b + white, so its H gets +I on b and its innovation
-subtracts the estimate of b; every other model keeps its 15 columns (zero on b). The estimate
-of b is a nominal state, propagated by e^(-dt/tau) and corrected (closed loop) like the
-others; ``state().cov`` stays the 15x15 INS block. A wheel speed's scale error
-(``params.vehicle_speed_scale_state``) is augmented the same way, as the last state
-(``companion.nav.aiding.vehicle``).
+Delayed measurements are fused at their own stamp by a rewind to a snapshot of the filter
+and a replay of what followed it (``companion.nav.history``). Optional augmented states, the
+correlated GNSS error and a wheel speed's scale error, are kept in
+``companion.nav.augmented``; ``state().cov`` stays the 15x15 INS block.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
 from typing import Any
 
 import numpy as np
 
 from companion.nav import earth
-from companion.nav.aiding import Measurement, baro, gnss, optical, vehicle
+from companion.nav.aiding import Measurement, Model, Nominal, Rejected, baro, gnss, optical, vehicle
+from companion.nav.augmented import AugmentedStates
 from companion.nav.errormodel import (
     ATT,
     N_STATES,
@@ -48,6 +40,7 @@ from companion.nav.errormodel import (
     discretize_q,
     state_noise_psd,
 )
+from companion.nav.history import EPS_T, Event, History, ImuGap, ImuStep, Snapshot
 from companion.nav.integrity import GnssIntegrity
 from companion.nav.kalman import (
     PartResult,
@@ -65,8 +58,45 @@ from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
 log = logging.getLogger(__name__)
-_EPS_T = 1e-6
-GNSS_ERR = slice(N_STATES, N_STATES + 3)  # the GNSS error states of the augmented P
+
+
+class Source(Enum):
+    """An aiding source; the value names it in results and counter keys."""
+
+    GNSS = "gnss"
+    VISION = "vision"
+    HEADING = "heading"
+    BARO = "baro"
+    VEHICLE = "vehicle"
+    SPEED = "speed"
+
+
+# sources fused as one model's measurement; GNSS (position and velocity parts, the integrity
+# monitor) and the vehicle constraints (fused in turn) have their own paths
+_MODELS: dict[Source, Model] = {
+    Source.VISION: optical.vision_model,
+    Source.HEADING: optical.heading_model,
+    Source.BARO: baro.height_model,
+    Source.SPEED: vehicle.speed_model,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Admission:
+    """The integrity monitor's decision on a GNSS fix, kept so that a replay repeats it."""
+
+    allowed: bool
+    inflation: float  # P scale of a re-admission; 0 when the fix does not re-admit GNSS
+
+
+@dataclass(frozen=True, slots=True)
+class Fused:
+    """A measurement as recorded in the history: re-applied (re-gated) on a replay."""
+
+    t_s: float  # filter time it was fused at
+    source: Source
+    z: Any  # GnssFix, VisionFix, HeadingSample, ...: ``z.t_s`` is its own stamp
+    admission: Admission | None = None  # GNSS only
 
 
 class NavFilter:
@@ -77,14 +107,9 @@ class NavFilter:
         self.integrity = GnssIntegrity(self.params)
         self._counters: Counter[str] = Counter()
         self._q = state_noise_psd(self.params)
-        self._ges = self.params.gnss_error_states
-        # augmented states after the 15: the GNSS error (3), then the wheel-speed scale (1)
-        self._n = N_STATES + 3 * self._ges + self.params.vehicle_speed_scale_state
-        self._k = self._n - 1 if self.params.vehicle_speed_scale_state else None
+        self._aug = AugmentedStates(self.params)
         self.ins: Strapdown | None = None
-        self.p = np.zeros((self._n, self._n))
-        self.gnss_err_ned_m = np.zeros(3)  # correlated GNSS error estimate (augmented only)
-        self.speed_scale = 0.0  # wheel-speed scale error k estimate (its state, when on)
+        self.p = np.zeros((self._aug.n, self._aug.n))
         self.ba = (0.0, 0.0, 0.0)
         self.bg = (0.0, 0.0, 0.0)
         self.t = math.nan
@@ -93,9 +118,8 @@ class NavFilter:
         self._f_ned = np.array([0.0, 0.0, -earth.GAMMA_E_MPS2])
         self._diverged = False
         self._replaying = False
-        self._epochs: deque[list[Any]] = deque()  # [t, snapshot, events]
-        self._dist0 = _embed(disturbance_covariance(self.params), self._n)  # integrity D0
-        self._c_vb = vehicle.mount_dcm(self.params)  # IMU body -> vehicle frame
+        self._history = History(self.params.max_delay_s)
+        self._dist0 = self._aug.embed(disturbance_covariance(self.params))  # integrity D0
 
     # ------------------------------------------------------------------ set-up
     def initialize(
@@ -111,10 +135,8 @@ class NavFilter:
     ) -> None:
         """Start the INS at a known state; P0 from params unless ``p0`` (15x15) is given.
 
-        With GNSS error states their estimate starts at 0 with the steady-state variance S;
-        ``pos_from_gnss``: the start position is a GNSS fix, so its error holds -b: the
-        position block gets + S and the position/GNSS-error cross-covariance -S (without it a
-        start error of b would be taken for GNSS error and kept)."""
+        ``pos_from_gnss``: the start position is a GNSS fix (its cross-covariance with the
+        GNSS error states: ``AugmentedStates.start``)."""
         vals = [t_s, lat_rad, lon_rad, height_m, *np.asarray(vel_ned_mps, dtype=float),
                 *np.asarray(q_nb, dtype=float)]
         if len(vals) != 11 or not all(math.isfinite(v) for v in vals):
@@ -127,17 +149,7 @@ class NavFilter:
         p_ins = initial_covariance(self.params) if p0 is None else np.array(p0, dtype=float)
         if p_ins.shape != (N_STATES, N_STATES) or not np.isfinite(p_ins).all():
             raise ValueError("initialize: p0 must be a finite 15x15 matrix")
-        self.p = _embed(p_ins, self._n)
-        self.gnss_err_ned_m = np.zeros(3)
-        self.speed_scale = 0.0
-        if self._k is not None:
-            self.p[self._k, self._k] = self.params.vehicle_speed_scale_sigma**2
-        if self._ges:
-            s_b = np.diag(np.square(self.params.gnss_error_sigma_ned_m))
-            self.p[GNSS_ERR, GNSS_ERR] = s_b
-            if pos_from_gnss:
-                self.p[POS, POS] += s_b
-                self.p[POS, GNSS_ERR] = self.p[GNSS_ERR, POS] = -s_b
+        self.p = self._aug.start(p_ins, pos_from_gnss)
         self.ba = (0.0, 0.0, 0.0)
         self.bg = (0.0, 0.0, 0.0)
         self.t = float(t_s)
@@ -145,7 +157,7 @@ class NavFilter:
         self._acc_dt = 0.0
         self._last_p_t = self.t
         self._diverged = False
-        self._epochs.clear()
+        self._history.clear()
         self._new_epoch()
         self.integrity.set_time(self.t)
 
@@ -156,6 +168,16 @@ class NavFilter:
     @property
     def counters(self) -> dict[str, int]:
         return dict(self._counters)
+
+    @property
+    def gnss_err_ned_m(self) -> np.ndarray:
+        """Correlated GNSS error estimate, NED m (zero without GNSS error states)."""
+        return self._aug.estimate.gnss_err_ned_m
+
+    @property
+    def speed_scale(self) -> float:
+        """Wheel-speed scale error k estimate (zero without its state)."""
+        return self._aug.estimate.speed_scale
 
     def _count(self, key: str, detail: str = "") -> None:
         if not self._replaying:
@@ -177,7 +199,8 @@ class NavFilter:
             return self._reject_imu("imu_bad_shape")
         if dt is None:
             return False
-        self._propagate(imu.t_s, (wx * dt, wy * dt, wz * dt), (ax * dt, ay * dt, az * dt), dt)
+        self._propagate(ImuStep(imu.t_s, (wx * dt, wy * dt, wz * dt),
+                                (ax * dt, ay * dt, az * dt), dt))
         return True
 
     def predict_increments(
@@ -194,7 +217,7 @@ class NavFilter:
             return self._reject_imu("imu_bad_shape")
         if dt is None:
             return False
-        self._propagate(t_s, (tx, ty, tz), (ux, uy, uz), dt)
+        self._propagate(ImuStep(t_s, (tx, ty, tz), (ux, uy, uz), dt))
         return True
 
     def _reject_imu(self, reason: str) -> bool:
@@ -232,23 +255,24 @@ class NavFilter:
         if gap > p.max_imu_gap_s:
             self._count("imu_gap_reset", f"gap {gap:.3f} s")
             log.warning("IMU gap of %.3f s at t=%.3f: time base reset", gap, t_s)
-            self._record(("gap", t_s, gap))
-            self._coast_gap(t_s, gap)
+            self._coast_gap(ImuGap(t_s, gap))
             return None
         return gap
 
-    def _coast_gap(self, t_s: float, gap: float) -> None:
+    def _coast_gap(self, gap: ImuGap) -> None:
         """Bridge an IMU outage: position dead-reckoned at constant velocity, P grown over it."""
+        self._history.record(gap)
         self._propagate_p()
-        self._propagate_p_over(gap, self._f_ned)
-        self.ins.coast(gap)
-        self.t = t_s
-        self._last_p_t = t_s
+        self._propagate_p_over(gap.gap_s, self._f_ned)
+        self.ins.coast(gap.gap_s)
+        self.t = gap.t_s
+        self._last_p_t = gap.t_s
         self._new_epoch()
 
-    def _propagate(self, t_s: float, dth: tuple, dv: tuple, dt: float) -> None:
+    def _propagate(self, step: ImuStep) -> None:
         """Bias-correct raw increments, integrate, accumulate for P (hot path)."""
-        self._record(("imu", t_s, dth, dv, dt))
+        self._history.record(step)
+        t_s, dth, dv, dt = step.t_s, step.dtheta, step.dvel, step.dt
         bg, ba = self.bg, self.ba
         fn, fe, fd = self.ins.step(
             (dth[0] - bg[0] * dt, dth[1] - bg[1] * dt, dth[2] - bg[2] * dt),
@@ -283,20 +307,7 @@ class NavFilter:
         return discretize_q(f, self._q, dt, self.params.discretization)
 
     def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
-        phi, qd = self._transition(dt, f_ned)
-        # augmented states: first-order Gauss-Markov, Phi a = e^(-dt/tau), Qd S (1 - a^2)
-        phi, qd = _embed(phi, self._n), _embed(qd, self._n)
-        prm = self.params
-        if self._ges:
-            a = math.exp(-dt / prm.gnss_error_tau_s)
-            phi[GNSS_ERR, GNSS_ERR] = np.eye(3) * a
-            qd[GNSS_ERR, GNSS_ERR] = np.diag(np.square(prm.gnss_error_sigma_ned_m) * (1 - a * a))
-            self.gnss_err_ned_m = self.gnss_err_ned_m * a
-        if self._k is not None:
-            a = math.exp(-dt / prm.vehicle_speed_scale_tau_s)
-            phi[self._k, self._k] = a
-            qd[self._k, self._k] = prm.vehicle_speed_scale_sigma**2 * (1.0 - a * a)
-            self.speed_scale *= a
+        phi, qd = self._aug.propagate(*self._transition(dt, f_ned), dt)
         p = phi @ self.p @ phi.T + qd
         self.p = 0.5 * (p + p.T)
         self._check_health()
@@ -312,41 +323,39 @@ class NavFilter:
 
     # ------------------------------------------------------------------ history
     def _new_epoch(self) -> None:
-        snap = (self.t, self.ins.snapshot(), self.ba, self.bg, self.p.copy(), self._last_p_t,
-                self._f_ned, self.gnss_err_ned_m, self.speed_scale)
-        self._epochs.append([self.t, snap, []])
-        horizon = self.t - self.params.max_delay_s
-        while len(self._epochs) > 1 and self._epochs[1][0] < horizon:
-            self._epochs.popleft()
+        self._history.open_epoch(Snapshot(self.t, self.ins.snapshot(), self.ba, self.bg,
+                                          self.p.copy(), self._last_p_t, self._f_ned,
+                                          self._aug.estimate))
 
-    def _record(self, event: tuple) -> None:
-        self._epochs[-1][2].append(event)
-
-    def _restore(self, snap: tuple) -> None:
-        (self.t, ins, self.ba, self.bg, p, self._last_p_t, self._f_ned, self.gnss_err_ned_m,
-         self.speed_scale) = snap
-        self.ins.restore(ins)
-        self.p = p.copy()
+    def _restore(self, snap: Snapshot) -> None:
+        self.t = snap.t_s
+        self.ins.restore(snap.ins)
+        self.ba, self.bg = snap.ba, snap.bg
+        self.p = snap.p.copy()
+        self._last_p_t = snap.last_p_t_s
+        self._f_ned = snap.f_ned
+        self._aug.estimate = snap.augmented
         self._acc = [0.0, 0.0, 0.0]
         self._acc_dt = 0.0
 
-    def _replay(self, event: tuple) -> None:
-        kind = event[0]
-        if kind == "imu":
-            self._propagate(*event[1:])
-        elif kind == "gap":
-            self._record(event)
-            self._coast_gap(event[1], event[2])
-        else:
-            self._apply(*event)
+    def _replay(self, events: list[Event]) -> None:
+        """Re-apply recorded events (recorded anew, not counted again)."""
+        self._replaying = True
+        try:
+            for event in events:
+                if isinstance(event, ImuStep):
+                    self._propagate(event)
+                elif isinstance(event, ImuGap):
+                    self._coast_gap(event)
+                else:
+                    self._apply(event.source, event.z, event.admission)
+        finally:
+            self._replaying = False
 
     # ------------------------------------------------------------------ updates
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
         """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate."""
-        reason = gnss.check_fix(fix) if self.initialized else "not_initialized"
-        if reason:
-            return self._rejected("gnss", reason)
-        return self._fuse("gnss", fix.t_s, fix)
+        return self._fuse(Source.GNSS, fix, gnss.check_fix)
 
     def confirm_gnss(self) -> None:
         """An independent check (vision against GNSS directly) finds GNSS consistent again; the
@@ -355,59 +364,129 @@ class NavFilter:
 
     def update_vision(self, fix: VisionFix) -> UpdateResult:
         """Fuse a map-matching fix (north, east and heading when finite) at ``fix.t_s``."""
-        if not self.initialized:
-            return self._rejected("vision", "not_initialized")
-        if not fix.ok:
-            return self._rejected("vision", "vision_no_fix")
-        return self._fuse("vision", fix.t_s, fix)
+        return self._fuse(Source.VISION, fix, optical.check_fix)
 
     def update_heading(self, t_s: float, heading_rad: float, var_rad2: float) -> UpdateResult:
         """Fuse an absolute heading (the paper's optical v7 measurement)."""
-        if not self.initialized:
-            return self._rejected("heading", "not_initialized")
-        return self._fuse("heading", t_s, (heading_rad, var_rad2))
+        return self._fuse(Source.HEADING, optical.HeadingSample(t_s, heading_rad, var_rad2))
 
     def update_baro(self, t_s: float, height_m: float, var_m2: float) -> UpdateResult:
         """Fuse a barometric height, already referenced to the ellipsoid."""
-        if not self.initialized:
-            return self._rejected("baro", "not_initialized")
-        return self._fuse("baro", t_s, (height_m, var_m2))
+        return self._fuse(Source.BARO, baro.HeightSample(t_s, height_m, var_m2))
 
     def update_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
-        """Apply the enabled ground-vehicle constraints for one epoch (``vehicle`` module): at
-        rest ZUPT (else NHC, valid at rest too) and ZARU; moving, NHC. Each constraint is
-        gated and counted on its own (``nhc_accepted``, ``zupt_gate``, ...). Nothing enabled
-        applies: not accepted, reason ``vehicle_none``, not counted."""
-        if not self.initialized:
-            return self._rejected("vehicle", "not_initialized")
-        return self._fuse("vehicle", decision.t_s, decision)
+        """Apply the enabled ground-vehicle constraints for one epoch
+        (``vehicle.constraint_models``). Each constraint is gated and counted on its own
+        (``nhc_accepted``, ``zupt_gate``, ...). Nothing enabled applies: not accepted, reason
+        ``vehicle_none``, not counted."""
+        return self._fuse(Source.VEHICLE, decision)
 
     def update_speed(self, t_s: float, speed_mps: float, sigma_mps: float) -> UpdateResult:
         """Fuse a wheeled vehicle's measured forward speed (odometer, wheel speed) at ``t_s``:
         the no-slip point's velocity along the vehicle's x axis, signed, 1-sigma
         ``sigma_mps`` (``vehicle.speed_model``). Counted ``speed_accepted`` / ``speed_gate``."""
-        if not self.initialized:
-            return self._rejected("speed", "not_initialized")
-        return self._fuse("speed", t_s, SpeedSample(t_s, speed_mps, sigma_mps))
+        return self._fuse(Source.SPEED, SpeedSample(t_s, speed_mps, sigma_mps))
 
-    def _vehicle_parts(self, decision: vehicle.VehicleDecision
-                       ) -> list[Callable[[], Measurement]]:
-        p = self.params
-        parts: list[Callable[[], Measurement]] = []
-        if decision.stationary and p.vehicle_zupt:
-            parts.append(lambda: vehicle.zupt_model(self.ins, p))
-        elif p.vehicle_nhc:
-            parts.append(lambda: vehicle.nhc_model(self.ins, self._c_vb, p))
-        if decision.stationary and p.vehicle_zaru:
-            parts.append(lambda: vehicle.zaru_model(
-                self.ins, np.asarray(decision.gyro_mean_body_radps), self.bg, p))
-        return parts
+    def _rejected(self, kind: str, reason: str, innov: np.ndarray | None = None
+                  ) -> UpdateResult:
+        self._count(reason if reason.startswith(kind) else f"{kind}_{reason}")
+        return UpdateResult(False, math.nan, 0, reason,
+                            innov if innov is not None else np.zeros(0))
+
+    def _fuse(self, source: Source, z: Any, check: Callable[[Any], None] | None = None
+              ) -> UpdateResult:
+        """Route measurement ``z`` to now, or to its own time in the history (delayed).
+        ``check`` rejects input that no state could use, before any rewind."""
+        kind = source.value
+        if not self.initialized:
+            return self._rejected(kind, "not_initialized")
+        if check is not None:
+            try:
+                check(z)
+            except Rejected as e:
+                return self._rejected(kind, e.reason)
+        t_m = z.t_s
+        if not math.isfinite(t_m):
+            return self._rejected(kind, "bad_time")
+        if t_m > self.t + self.params.max_imu_gap_s:
+            return self._rejected(kind, "from_future")
+        if t_m >= self.t - EPS_T:
+            return self._apply(source, z)
+        rewound = self._history.rewind(t_m)
+        if rewound is None:
+            return self._rejected(kind, "too_late")
+        snapshot, before, after = rewound
+        self._restore(snapshot)
+        self._replay(before)
+        result = self._apply(source, z)
+        self._replay(after)
+        self._count(f"{kind}_delayed")
+        return result
+
+    def _apply(self, source: Source, z: Any, admission: Admission | None = None
+               ) -> UpdateResult:
+        """Fuse at the current state and record it. ``admission``: the GNSS decision on a
+        replay."""
+        self._propagate_p()
+        if source is Source.GNSS:
+            result, admission = self._apply_gnss(z, admission)
+        elif source is Source.VEHICLE:
+            result = self._apply_vehicle(z)
+        else:
+            result = self._apply_model(source, z)
+        self._history.record(Fused(self.t, source, z, admission))
+        return result
+
+    def _measure(self, model: Model, z: Any) -> Measurement:
+        """``model``'s measurement at the current nominal state, over all the states."""
+        x = Nominal(self.ins, self.bg, self._aug.estimate.speed_scale)
+        return self._aug.extend(model(x, z, self.params))
+
+    def _apply_model(self, source: Source, z: Any) -> UpdateResult:
+        try:
+            m = self._measure(_MODELS[source], z)
+        except Rejected as e:
+            return self._rejected(source.value, e.reason)
+        self._align_to_stamp([m], z.t_s)
+        result = self._gated_update(source.value, [m])
+        if source is Source.VISION and result.accepted:
+            self.integrity.note_independent_fix()
+        return result
+
+    def _apply_gnss(self, fix: GnssFix, admission: Admission | None
+                    ) -> tuple[UpdateResult, Admission]:
+        """Integrity decision (kept on a replay), then each part gated and fused on its own."""
+        parts = [self._measure(gnss.position_model, fix)]
+        with contextlib.suppress(Rejected):  # a fix without a usable velocity: position only
+            parts.append(self._measure(gnss.velocity_model, fix))
+        self._align_to_stamp(parts, fix.t_s)
+        stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
+        if admission is None:
+            p_d = self.p + self._dist0  # could an unmodelled INS upset explain it?
+            nis_d = [_nis(innovation_stats(p_d, m.h, m.r, m.innovation), m) for m in parts]
+            allowed = self.integrity.assess(
+                fix.t_s, [_nis(s, m) for s, m in zip(stats, parts, strict=True)],
+                fix.sigma_h_m, nis_d)
+            admission = Admission(allowed, self.integrity.inflation
+                                  if self.integrity.readmitted else 0.0)
+        if admission.inflation > 0.0:
+            self._count("gnss_readmitted")
+            if admission.inflation > 1.0:  # drift: the INS covariance was too small for GNSS
+                self.p = inflate_leading(self.p, N_STATES, admission.inflation)
+                self._count("gnss_readmitted_inflated")
+                stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
+        if not admission.allowed:
+            innov = np.concatenate([m.innovation for m in parts])
+            return self._rejected("gnss", "integrity", innov), admission
+        return self._gated_update("gnss", parts, stats), admission
 
     def _apply_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
         """Each constraint fused in turn, built from the state the previous one corrected
         (independent measurements: sequential updates equal one batch)."""
-        results = [self._gated_update(m.kind, [m])
-                   for m in (build() for build in self._vehicle_parts(decision))]
+        results = []
+        for model in vehicle.constraint_models(decision, self.params):
+            m = self._measure(model, decision)
+            results.append(self._gated_update(m.kind, [m]))
         if not results:
             return UpdateResult(False, math.nan, 0, "vehicle_none")
         return UpdateResult(any(r.accepted for r in results), sum(r.nis for r in results),
@@ -415,133 +494,6 @@ class NavFilter:
                             ",".join(r.reason for r in results if r.reason),
                             np.concatenate([r.innovation for r in results]),
                             tuple(p for r in results for p in r.parts))
-
-    def _rejected(self, kind: str, reason: str, innov: np.ndarray | None = None,
-                  nis: float = math.nan, dof: int = 0) -> UpdateResult:
-        self._count(reason if reason.startswith(kind) else f"{kind}_{reason}")
-        return UpdateResult(False, nis, dof, reason,
-                            innov if innov is not None else np.zeros(0))
-
-    def _fuse(self, kind: str, t_m: float, payload: Any) -> UpdateResult:
-        """Route a measurement to now, or to its own time in the history (delayed)."""
-        if not math.isfinite(t_m):
-            return self._rejected(kind, "bad_time")
-        if t_m > self.t + self.params.max_imu_gap_s:
-            return self._rejected(kind, "from_future")
-        if t_m >= self.t - _EPS_T:
-            return self._apply(kind, self.t, payload, None)
-        start = None
-        for i in range(len(self._epochs) - 1, -1, -1):
-            if self._epochs[i][0] <= t_m + _EPS_T:
-                start = i
-                break
-        if start is None:
-            return self._rejected(kind, "too_late")
-        events = [ev for epoch in list(self._epochs)[start:] for ev in epoch[2]]
-        snap = self._epochs[start][1]
-        while len(self._epochs) > start:
-            self._epochs.pop()
-        self._restore(snap)
-        self._epochs.append([snap[0], snap, []])
-        self._replaying = True
-        try:
-            i = 0
-            while i < len(events) and events[i][1] <= t_m + _EPS_T:
-                self._replay(events[i])
-                i += 1
-            self._replaying = False
-            result = self._apply(kind, self.t, payload, None)
-            self._replaying = True
-            for ev in events[i:]:
-                self._replay(ev)
-        finally:
-            self._replaying = False
-        self._count(f"{kind}_delayed")
-        return result
-
-    def _apply(self, kind: str, t_s: float, payload: Any, allowed: Any) -> UpdateResult:
-        """Fuse at the current state. ``allowed`` is the integrity decision on a replay."""
-        self._propagate_p()
-        if kind == "gnss":
-            result, allowed = self._apply_gnss(payload, allowed)
-        elif kind == "vehicle":
-            result = self._apply_vehicle(payload)
-        else:
-            model = {
-                "vision": lambda: optical.vision_model(self.ins, payload, self.params),
-                "heading": lambda: optical.heading_model(self.ins, *payload),
-                "baro": lambda: baro.height_model(self.ins, *payload),
-                "speed": lambda: self._speed_measurement(payload),
-            }[kind]()
-            if kind in ("vision", "speed") and not isinstance(model, str):
-                self._align_to_stamp([model], payload.t_s)
-            result = self._rejected(kind, model) if isinstance(model, str) else \
-                self._gated_update(kind, [model])
-            if kind == "vision" and result.accepted:
-                self.integrity.note_independent_fix()
-        self._record((kind, t_s, payload, allowed))
-        return result
-
-    def _apply_gnss(self, fix: GnssFix, decision: tuple[bool, float] | None
-                    ) -> tuple[UpdateResult, tuple[bool, float]]:
-        """Integrity decision (kept on a replay), then each part gated and fused on its own.
-
-        ``decision`` = (fix allowed, P scale of a re-admission: 0 when not re-admitted).
-        """
-        parts = [self._with_gnss_error(gnss.position_model(self.ins, fix, self.params))]
-        vel = gnss.velocity_model(self.ins, fix, self.params)
-        if vel is not None:
-            parts.append(vel)
-        self._align_to_stamp(parts, fix.t_s)
-        self._pad(parts)
-        stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
-        if decision is None:
-            nis = [(s[2] if s is not None else math.nan, len(m.innovation))
-                   for s, m in zip(stats, parts, strict=True)]
-            p_d = self.p + self._dist0  # could an unmodelled INS upset explain it?
-            nis_d = []
-            for m in parts:
-                sd = innovation_stats(p_d, m.h, m.r, m.innovation)
-                nis_d.append((sd[2] if sd is not None else math.nan, len(m.innovation)))
-            allowed = self.integrity.assess(fix.t_s, nis, fix.sigma_h_m, nis_d)
-            decision = (allowed, self.integrity.inflation if self.integrity.readmitted else 0.0)
-        allowed, scale = decision
-        if scale > 0.0:
-            self._count("gnss_readmitted")
-            if scale > 1.0:  # drift: the INS covariance was too small to contain the GNSS
-                self.p = inflate_leading(self.p, N_STATES, scale)
-                self._count("gnss_readmitted_inflated")
-                stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
-        if not allowed:
-            innov = np.concatenate([m.innovation for m in parts])
-            return self._rejected("gnss", "integrity", innov), decision
-        return self._gated_update("gnss", parts, stats), decision
-
-    def _speed_measurement(self, sample: SpeedSample) -> Measurement | str:
-        """The wheel speed with the scale estimate, and its H column on the scale state."""
-        built = vehicle.speed_model(self.ins, self._c_vb, sample.speed_mps, sample.sigma_mps,
-                                    self.params, self.speed_scale)
-        if isinstance(built, str):
-            return built
-        m, v_forward_mps = built
-        if self._k is not None:
-            m.h = _embed(m.h, self._n, rows=False)
-            m.h[0, self._k] = v_forward_mps
-        return m
-
-    def _with_gnss_error(self, m: Measurement) -> Measurement:
-        """GNSS position as p + b + white: the innovation less the estimate of b, H + I on b."""
-        if not self._ges:
-            return m
-        h = _embed(m.h, self._n, rows=False)
-        h[:, GNSS_ERR] = np.eye(3)
-        return Measurement(m.kind, m.innovation - self.gnss_err_ned_m, h, m.r)
-
-    def _pad(self, parts: list[Measurement]) -> None:
-        """Zero columns on the augmented states for models written for the 15 INS states."""
-        for m in parts:
-            if m.h.shape[1] < self._n:
-                m.h = _embed(m.h, self._n, rows=False)
 
     def _align_to_stamp(self, parts: list[Measurement], t_m: float) -> None:
         """Predict position (and velocity) rows at the measurement's own stamp.
@@ -551,7 +503,7 @@ class NavFilter:
         so the innovation takes the INS position at t_m, p + v (t_m - t), velocity
         v + a (t_m - t), a = f + g from the last covariance interval (a wheel speed through its
         H's velocity columns), and for vision also the attitude turned by the body rate over
-        t_m - t (first order).
+        t_m - t (first order). Other kinds (heading, height) are fused at the IMU sample.
         """
         lead = t_m - self.t
         if lead == 0.0 or abs(lead) > self.params.max_imu_gap_s:
@@ -571,7 +523,7 @@ class NavFilter:
                     m.innovation = m.innovation - m.h[:, VEL] @ acc * lead
                 else:
                     m.innovation = m.innovation - acc[:len(m.innovation)] * lead
-            else:  # gnss_pos (N, E, D)
+            elif m.kind == "gnss_pos":  # N, E, D
                 m.innovation = m.innovation - v[:len(m.innovation)] * lead
 
     def _gated_update(self, kind: str, parts: list[Measurement],
@@ -581,7 +533,6 @@ class NavFilter:
         A GNSS velocity upset (a bump the error model does not cover) then leaves the position
         fused, and a position glitch leaves the velocity.
         """
-        self._pad(parts)
         innov_all = np.concatenate([m.innovation for m in parts])
         if part_stats is None:
             part_stats = [innovation_stats(self.p, m.h, m.r, m.innovation) for m in parts]
@@ -640,15 +591,12 @@ class NavFilter:
         ins.q = [float(v) for v in q]
         self.ba = tuple(self.ba[i] + float(dx[9 + i]) for i in range(3))
         self.bg = tuple(self.bg[i] + float(dx[12 + i]) for i in range(3))
-        if self._ges:
-            self.gnss_err_ned_m = self.gnss_err_ned_m + dx[GNSS_ERR]
-        if self._k is not None:
-            self.speed_scale += float(dx[self._k])
+        self._aug.correct(dx)
 
     # ------------------------------------------------------------------ output
     def covariance(self) -> np.ndarray:
         """15x15 INS P at the current time (pending interval propagated on a copy, schedule
-        unchanged); the GNSS error states are block-diagonal in Phi, so this is their block."""
+        unchanged); the augmented states are block-diagonal in Phi, so this is their block."""
         p_ins = self.p[:N_STATES, :N_STATES]
         if self._acc_dt <= 0.0:
             return p_ins.copy()
@@ -658,9 +606,7 @@ class NavFilter:
 
     def gnss_error_covariance(self) -> np.ndarray:
         """3x3 covariance of ``gnss_err_ned_m`` at the last covariance epoch (augmented only)."""
-        if not self._ges:
-            raise RuntimeError("gnss_error_covariance: params.gnss_error_states is off")
-        return self.p[GNSS_ERR, GNSS_ERR].copy()
+        return self._aug.gnss_error_covariance(self.p)
 
     def state(self) -> NavState:
         if self.ins is None:
@@ -701,22 +647,17 @@ def disturbance_covariance(params: NavParams) -> np.ndarray:
     return d
 
 
-def _embed(m: np.ndarray, n: int, rows: bool = True) -> np.ndarray:
-    """``m`` in the top-left corner of zeros with ``n`` columns (and ``n`` rows if ``rows``);
-    ``m`` itself when it already has ``n`` columns."""
-    if m.shape[1] == n:
-        return m
-    out = np.zeros((n if rows else m.shape[0], n))
-    out[:m.shape[0], :m.shape[1]] = m
-    return out
-
-
 def _floats3(v: Any) -> list[float]:
     """Three Python floats from an array or sequence (ValueError/TypeError otherwise)."""
     out = v.tolist() if isinstance(v, np.ndarray) else list(v)
     if len(out) != 3:
         raise ValueError("needs 3 numbers")
     return out  # non-numbers raise TypeError in the finiteness check
+
+
+def _nis(stats: tuple | None, m: Measurement) -> tuple[float, int]:
+    """(NIS, dof) of a part for the integrity monitor; NaN when S is not positive definite."""
+    return (stats[2] if stats is not None else math.nan, len(m.innovation))
 
 
 def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
