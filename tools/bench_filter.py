@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from companion.nav import earth
-from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.filter import NavFilter
 from companion.nav.params import NavParams
 from companion.nav.rotations import euler_to_quat, quat_to_dcm

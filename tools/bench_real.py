@@ -43,7 +43,7 @@ from companion.core.initializer import InitConfig
 from companion.logs.model import LogData, Reference, finalize_imu
 from companion.logs.rtklib import PosSolution, fit_clock, read_pos, read_tagged_imu
 from companion.nav.aiding.vehicle import VehicleDecision
-from companion.nav.earth import G0_MPS2, OMEGA_IE_RADPS, gravity_mps2
+from companion.nav.earth import G0_MPS2, OMEGA_IE_RADPS, gravity_mps2, offset_geodetic
 from companion.nav.params import NavParams
 from companion.replay.calibrate import (
     allan_deviation,
@@ -56,7 +56,6 @@ from companion.replay.calibrate import (
 from companion.replay.compare import compare, summarize
 from companion.replay.estimates import COLUMNS, Estimates
 from companion.replay.runner import run_replay
-from companion.sim.sensors import offset_geodetic
 from companion.types import GnssFix, SpeedSample
 
 ROOT = Path(__file__).resolve().parents[1]

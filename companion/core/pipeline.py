@@ -20,8 +20,8 @@ from scipy.stats import chi2
 
 from companion.core.initializer import InitConfig, Initializer
 from companion.nav import earth
-from companion.nav.aiding import offset_ne_m
 from companion.nav.aiding.vehicle import ConstraintScheduler, VehicleDecision
+from companion.nav.earth import offset_ne_m
 from companion.nav.filter import NavFilter
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
@@ -219,11 +219,9 @@ class Pipeline:
             return
         f = self.filter
         nav = f.state()
-        lat = math.radians(nav.lat_deg)
-        r_n, r_e = earth.radii_m(lat)
-        new_lat = lat + float(offset_ne_m[0]) / (r_n + nav.height_m)
-        new_lon = math.radians(nav.lon_deg) + float(offset_ne_m[1]) / (
-            (r_e + nav.height_m) * math.cos(lat))
+        new_lat, new_lon, _ = earth.offset_geodetic(
+            math.radians(nav.lat_deg), math.radians(nav.lon_deg), nav.height_m,
+            [float(offset_ne_m[0]), float(offset_ne_m[1]), 0.0])
         p0 = np.array(nav.cov, dtype=float)
         p0[:2, :] = 0.0
         p0[:, :2] = 0.0

@@ -31,8 +31,7 @@ from companion.mavlink.connection import setup_signing
 from companion.mavlink.decode import GlobalOrigin
 from companion.mavlink.output import ardupilot_errors
 from companion.nav import earth
-from companion.nav.earth import G0_MPS2
-from companion.sim.sensors import offset_geodetic
+from companion.nav.earth import G0_MPS2, offset_geodetic
 from companion.types import GnssFix
 
 DIALECTS = ("ardupilot", "px4")

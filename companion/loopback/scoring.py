@@ -7,7 +7,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from companion.nav.aiding import offset_ne_m
+from companion.nav.earth import offset_ne_m
 from companion.nav.rotations import quat_to_dcm
 from companion.sim.trajectory import Trajectory
 from companion.types import VisionFix

@@ -3,7 +3,8 @@
 References: NIMA TR8350.2 (WGS-84 constants, Somigliana normal gravity);
 P. D. Groves, *Principles of GNSS, Inertial, and Multisensor Integrated Navigation
 Systems*, 2nd ed. (2013), eqs. 2.105-2.106 (radii), 2.112-2.113 (geodetic<->ECEF),
-2.123 (transport rate), 2.134 and 2.139 (gravity with height).
+2.119 (small offsets on the curvilinear grid), 2.123 (transport rate), 2.134 and 2.139 (gravity
+with height).
 Angles in radians, heights ellipsoidal in metres.
 """
 
@@ -131,3 +132,39 @@ def ned_to_geodetic(
     lat0, lon0, h0 = origin
     xyz = geodetic_to_ecef(lat0, lon0, h0) + dcm_ecef_to_ned(lat0, lon0).T @ np.asarray(ned_m)
     return ecef_to_geodetic(xyz)
+
+
+def geodetic_offset_ned_m(
+    lat_rad: float, lon_rad: float, height_m: float, ref: tuple[float, float, float]
+) -> np.ndarray:
+    """NED offset (m) of a point from ``ref`` (lat, lon, h) on the local curvilinear grid.
+
+    dN = dlat (R_N + h), dE = dlon (R_E + h) cos(lat), dD = -dh: the first-order relation
+    of Groves eq. 2.119, adequate for the metres-to-hundreds-of-metres offsets that reach
+    the gate (error ~ d^2 / R, 0.16 m at 1 km).
+    """
+    lat0, lon0, h0 = ref
+    r_n, r_e = radii_m(lat0)
+    dlon = (lon_rad - lon0 + math.pi) % (2.0 * math.pi) - math.pi
+    return np.array(
+        [(lat_rad - lat0) * (r_n + h0), dlon * (r_e + h0) * math.cos(lat0), h0 - height_m]
+    )
+
+
+def offset_ne_m(lat_deg: float, lon_deg: float, ref_lat_deg: float, ref_lon_deg: float,
+                ref_height_m: float) -> np.ndarray:
+    """(north, east) m of a point from a reference, both in degrees: the horizontal part of
+    ``geodetic_offset_ned_m`` at the reference's height."""
+    return geodetic_offset_ned_m(
+        math.radians(lat_deg), math.radians(lon_deg), ref_height_m,
+        (math.radians(ref_lat_deg), math.radians(ref_lon_deg), ref_height_m))[:2]
+
+
+def offset_geodetic(lat_rad: float, lon_rad: float, height_m: float,
+                    d_ned_m: np.ndarray) -> tuple[float, float, float]:
+    """Geodetic point displaced by a small NED vector (curvilinear, Groves 2013 eq. 2.119):
+    the inverse of ``geodetic_offset_ned_m``."""
+    r_n, r_e = radii_m(lat_rad)
+    return (lat_rad + d_ned_m[0] / (r_n + height_m),
+            lon_rad + d_ned_m[1] / ((r_e + height_m) * math.cos(lat_rad)),
+            height_m - d_ned_m[2])

@@ -582,10 +582,8 @@ class NavFilter:
     def _correct(self, dx: np.ndarray) -> None:
         """Closed-loop feedback of the error estimate into the INS (then dx is zero)."""
         ins = self.ins
-        r_n, r_e = earth.radii_m(ins.lat)
-        ins.lat += float(dx[0]) / (r_n + ins.h)
-        ins.lon += float(dx[1]) / ((r_e + ins.h) * math.cos(ins.lat))
-        ins.h -= float(dx[2])
+        ins.lat, ins.lon, ins.h = earth.offset_geodetic(ins.lat, ins.lon, ins.h,
+                                                        [float(v) for v in dx[:3]])
         ins.v = [ins.v[i] + float(dx[3 + i]) for i in range(3)]
         q = quat_normalize(quat_mult(rotvec_to_quat(dx[6:9]), np.array(ins.q)))
         ins.q = [float(v) for v in q]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.logs.model import Reference
-from companion.nav.aiding import offset_ne_m
+from companion.nav.earth import offset_ne_m
 from companion.replay.estimates import Estimates
 
 

@@ -38,7 +38,7 @@ from companion.mavlink.decode import AutopilotAttitude
 from companion.mavlink.link import LinkEvent, LinkItem
 from companion.mavlink.offline import OfflineLink
 from companion.mavlink.options import LinkOptions
-from companion.nav.aiding import offset_ne_m
+from companion.nav.earth import offset_ne_m
 from companion.nav.params import NavParams
 from companion.recorder.format import (
     EVENT_TYPES,

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from companion.nav.aiding import offset_ne_m
+from companion.nav.earth import offset_ne_m
 from companion.types import GnssFix, NavState, VisionFix
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.filter import NavFilter, UpdateResult
 from companion.nav.params import NavParams
 from companion.nav.rotations import quat_mult, rotvec_to_quat

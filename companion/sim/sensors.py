@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import lfilter
 
-from companion.nav import earth
+from companion.nav.earth import offset_geodetic
 from companion.nav.params import NavParams
 from companion.nav.rotations import quat_to_dcm, wrap_pi
 from companion.sim.trajectory import Trajectory
@@ -151,14 +151,6 @@ def _epochs(traj: Trajectory, rate_hz: float) -> np.ndarray:
     step = max(1, round(1.0 / (rate_hz * traj.dt_s)))
     return np.arange(step, len(traj.t_s), step)
 
-
-def offset_geodetic(lat_rad: float, lon_rad: float, height_m: float,
-                    d_ned_m: np.ndarray) -> tuple[float, float, float]:
-    """Geodetic point displaced by a small NED vector (curvilinear, Groves 2013 eq. 2.119)."""
-    r_n, r_e = earth.radii_m(lat_rad)
-    return (lat_rad + d_ned_m[0] / (r_n + height_m),
-            lon_rad + d_ned_m[1] / ((r_e + height_m) * math.cos(lat_rad)),
-            height_m - d_ned_m[2])
 
 
 def simulate_gnss(traj: Trajectory, cfg: GnssConfig, rng: np.random.Generator) -> GnssSeries:

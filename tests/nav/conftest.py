@@ -15,10 +15,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from companion.nav import earth
+from companion.nav.earth import offset_geodetic
 from companion.nav.params import NavParams
 from companion.nav.rotations import euler_to_quat, quat_to_dcm
 from companion.nav.strapdown import Strapdown
-from companion.sim.sensors import offset_geodetic
 from companion.types import GnssFix, ImuSample
 
 LAT0, LON0, H0 = math.radians(50.45), math.radians(30.52), 300.0

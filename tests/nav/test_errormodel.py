@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg
 
 from companion.nav import earth
-from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.errormodel import continuous_model, discretize, noise_psd
 from companion.nav.params import NavParams
 from companion.nav.rotations import euler_to_quat, quat_mult, quat_to_dcm, rotvec_to_quat, skew

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.filter import NavFilter
 from companion.nav.kalman import innovation_stats, joseph_update
 from companion.nav.params import NavParams

@@ -34,7 +34,7 @@ def _fly(f: NavFilter, flight, k0: int, k1: int, rng, statuses: list[str] | None
 
 
 def _horizontal_error_m(f: NavFilter, flight) -> float:
-    from companion.nav.aiding import geodetic_offset_ned_m
+    from companion.nav.earth import geodetic_offset_ned_m
 
     s = f.state()
     llh, _ = flight.truth_at(s.t_s)

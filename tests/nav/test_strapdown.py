@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion.nav import earth
-from companion.nav.aiding import geodetic_offset_ned_m
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.filter import NavFilter
 from companion.nav.rotations import euler_to_quat, quat_to_euler, wrap_pi
 from companion.types import ImuSample

@@ -13,7 +13,7 @@ import scipy.stats
 from companion.core.initializer import InitConfig
 from companion.core.pipeline import Pipeline
 from companion.nav import earth
-from companion.nav.aiding import Measurement, Nominal, geodetic_offset_ned_m
+from companion.nav.aiding import Measurement, Nominal
 from companion.nav.aiding.vehicle import (
     ConstraintScheduler,
     VehicleDecision,
@@ -23,6 +23,7 @@ from companion.nav.aiding.vehicle import (
     zaru_model,
     zupt_model,
 )
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.filter import NavFilter
 from companion.nav.params import NavParams
 from companion.nav.rotations import euler_to_quat, quat_mult, quat_normalize, rotvec_to_quat

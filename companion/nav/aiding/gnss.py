@@ -12,13 +12,8 @@ import math
 
 import numpy as np
 
-from companion.nav.aiding import (
-    Measurement,
-    Nominal,
-    Rejected,
-    geodetic_offset_ned_m,
-    valid_variance,
-)
+from companion.nav.aiding import Measurement, Nominal, Rejected, valid_variance
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.errormodel import ATT, BG, N_STATES, POS, VEL
 from companion.nav.params import NavParams
 from companion.nav.rotations import skew

@@ -23,13 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.nav.aiding import (
-    Measurement,
-    Nominal,
-    Rejected,
-    geodetic_offset_ned_m,
-    valid_variance,
-)
+from companion.nav.aiding import Measurement, Nominal, Rejected, valid_variance
+from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.errormodel import ATT, N_STATES, POS
 from companion.nav.params import NavParams
 from companion.nav.rotations import skew, wrap_pi
