@@ -77,6 +77,15 @@ def write_tlog(path: Path, seconds: float = 6.0, imu_hz: float = 50.0, gps_hz: f
     return path
 
 
+def tlog_packet_offsets(blob: bytes) -> list[int]:
+    """Byte offset of every packet's stamp in a tlog ``write_tlog`` made (unsigned MAVLink 2)."""
+    offsets, pos = [], 0
+    while pos < len(blob):
+        offsets.append(pos)
+        pos += 8 + mavlink.HEADER_LEN_V2 + blob[pos + 9] + 2
+    return offsets
+
+
 @pytest.fixture
 def make_tlog():
     """The tlog writer above, for tests that need their own variant."""
