@@ -31,6 +31,26 @@ class ParseIssue:
         return f"{self.where}: {self.what}"
 
 
+class TalliedIssues:
+    """Issues of one kind: the first ``listed`` go into ``issues`` as met, ``close`` adds the
+    total when there were more, so a badly damaged file does not bury the rest of the list."""
+
+    def __init__(self, issues: list[ParseIssue], kind: str, listed: int = 5) -> None:
+        self.issues = issues
+        self.kind = kind
+        self.listed = listed
+        self.count = 0
+
+    def add(self, where: str, what: str) -> None:
+        self.count += 1
+        if self.count <= self.listed:
+            self.issues.append(ParseIssue(where, what))
+
+    def close(self, where: str) -> None:
+        if self.count > self.listed:
+            self.issues.append(ParseIssue(where, f"{self.count} {self.kind} in all"))
+
+
 @dataclass(slots=True)
 class BaroSample:
     """A barometric altitude (m, relative to the autopilot's own baro reference)."""

@@ -5,14 +5,24 @@ Every packet goes through ``companion.mavlink.link.MavlinkLink``'s own message h
 log's arrival stamps as the link's clock: the same vehicle/source filtering, IMU message choice
 (RAW_IMU / SCALED_IMU / HIGHRES_IMU), unit scaling, GPS time handling, reboot detection and
 autopilot-to-companion time mapping as ``companion run``. The autopilot's GLOBAL_POSITION_INT and
-ATTITUDE (its EKF) become the reference. Damaged packets are counted with their byte offsets.
+ATTITUDE (its EKF) become the reference.
+
+The framing is read here, pymavlink only decodes each frame: its own tlog reader rescans for a
+stamp near the last one after a damaged packet, so one corrupt stamp ran that scan to the end of
+the file. Here a damaged stretch is skipped up to the next packet whose CRC checks, and a stamp
+(which no CRC covers) out of line with its neighbours is reported and replaced by theirs.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import mmap
+import re
+import struct
+from collections import deque
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from statistics import median_high, median_low
 
 import numpy as np
 
@@ -22,67 +32,153 @@ from companion.logs.model import (
     LogError,
     ParseIssue,
     Reference,
+    TalliedIssues,
     attitude_deg_at,
     sort_by_time,
 )
-from companion.mavlink._pymavlink import mavutil
+from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude
 from companion.mavlink.link import LinkEvent, LinkOptions
 from companion.mavlink.offline import OfflineLink
 from companion.types import GnssFix, ImuSample
 
-MAX_LISTED_BAD = 5
+STAMP_LEN = 8
+# Neighbours on each side a stamp is judged against, and how far out of line it may be: logged
+# stamps are in arrival order, so a real clock step moves the neighbours with it.
+STAMP_NEIGHBOURS = 2
+MAX_STAMP_DISORDER_US = 1_000_000
+_START = re.compile(b"[%c%c]" % (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1))
+
+Packet = tuple[int, int, object]  # (byte offset of the stamp, stamp in us, decoded message)
 
 
 def read_tlog(path: str | Path, undulation_m: float = 0.0,
               progress: Callable[[float], None] | None = None) -> LogData:
     path = Path(path)
     size = path.stat().st_size
-    if size < 8:
+    if size < STAMP_LEN:
         raise LogError(f"{path}: too short for a tlog ({size} bytes)")
-    conn = mavutil.mavlink_connection(str(path), robust_parsing=True, notimestamps=False)
     link = OfflineLink(LinkOptions(geoid_undulation_m=undulation_m))
     data = LogData(format="tlog", path=str(path))
     ref_rows: list[tuple[float, ...]] = []
-    bad = 0
-    index = 0
-    while True:
-        try:
-            msg = conn.recv_msg()
-        except Exception as exc:  # pymavlink raises on an unreadable packet
-            data.issues.append(ParseIssue(f"byte {conn.f.tell()} (message {index})",
-                                          f"unreadable packet ({exc}); reading stopped"))
-            break
-        if msg is None:
-            break
-        index += 1
-        if msg.get_type() == "BAD_DATA":
-            bad += 1
-            if bad <= MAX_LISTED_BAD:
-                data.issues.append(ParseIssue(f"byte ~{conn.f.tell()} (message {index})",
-                                              "damaged packet skipped"))
-            continue
-        arrival_s = float(getattr(msg, "_timestamp", 0.0))
-        link.receive(msg, arrival_s)
-        if msg.get_type() == "GLOBAL_POSITION_INT" and link.connected:
-            t = link.mapper.to_companion(msg.time_boot_ms * 1e-3, arrival_s)
-            ref_rows.append((t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3 + undulation_m,
-                             msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2))
-        if progress is not None and index % 5000 == 0:
-            progress(conn.f.tell() / size)
-    if bad > MAX_LISTED_BAD:
-        data.issues.append(ParseIssue(path.name, f"{bad} damaged packet(s) skipped in all"))
-    leftover = conn.mav.buf_len()  # bytes the parser holds that never completed a packet
-    if leftover > 0 or conn.f.tell() < size:
-        at = min(conn.f.tell(), size) - leftover
-        data.issues.append(ParseIssue(f"byte {at}", f"log ends inside a packet ({leftover} "
-                                                    "byte(s) left): truncated"))
-    data.messages = index
+    with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+        packets = _Packets(buf, data.issues)
+        stamps = TalliedIssues(data.issues, "arrival stamp(s) out of line replaced")
+        for arrival_s, msg in _arrivals(packets, stamps):
+            data.messages += 1
+            link.receive(msg, arrival_s)
+            if msg.get_type() == "GLOBAL_POSITION_INT" and link.connected:
+                t = link.mapper.to_companion(msg.time_boot_ms * 1e-3, arrival_s)
+                ref_rows.append((t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3 + undulation_m,
+                                 msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2))
+            if progress is not None and data.messages % 5000 == 0:
+                progress(packets.pos / size)
+        packets.damaged.close(path.name)
+        stamps.close(path.name)
+        if packets.unknown:
+            data.issues.append(ParseIssue(path.name, f"{packets.unknown} packet(s) of message ids "
+                                                     "outside the MAVLink dialect skipped"))
     _collect(link, data)
     data.reference = _reference(ref_rows, data.attitude)
     data.meta.update(imu_source=link.imu_source, autopilot=link.autopilot_kind(),
                      link_counters=dict(link.counters))
     return data
+
+
+class _Packets:
+    """The log's packets in file order; damaged stretches are skipped up to the next stamp
+    followed by a known message whose CRC checks, and reported (``damaged``)."""
+
+    def __init__(self, buf: mmap.mmap, issues: list[ParseIssue]) -> None:
+        self.buf = buf
+        self.issues = issues
+        self.mav = mavlink.MAVLink(None)
+        self.pos = 0
+        self.damaged = TalliedIssues(issues, "damaged stretch(es) skipped")
+        self.unknown = 0
+
+    def __iter__(self) -> Iterator[Packet]:
+        size = len(self.buf)
+        while self.pos < size:
+            at = self.pos
+            found = self._packet(at)
+            if found is not None:
+                msg, self.pos = found
+                if isinstance(msg, mavlink.MAVLink_unknown):
+                    self.unknown += 1  # a frame of another dialect: no CRC to check it by
+                else:
+                    yield at, struct.unpack_from(">Q", self.buf, at)[0], msg
+                continue
+            resumed = self._resync(at + 1)
+            if resumed is None:
+                self.issues.append(ParseIssue(f"byte {at}", f"no complete packet in the last "
+                                                            f"{size - at} byte(s): truncated"))
+                return
+            self.damaged.add(f"byte {at}", f"damaged: {resumed - at} byte(s) skipped")
+            self.pos = resumed
+
+    def _packet(self, at: int) -> tuple[object, int] | None:
+        """(message, end offset) of a stamped frame at ``at`` by its header; None if there is
+        none, it runs past the end or pymavlink rejects it (bad CRC, length)."""
+        head = at + STAMP_LEN
+        if head + 3 > len(self.buf):
+            return None
+        magic, length, incompat = self.buf[head:head + 3]
+        if magic == mavlink.PROTOCOL_MARKER_V2:
+            signed = incompat & mavlink.MAVLINK_IFLAG_SIGNED
+            end = (head + mavlink.HEADER_LEN_V2 + length + 2
+                   + (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0))
+        elif magic == mavlink.PROTOCOL_MARKER_V1:
+            end = head + mavlink.HEADER_LEN_V1 + length + 2
+        else:
+            return None
+        if end > len(self.buf):
+            return None
+        try:
+            return self.mav.decode(bytearray(self.buf[head:end])), end
+        except mavlink.MAVError:
+            return None
+
+    def _resync(self, start: int) -> int | None:
+        """Offset of the next stamp at or after ``start`` followed by a known, CRC-checked
+        message (an unknown id has no CRC to tell it from noise)."""
+        for marker in _START.finditer(self.buf, start + STAMP_LEN):
+            at = marker.start() - STAMP_LEN
+            found = self._packet(at)
+            if found is not None and not isinstance(found[0], mavlink.MAVLink_unknown):
+                return at
+        return None
+
+
+def _arrivals(packets: _Packets, out_of_line: TalliedIssues) -> Iterator[tuple[float, object]]:
+    """Each message with its arrival time (s), every stamp judged against its neighbours."""
+    window: deque[Packet] = deque(maxlen=2 * STAMP_NEIGHBOURS + 1)
+    for packet in packets:
+        window.append(packet)
+        if len(window) > STAMP_NEIGHBOURS:
+            yield _arrival(window, len(window) - STAMP_NEIGHBOURS - 1, out_of_line)
+    for i in range(max(len(window) - STAMP_NEIGHBOURS, 0), len(window)):
+        yield _arrival(window, i, out_of_line)
+
+
+def _arrival(window: deque[Packet], i: int, out_of_line: TalliedIssues) -> tuple[float, object]:
+    """Packet ``i`` of ``window`` with its arrival time: its stamp, unless that is far from the
+    window's median and out of order with the packets before or after it (a lasting clock step
+    is neither); then it is reported and replaced by the neighbours' upper median, in an ordered
+    log the next packet's stamp: an upper bound on the true arrival, as the link's time mapping
+    needs (it never puts a message after its arrival, so a stamp too early would move it).
+    """
+    at, stamp, msg = window[i]
+    stamps = [p[1] for p in window]
+    before, after = stamps[:i], stamps[i + 1:]
+    if abs(stamp - median_low(stamps)) > MAX_STAMP_DISORDER_US and (
+            (before and stamp < median_low(before) - MAX_STAMP_DISORDER_US)
+            or (after and stamp > median_low(after) + MAX_STAMP_DISORDER_US)):
+        replaced = median_high(before + after)
+        out_of_line.add(f"byte {at}", f"arrival stamp {stamp * 1e-6:.6f} s out of line with "
+                                      f"its neighbours: {replaced * 1e-6:.6f} s used")
+        stamp = replaced
+    return stamp * 1e-6, msg
 
 
 def _collect(link: OfflineLink, data: LogData) -> None:
