@@ -19,25 +19,16 @@ import numpy as np
 import pytest
 import rasterio
 from rasterio.transform import from_origin
+from support.telemetry import LAT0, LON0, nav_state
 
 from companion.monitor import dashboard
 from companion.monitor.fleet import FleetModel
 from companion.monitor.tiles import MapTiles
 from companion.monitor.web import WebMonitor
 from companion.telemetry import MqttConfig, TelemetryPublisher, payloads
-from companion.types import NavState, VisionFix
+from companion.types import VisionFix
 
 REPO = Path(__file__).resolve().parents[2]
-LAT0, LON0 = 47.02, -99.155  # inside the synthetic map below
-
-
-def nav_state(t_s: float, lat: float = LAT0, lon: float = LON0) -> NavState:
-    return NavState(
-        t_s=t_s, lat_deg=lat, lon_deg=lon, height_m=900.0,
-        vel_ned_mps=np.array([12.0, 0.0, 0.0]), q_nb=np.array([1.0, 0.0, 0.0, 0.0]),
-        euler_rad=np.array([0.0, 0.0, math.pi / 2]), accel_bias_mps2=np.zeros(3),
-        gyro_bias_radps=np.zeros(3), cov=np.eye(15) * 4.0, health={"gnss": "ok"},
-    )
 
 
 def circle_track(n: int) -> list[tuple[float, float]]:
