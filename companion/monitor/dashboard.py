@@ -59,6 +59,12 @@ def render(model: FleetModel, now_s: float, *, colour: bool = False, title: str 
         lines += [_paint(header, "dim", colour)]
         for vid in sorted(model.vehicles):
             lines.append(_row(model.vehicles[vid], now_s, colour))
+    if model.invalid:
+        lines += ["", f"  {model.invalid} message(s) from outside the fleet rejected, last: "
+                      f"{model.last_invalid}"]
+    if model.evicted:
+        lines += [f"  fleet full ({model.max_vehicles}): {model.evicted} vehicle(s) heard least "
+                  "recently dropped"]
     if len(model.vehicles) == 1:
         lines += ["", *_detail(next(iter(model.vehicles.values())), colour)]
     events = model.recent_events(8)

@@ -2,8 +2,10 @@
 
 Pure (no sockets): the MQTT subscriber feeds :meth:`FleetModel.ingest`, the terminal
 dashboard and the web server read it. Every message is validated against its topic's schema;
-an invalid one is counted per vehicle with its reason and changes nothing. Ages use the
-ground's own monotonic receive time, so vehicle and ground clocks need not agree.
+an invalid one is counted with its reason (per vehicle once the vehicle is in the fleet) and
+changes nothing. A vehicle enters the fleet with its first valid message, so junk under random
+vehicle names costs a counter, not a vehicle; the fleet holds at most ``max_vehicles``. Ages
+use the ground's own monotonic receive time, so vehicle and ground clocks need not agree.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.monitor.ratelog import RateLimitedLog
 from companion.telemetry import topics
 from companion.telemetry.schema import decode_message
 
@@ -22,6 +25,8 @@ TRACK_POINTS = 5000  # per vehicle: at 5 Hz, the last ~17 minutes
 FIX_POINTS = 2000
 RECENT_EVENTS = 20
 FIX_RATE_WINDOW_S = 10.0  # vehicle time
+MAX_VEHICLES = 100  # a full vehicle view holds up to ~1 MB of track
+REASON_CHARS = 200  # of a rejection's reason (and topic) kept and logged
 
 
 def _ring(size: int) -> deque:
@@ -70,12 +75,20 @@ class VehicleView:
 class FleetModel:
     """All vehicles seen below ``<prefix>/+/``, or only ``vehicle`` when one is given."""
 
-    def __init__(self, prefix: str = "companion", vehicle: str | None = None) -> None:
+    def __init__(self, prefix: str = "companion", vehicle: str | None = None,
+                 max_vehicles: int = MAX_VEHICLES) -> None:
         self.prefix = prefix
         self.only = vehicle
+        self.max_vehicles = max_vehicles
         self.vehicles: dict[str, VehicleView] = {}
         self.version = 0
-        self.invalid = 0  # messages under the prefix that are not ours at all
+        # rejected messages no vehicle in the fleet answers for: not ours at all, or invalid
+        # from a vehicle that has sent nothing valid yet
+        self.invalid = 0
+        self.last_invalid = ""
+        self.evicted = 0  # vehicles dropped to make room in a full fleet
+        self._rejections = RateLimitedLog(log)
+        self._evictions = RateLimitedLog(log)
 
     def subscription(self) -> str:
         """The MQTT topic filter for this model."""
@@ -85,27 +98,51 @@ class FleetModel:
         """Apply one message received at ground time ``rx_s``; False if it was rejected."""
         where = topics.split_topic(self.prefix, topic_name)
         if where is None:
-            self.invalid += 1
-            return False
+            return self._reject(None, topic_name, "", "not a telemetry topic", rx_s)
         vehicle, name = where
         if self.only is not None and vehicle != self.only:
             return False
-        view = self.vehicles.get(vehicle) or self.vehicles.setdefault(vehicle, VehicleView(vehicle))
         value, errors = decode_message(name, payload)
         plain = name in (topics.STATUS.name, topics.BRIDGE)  # bare words, no JSON header
         if not errors and not plain and value.get("vehicle") != vehicle:
             errors = [f"payload names vehicle {value.get('vehicle')!r}"]
+        view = self.vehicles.get(vehicle)
         if errors:
-            view.invalid += 1
-            view.last_invalid = f"{name}: {errors[0]}"
-            log.warning("rejected %s: %s", topic_name, "; ".join(errors[:3]))
-            return False
+            return self._reject(view, topic_name, name, "; ".join(errors[:3]), rx_s)
+        if view is None:
+            view = self._admit(vehicle, rx_s)
         self.version += 1
         view.version = self.version
         view.received[name] = view.received.get(name, 0) + 1
         view.last_rx_s = rx_s
         getattr(self, f"_on_{name}")(view, value, rx_s)
         return True
+
+    def _reject(self, view: VehicleView | None, topic_name: str, name: str, why: str,
+                rx_s: float) -> bool:
+        """Count a rejected message against its vehicle, else the fleet; log it (rate-limited)."""
+        why, topic_name = why[:REASON_CHARS], topic_name[:REASON_CHARS]
+        if view is None:
+            self.invalid += 1
+            self.last_invalid = f"{topic_name}: {why}"
+        else:
+            view.invalid += 1
+            view.last_invalid = f"{name}: {why}"
+        self._rejections.warning(rx_s, "rejected %s: %s", topic_name, why)
+        return False
+
+    def _admit(self, vehicle: str, rx_s: float) -> VehicleView:
+        """A view for a vehicle's first valid message; in a full fleet the vehicle heard least
+        recently makes room (counted, logged): it is the one least likely still flying."""
+        if len(self.vehicles) >= self.max_vehicles:
+            gone = min(self.vehicles.values(), key=lambda v: v.last_rx_s)
+            del self.vehicles[gone.vehicle]
+            self.evicted += 1
+            self._evictions.warning(rx_s, "fleet full (%d vehicles): %s, heard least recently, "
+                                          "dropped for %s", self.max_vehicles, gone.vehicle,
+                                    vehicle[:REASON_CHARS])
+        view = self.vehicles[vehicle] = VehicleView(vehicle)
+        return view
 
     def _on_state(self, view: VehicleView, state: dict[str, Any], rx_s: float) -> None:
         view.state = state
@@ -143,7 +180,9 @@ class FleetModel:
     def snapshot(self, since: int, now_s: float) -> dict[str, Any]:
         """JSON for the web page: every vehicle's summary, and track/fix points newer than
         ``since`` (0 = all kept). The page passes back ``version`` to get only news."""
-        out: dict[str, Any] = {"version": self.version, "vehicles": {}}
+        out: dict[str, Any] = {"version": self.version, "invalid": self.invalid,
+                               "last_invalid": self.last_invalid, "evicted": self.evicted,
+                               "vehicles": {}}
         for vid, view in sorted(self.vehicles.items()):
             rate, ok_ratio = view.fix_rate_hz()
             out["vehicles"][vid] = {

@@ -169,8 +169,12 @@ def _plain(detail: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def encode(payload: Mapping[str, Any]) -> bytes:
-    """Compact UTF-8 JSON; ``allow_nan=False`` makes a stray NaN an error, never invalid JSON."""
+    """Compact UTF-8 JSON; ``allow_nan=False`` makes a stray NaN an error, never invalid JSON,
+    and a payload the monitor would refuse as too large is refused here too."""
     try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+        data = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
     except (TypeError, ValueError) as exc:
         raise PayloadError(f"not JSON-serialisable: {exc}") from None
+    if len(data) > topics.MAX_PAYLOAD_BYTES:
+        raise PayloadError(f"{len(data)} bytes, more than {topics.MAX_PAYLOAD_BYTES}")
+    return data

@@ -4,6 +4,10 @@ Supported keywords: type (name or list), const, enum, properties, required,
 additionalProperties (bool or schema), items, minItems, maxItems, minimum, maximum, pattern.
 Anything else in a schema is a ``ValueError`` so the validator never silently ignores a rule.
 A dependency-free validator keeps the ground monitor and the tests off ``jsonschema``.
+
+A received payload is bounded before it is parsed: its size (``topics.MAX_PAYLOAD_BYTES``) and
+its nesting (``MAX_NESTING``), since Python's recursive JSON parser raises RecursionError on a
+few kilobytes of brackets.
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ _TYPES = {
     "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
     "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
 }
+# The schemas nest objects and arrays two levels deep; deeper is invalid whatever the schema.
+MAX_NESTING = 8
+_STRUCTURE = re.compile(r'[\[\]{}"\\]')  # what the nesting scan looks at
 # schema file per topic name (the events topic carries "event" payloads)
 _FILES = {"state": "state", "fix": "fix", "health": "health", "events": "event", "status": "status"}
 
@@ -109,6 +116,8 @@ def decode_message(topic_name: str, payload: bytes) -> tuple[Any, list[str]]:
     """
     if topic_name not in topics.TOPICS and topic_name != topics.BRIDGE:
         return None, [f"unknown topic {topic_name!r}"]
+    if len(payload) > topics.MAX_PAYLOAD_BYTES:
+        return None, [f"payload of {len(payload)} bytes, more than {topics.MAX_PAYLOAD_BYTES}"]
     try:
         text = payload.decode("utf-8")
     except UnicodeDecodeError:
@@ -117,12 +126,39 @@ def decode_message(topic_name: str, payload: bytes) -> tuple[Any, list[str]]:
         return text, [] if text in ("0", "1") else [f"bridge state {text!r} is not 0 or 1"]
     if topic_name == topics.STATUS.name:
         value: Any = text
+    elif _nests_deeper(text, MAX_NESTING):
+        return None, [f"payload nests deeper than {MAX_NESTING} levels"]
     else:
         try:
             value = json.loads(text, parse_constant=_reject_constant)
         except ValueError as exc:
             return None, [f"payload is not JSON: {exc}"]
     return value, validate(value, load_schema(topic_name))
+
+
+def _nests_deeper(text: str, limit: int) -> bool:
+    """True when JSON ``text`` opens more than ``limit`` arrays/objects at once (brackets inside
+    strings do not count); it stops at the first level too many, so a hostile payload costs
+    little."""
+    depth, in_string, escaped_at = 0, False, -1
+    for match in _STRUCTURE.finditer(text):
+        char, at = match.group(), match.start()
+        if at == escaped_at:
+            continue  # the character after a backslash inside a string
+        if in_string:
+            if char == "\\":
+                escaped_at = at + 1
+            elif char == '"':
+                in_string = False
+        elif char == '"':
+            in_string = True
+        elif char in "[{":
+            depth += 1
+            if depth > limit:
+                return True
+        elif char in "]}":
+            depth -= 1
+    return False
 
 
 def _reject_constant(name: str) -> Any:

@@ -33,6 +33,10 @@ TOPICS: dict[str, TopicSpec] = {t.name: t for t in (STATE, FIX, HEALTH, EVENTS, 
 # "0" (the bridge's Last Will, retained) once the radio link drops (docs/fleet.md).
 BRIDGE = "bridge"
 
+# The largest payload either side handles: the publisher refuses to send more, the monitor to
+# parse more. A state is about 450 bytes; the bound only keeps a hostile message cheap to drop.
+MAX_PAYLOAD_BYTES = 64 * 1024
+
 STATUS_ONLINE = b"online"
 STATUS_OFFLINE = b"offline"
 

@@ -10,10 +10,11 @@ import random
 
 import aiomqtt
 import pytest
-from companion.monitor.ratelog import RateLimitedLog
 from support.telemetry import nav_state
 
+from companion.monitor import dashboard
 from companion.monitor.fleet import FleetModel
+from companion.monitor.ratelog import RateLimitedLog
 from companion.monitor.subscriber import FleetSubscriber
 from companion.telemetry import MqttConfig, payloads, topics
 from companion.telemetry.schema import MAX_NESTING, decode_message
@@ -49,7 +50,7 @@ def test_invalid_messages_make_no_vehicle_and_the_fleet_is_bounded():
                                 rng.randbytes(rng.randrange(1, 300)), float(i))
     assert model.vehicles == {} and model.invalid == 2000
     assert model.last_invalid.startswith("companion/v")
-    for k in range(5):  # uav0 keeps talking, uav1..uav4 arrive one after another
+    for k in range(4):  # uav0 keeps talking, uav1..uav4 arrive one after another
         assert model.ingest("companion/uav0/status", b"online", 10.0 + k)
         assert model.ingest(f"companion/uav{k + 1}/state", _state(f"uav{k + 1}"), 10.5 + k)
     assert sorted(model.vehicles) == ["uav0", "uav3", "uav4"] and model.evicted == 2
@@ -58,6 +59,9 @@ def test_invalid_messages_make_no_vehicle_and_the_fleet_is_bounded():
     snapshot = model.snapshot(0, 21.0)
     assert snapshot["invalid"] == 2000 and snapshot["evicted"] == 2
     assert len(json.dumps(snapshot)) < 10_000
+    text = dashboard.render(model, 21.0)
+    assert "2000 message(s) from outside the fleet rejected, last: companion/v" in text
+    assert "fleet full (3): 2 vehicle(s) heard least recently dropped" in text
 
 
 def test_rejections_are_logged_at_most_once_per_interval(caplog):

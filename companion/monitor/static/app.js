@@ -222,6 +222,9 @@ function el(tag, attrs = {}, ...children) {
 }
 
 function merge(data) {
+  for (const id of Object.keys(fleet)) {
+    if (!(id in data.vehicles)) delete fleet[id];  // dropped by the server's bounded fleet
+  }
   for (const [id, summary] of Object.entries(data.vehicles)) {
     let v = fleet[id];
     if (!v) {
