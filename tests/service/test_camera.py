@@ -1,0 +1,78 @@
+"""The ``dir:`` camera source against stray file names and gaps: a bad name is skipped with its
+reason, a long pause is shortened, and stop() is prompt whatever the source is waiting for."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.service.camera import CaptureThread, DirectorySource, MonotonicClock
+
+
+def _images(folder: Path, names: list[str]) -> Path:
+    for name in names:
+        cv2.imwrite(str(folder / name), np.full((8, 8, 3), 100, np.uint8))
+    return folder
+
+
+def _capture(source: DirectorySource, n: int, timeout_s: float = 3.0) -> list[float]:
+    """Stamps of the first ``n`` frames a capture thread delivers (fewer if it times out)."""
+    capture = CaptureThread(source, 100.0, source.clock)
+    capture.start()
+    stamps: list[float] = []
+    deadline = time.monotonic() + timeout_s
+    while len(stamps) < n and time.monotonic() < deadline:
+        frame = capture.take(0.05)
+        if frame is not None:
+            stamps.append(frame.t_s)
+    capture.stop()
+    return stamps
+
+
+def test_stray_names_are_skipped_with_their_reasons(tmp_path: Path, caplog) -> None:
+    good = [f"{10 + 0.05 * k:.2f}.png" for k in range(8)]
+    _images(tmp_path, [*good, "-1e9.png", "nan.png", "inf.png", "1e9.png", "notes.png"])
+    with caplog.at_level(logging.WARNING, logger="companion.service.camera"):
+        source = DirectorySource(str(tmp_path), MonotonicClock())
+    assert [p.name for _, p in source.paths] == good
+    assert source.skipped == {"name_not_a_time": 1, "time_not_finite_or_negative": 3,
+                              "far_out_of_line": 1}
+    logged = [r.fields for r in caplog.records if r.getMessage() == "camera_skip"]
+    assert {f["reason"]: f["files"] for f in logged} == source.skipped
+    stamps = _capture(source, len(good))
+    assert len(stamps) == len(good)
+    assert np.allclose(np.diff(stamps), 0.05, atol=1e-6)
+
+
+def test_no_usable_image_is_a_clear_error(tmp_path: Path) -> None:
+    _images(tmp_path, ["-1.png", "nan.png", "later.png"])
+    with pytest.raises(ValueError, match=r"no usable image .*time_not_finite_or_negative: 2, "
+                                         r"name_not_a_time: 1"):
+        DirectorySource(str(tmp_path), MonotonicClock())
+
+
+def test_a_long_pause_is_shortened(tmp_path: Path, caplog) -> None:
+    _images(tmp_path, ["0.000.png", "1000.000.png", "1000.100.png"])  # two sessions' clocks
+    source = DirectorySource(str(tmp_path), MonotonicClock(), max_gap_s=0.2)
+    assert len(source.paths) == 3  # not out of line: a gap, not a stray
+    with caplog.at_level(logging.WARNING, logger="companion.service.camera"):
+        stamps = _capture(source, 3)
+    assert len(stamps) == 3 and source.gaps_shortened == 1
+    assert np.allclose(np.diff(stamps), [0.2, 0.1], atol=0.02)
+    assert any(r.getMessage() == "camera_gap_shortened" for r in caplog.records)
+
+
+def test_stop_is_prompt_while_the_source_waits_for_a_frame(tmp_path: Path) -> None:
+    _images(tmp_path, ["0.0.png", "5.0.png"])
+    source = DirectorySource(str(tmp_path), MonotonicClock())
+    capture = CaptureThread(source, 100.0, source.clock)
+    capture.start()
+    assert capture.take(2.0) is not None  # the first frame; the next is 5 s away
+    t0 = time.monotonic()
+    capture.stop()
+    assert time.monotonic() - t0 < 0.5 and capture.ended
