@@ -4,14 +4,17 @@ Sources: an OpenCV device index ("0"), a GStreamer pipeline ("gst:..."), a netwo
 (rtsp://, http://), a video file, a directory of images named by capture time ("dir:PATH", e.g.
 ``12.250.png``), and frames scheduled in advance (the simulated camera). Reading blocks, so
 ``CaptureThread`` runs a source off the event loop and keeps only the newest frame: a slow
-consumer never builds a queue of old frames.
+consumer never builds a queue of old frames. A source that waits for a frame's time waits in
+short slices and wakes at ``close()``, so stopping is prompt whatever it waits for.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +27,9 @@ from companion.types import Frame
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+WAIT_SLICE_S = 0.1  # wall: the longest a source sleeps before looking at the clock again
+MAX_FRAME_GAP_S = 10.0  # dir: a longer pause between frames is shortened to this
+FAR_OUT_IQR = 3.0  # dir: Tukey's "far out", beyond 3 interquartile ranges of the quartiles
 
 
 class Clock(Protocol):
@@ -42,10 +48,13 @@ class MonotonicClock:
         return time.monotonic()
 
 
-def sleep_clock(clock: Clock, dt_s: float) -> None:
-    """Block for ``dt_s`` of clock time."""
-    if dt_s > 0:
-        time.sleep(dt_s / clock.speedup)
+def wait_until(clock: Clock, t_s: float, closed: threading.Event) -> bool:
+    """Block until clock time ``t_s`` or until ``closed`` is set (False then), never more than
+    WAIT_SLICE_S of wall time without reading the clock again (a simulated clock may jump)."""
+    while (wait_s := t_s - clock.now()) > 0:
+        if closed.wait(min(wait_s / clock.speedup, WAIT_SLICE_S)):
+            return False
+    return not closed.is_set()
 
 
 class FrameSource(Protocol):
@@ -73,6 +82,7 @@ class OpenCVSource:
         if not self.cap.isOpened():
             raise ValueError(f"camera.source: cannot open {spec!r}")
         self.t0_s = clock.now()
+        self.closed = threading.Event()
 
     def read(self) -> Frame | None:
         import cv2
@@ -82,33 +92,67 @@ class OpenCVSource:
         t_s = self.clock.now()
         if self.is_file:  # a file is replayed at its own frame times
             t_s = self.t0_s + self.cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3
-            sleep_clock(self.clock, t_s - self.clock.now())
+            if not wait_until(self.clock, t_s, self.closed):
+                return None
         ok, image = self.cap.retrieve()
         return Frame(t_s, image, self.camera_id) if ok else None
 
     def close(self) -> None:
+        self.closed.set()
         self.cap.release()
 
 
 class DirectorySource:
-    """Images named by capture time in seconds, replayed at their spacing from the start."""
+    """Images named by capture time in seconds, replayed at their spacing from the start.
 
-    def __init__(self, folder: str, clock: Clock, camera_id: str = "cam0") -> None:
-        paths = []
-        for p in Path(folder).iterdir():
-            if p.suffix.lower() in IMAGE_SUFFIXES:
-                try:
-                    paths.append((float(p.stem), p))
-                except ValueError:
-                    event(log, "camera_skip", logging.WARNING, file=p.name,
-                          reason="name_not_a_time")
-        if not paths:
-            raise ValueError(f"camera.source: no images named by capture time in {folder}")
-        self.paths = sorted(paths)
+    The names set the start and every wait, so a stray one could stall the rest for ever: a
+    name that is not a finite, non-negative time, or is far out of line with the others, is
+    skipped (``skipped`` by reason, logged); a pause longer than ``max_gap_s`` is shortened to
+    it (``gaps_shortened``, logged).
+    """
+
+    def __init__(self, folder: str, clock: Clock, camera_id: str = "cam0",
+                 max_gap_s: float = MAX_FRAME_GAP_S) -> None:
+        self.skipped: Counter[str] = Counter()
+        self._examples: dict[str, str] = {}
+        timed: list[tuple[float, Path]] = []
+        for p in sorted(Path(folder).iterdir()):
+            if p.suffix.lower() not in IMAGE_SUFFIXES:
+                continue
+            try:
+                stamp = float(p.stem)
+            except ValueError:
+                self._skip(p.name, "name_not_a_time")
+                continue
+            if math.isfinite(stamp) and stamp >= 0.0:
+                timed.append((stamp, p))
+            else:
+                self._skip(p.name, "time_not_finite_or_negative")
+        low_s, high_s = _far_out_fences([stamp for stamp, _ in timed], max_gap_s)
+        self.paths: list[tuple[float, Path]] = []
+        for stamp, p in sorted(timed):
+            if low_s <= stamp <= high_s:
+                self.paths.append((stamp, p))
+            else:
+                self._skip(p.name, "far_out_of_line")
+        for reason, files in sorted(self.skipped.items()):
+            event(log, "camera_skip", logging.WARNING, reason=reason, files=files,
+                  example=self._examples[reason])
+        if not self.paths:
+            why = ", ".join(f"{reason}: {n}" for reason, n in sorted(self.skipped.items()))
+            raise ValueError(f"camera.source: no usable image named by capture time in {folder}"
+                             + (f" ({why} skipped)" if why else ""))
         self.clock = clock
         self.camera_id = camera_id
+        self.max_gap_s = max_gap_s
+        self.gaps_shortened = 0
+        self.closed = threading.Event()
         self.offset_s = clock.now() - self.paths[0][0]
         self.index = 0
+
+    def _skip(self, name: str, reason: str) -> None:
+        self.skipped[reason] += 1
+        self._examples.setdefault(reason, name)
 
     def read(self) -> Frame | None:
         import cv2
@@ -116,16 +160,35 @@ class DirectorySource:
         while self.index < len(self.paths):
             stamp, path = self.paths[self.index]
             self.index += 1
+            wait_s = stamp + self.offset_s - self.clock.now()
+            if wait_s > self.max_gap_s:
+                self.offset_s -= wait_s - self.max_gap_s
+                self.gaps_shortened += 1
+                event(log, "camera_gap_shortened", logging.WARNING, file=path.name,
+                      gap_s=wait_s, to_s=self.max_gap_s)
             t_s = stamp + self.offset_s
-            sleep_clock(self.clock, t_s - self.clock.now())
+            if not wait_until(self.clock, t_s, self.closed):
+                return None
             image = cv2.imread(str(path), cv2.IMREAD_COLOR)
             if image is not None:
                 return Frame(t_s, image, self.camera_id)
+            self.skipped["unreadable"] += 1
             event(log, "camera_skip", logging.WARNING, file=path.name, reason="unreadable")
         return None
 
     def close(self) -> None:
-        pass
+        self.closed.set()
+
+
+def _far_out_fences(stamps: list[float], min_reach_s: float) -> tuple[float, float]:
+    """Tukey's far-out fences of the stamps: a stray name lies beyond them, a pause between two
+    runs of frames spreads the quartiles themselves; never nearer than ``min_reach_s`` to them
+    (a pause that long is shortened anyway)."""
+    if not stamps:
+        return -math.inf, math.inf
+    q1, q3 = np.percentile(stamps, [25.0, 75.0])
+    reach = max(FAR_OUT_IQR * (q3 - q1), min_reach_s)
+    return float(q1 - reach), float(q3 + reach)
 
 
 class ScheduledFrameSource:
@@ -147,9 +210,8 @@ class ScheduledFrameSource:
         if item is None:
             return None
         t_s, image = item
-        while not self.closed.is_set() and (wait_s := t_s - self.clock.now()) > 0:
-            sleep_clock(self.clock, min(wait_s, 0.1 * self.clock.speedup))
-        return None if self.closed.is_set() else Frame(t_s, image, self.camera_id)
+        return Frame(t_s, image, self.camera_id) if wait_until(self.clock, t_s, self.closed) \
+            else None
 
     def close(self) -> None:
         self.closed.set()

@@ -51,8 +51,8 @@ def test_stray_names_are_skipped_with_their_reasons(tmp_path: Path, caplog) -> N
 
 def test_no_usable_image_is_a_clear_error(tmp_path: Path) -> None:
     _images(tmp_path, ["-1.png", "nan.png", "later.png"])
-    with pytest.raises(ValueError, match=r"no usable image .*time_not_finite_or_negative: 2, "
-                                         r"name_not_a_time: 1"):
+    with pytest.raises(ValueError, match=r"no usable image .*\(name_not_a_time: 1, "
+                                         r"time_not_finite_or_negative: 2 skipped\)"):
         DirectorySource(str(tmp_path), MonotonicClock())
 
 
