@@ -210,8 +210,9 @@ class ScheduledFrameSource:
         if item is None:
             return None
         t_s, image = item
-        return Frame(t_s, image, self.camera_id) if wait_until(self.clock, t_s, self.closed) \
-            else None
+        if not wait_until(self.clock, t_s, self.closed):
+            return None
+        return Frame(t_s, image, self.camera_id)
 
     def close(self) -> None:
         self.closed.set()
