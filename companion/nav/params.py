@@ -14,10 +14,10 @@ Conventions (documented in docs/filter.md and shared with companion.sim):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import asdict, dataclass
+from typing import Any, get_type_hints
 
-from companion.config import ConfigError, check_section, option
+from companion.config import ConfigError, check_section, check_type, option
 from companion.nav.earth import G0_MPS2
 
 DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
@@ -203,17 +203,12 @@ class NavParams:
 
         Errors are ``ConfigError`` naming the key within the table (the service prefixes
         ``nav.``)."""
-        known = {f.name: f for f in fields(cls)}
+        hints = get_type_hints(cls)
         kwargs: dict[str, Any] = {}
         for key, value in d.items():
-            if key not in known:
+            if key not in hints:
                 raise ConfigError(key, "unknown navigation parameter")
-            if isinstance(getattr(cls, key, None), tuple):
-                try:
-                    value = tuple(float(v) for v in value)
-                except (TypeError, ValueError) as exc:
-                    raise ConfigError(key, f"{value!r} is not a list of 3 numbers") from exc
-            kwargs[key] = value
+            kwargs[key] = check_type(key, value, hints[key])
         return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:

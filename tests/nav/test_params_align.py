@@ -45,6 +45,8 @@ def test_dict_round_trip() -> None:
         ({"discretization": "rk4"}, "discretization"),
         ({"gnss_pos_var_ned_m2": [1.0, 2.0]}, "gnss_pos_var_ned_m2"),
         ({"lever_arm_camera_body_m": "abc"}, "lever_arm_camera_body_m"),
+        ({"lever_arm_gnss_body_m": ["0.1", 0, 0]}, "lever_arm_gnss_body_m"),  # a TOML string
+        ({"init_pos_sigma_ned_m": [True, 1, 1]}, "init_pos_sigma_ned_m"),
         ({"accel_noise_psd": float("nan")}, "accel_noise_psd"),
         ({"max_imu_gap_s": "0.1"}, "max_imu_gap_s"),
         ({"integrity_window": 2.5}, "integrity_window"),
