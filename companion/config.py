@@ -1,4 +1,5 @@
-"""The configuration kit every part's section is written with (the ground floor: no imports).
+"""The configuration kit every part's section is written with (the ground floor: it imports
+nothing of companion).
 
 A section is a dataclass whose fields are made by ``option`` (a value) or ``table`` (a nested
 section): the field metadata carries the option's documentation and its range, so

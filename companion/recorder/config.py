@@ -15,7 +15,6 @@ from companion.config import ConfigError, option, section_from_dict
 MB = 1024 * 1024
 
 
-
 @dataclass(frozen=True)
 class RecorderConfig:
     enabled: bool = option(False, "record every input (raw MAVLink, pipeline events, vision fixes, "

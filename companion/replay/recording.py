@@ -53,7 +53,6 @@ from companion.types import Event, GnssFix, ImuSample, NavState
 PIPELINE_TYPES = (*EVENT_TYPES.values(), RecordType.EV_VISION)  # EV_VISION: older files
 
 
-
 # ----- configuration in META (written by companion.recorder.meta) --------------------------------
 def pipeline_from_meta(meta: dict[str, Any]) -> Pipeline:
     """A fresh, non-recording pipeline configured as the recorded one was."""

@@ -40,10 +40,9 @@ def test_companion_has_no_circle_upward_import_lazy_export_or_impure_core(import
     assert report.lazy_exports == []
     assert report.impure == []
     assert report.undeclared == []
-    _, package_circles = imports.package_floors(report)
+    level, package_circles = imports.package_floors(report)
     assert package_circles == []
     # the floors are the house as drawn: the maths at the bottom, the CLI at the top
-    level, _ = imports.package_floors(report)
     assert level["companion.types"] == 0
     assert level["companion.nav"] < level["companion.core"] < level["companion.service"]
     assert level["companion.service"] < level["companion.loopback"] < level["companion.cli"]
