@@ -18,14 +18,20 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.logs.model import LogData, LogError, ParseIssue, finalize_imu, sort_by_time
+from companion.logs.model import (
+    LogData,
+    LogError,
+    ParseIssue,
+    TalliedIssues,
+    finalize_imu,
+    sort_by_time,
+)
 from companion.types import GnssFix, SpeedSample
 
 IMU_COLUMNS = ("t_s", "ax", "ay", "az", "gx", "gy", "gz")
 GNSS_COLUMNS = ("t_s", "lat_deg", "lon_deg", "alt_m")
 GNSS_OPTIONAL = ("vn_mps", "ve_mps", "vd_mps", "sigma_h_m", "sigma_v_m")
 SPEED_COLUMNS = ("t_s", "speed_mps", "sigma_mps")
-MAX_LISTED_BAD_ROWS = 5
 
 
 def _rows(path: Path, required: tuple[str, ...], optional: tuple[str, ...],
@@ -44,23 +50,20 @@ def _rows(path: Path, required: tuple[str, ...], optional: tuple[str, ...],
             raise LogError(f"{path}: header lacks column(s) {', '.join(missing)} "
                            f"(needs {', '.join(required)})")
         index = {c: header.index(c) for c in (*required, *optional) if c in header}
-        bad = 0
+        bad = TalliedIssues(issues, "bad row(s) skipped")
         for row in reader:
             try:
                 values = {c: float(row[i]) if row[i].strip() else math.nan
                           for c, i in index.items()}
             except (ValueError, IndexError):
-                bad += 1
-                if bad <= MAX_LISTED_BAD_ROWS:
-                    issues.append(ParseIssue(f"{path.name} line {reader.line_num + 1}",
-                                             f"unparsable row {row!r}, skipped"))
+                bad.add(f"{path.name} line {reader.line_num + 1}",
+                        f"unparsable row {row!r}, skipped")
                 continue
             if not all(math.isfinite(values[c]) for c in required):
-                bad += 1
+                bad.count += 1  # in the total, not listed
                 continue
             yield values
-        if bad > MAX_LISTED_BAD_ROWS:
-            issues.append(ParseIssue(path.name, f"{bad} bad row(s) skipped in all"))
+        bad.close(path.name)
 
 
 def read_imu_csv(path: str | Path, issues: list[ParseIssue]) -> list:

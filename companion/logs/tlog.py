@@ -103,20 +103,20 @@ class _Packets:
         while self.pos < size:
             at = self.pos
             found = self._packet(at)
-            if found is not None:
-                msg, self.pos = found
-                if isinstance(msg, mavlink.MAVLink_unknown):
-                    self.unknown += 1  # a frame of another dialect: no CRC to check it by
-                else:
-                    yield at, struct.unpack_from(">Q", self.buf, at)[0], msg
-                continue
-            resumed = self._resync(at + 1)
-            if resumed is None:
-                self.issues.append(ParseIssue(f"byte {at}", f"no complete packet in the last "
-                                                            f"{size - at} byte(s): truncated"))
-                return
-            self.damaged.add(f"byte {at}", f"damaged: {resumed - at} byte(s) skipped")
-            self.pos = resumed
+            if found is None:
+                resumed = self._resync(at + 1)
+                if resumed is None:
+                    self.issues.append(ParseIssue(
+                        f"byte {at}", f"no complete packet in the last {size - at} byte(s): "
+                                      "truncated"))
+                    return
+                self.damaged.add(f"byte {at}", f"damaged: {resumed[0] - at} byte(s) skipped")
+                at, found = resumed
+            msg, self.pos = found
+            if isinstance(msg, mavlink.MAVLink_unknown):
+                self.unknown += 1  # a frame of another dialect: no CRC to check it by
+            else:
+                yield at, struct.unpack_from(">Q", self.buf, at)[0], msg
 
     def _packet(self, at: int) -> tuple[object, int] | None:
         """(message, end offset) of a stamped frame at ``at`` by its header; None if there is
@@ -140,14 +140,14 @@ class _Packets:
         except mavlink.MAVError:
             return None
 
-    def _resync(self, start: int) -> int | None:
-        """Offset of the next stamp at or after ``start`` followed by a known, CRC-checked
-        message (an unknown id has no CRC to tell it from noise)."""
+    def _resync(self, start: int) -> tuple[int, tuple[object, int]] | None:
+        """(offset, ``_packet`` there) of the next stamp at or after ``start`` followed by a
+        known, CRC-checked message (an unknown id has no CRC to tell it from noise)."""
         for marker in _START.finditer(self.buf, start + STAMP_LEN):
             at = marker.start() - STAMP_LEN
             found = self._packet(at)
             if found is not None and not isinstance(found[0], mavlink.MAVLink_unknown):
-                return at
+                return at, found
         return None
 
 

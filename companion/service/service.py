@@ -90,8 +90,6 @@ class ServiceObserver:
     def vision(self, fix: VisionFix, accepted: bool) -> None: ...
 
 
-
-
 class Service:
     """One navigation service instance; ``await run()`` until stopped."""
 
