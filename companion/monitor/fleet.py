@@ -139,8 +139,8 @@ class FleetModel:
             del self.vehicles[gone.vehicle]
             self.evicted += 1
             self._evictions.warning(rx_s, "fleet full (%d vehicles): %s, heard least recently, "
-                                          "dropped for %s", self.max_vehicles, gone.vehicle,
-                                    vehicle[:REASON_CHARS])
+                                          "dropped for %s", self.max_vehicles,
+                                    gone.vehicle[:REASON_CHARS], vehicle[:REASON_CHARS])
         view = self.vehicles[vehicle] = VehicleView(vehicle)
         return view
 
