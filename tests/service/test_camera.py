@@ -20,6 +20,20 @@ def _images(folder: Path, names: list[str]) -> Path:
     return folder
 
 
+class _StepClock:
+    """A clock that moves 10 ms at every reading and 1000 times faster than the wall while
+    waited on: what a source does with it depends on the calls it makes, not on the load."""
+
+    speedup = 1000.0
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def now(self) -> float:
+        self.t_s += 0.01
+        return self.t_s
+
+
 def _played(source: DirectorySource) -> list[float]:
     """The stamps of every frame the source gives, read as the capture thread reads them."""
     return [frame.t_s for frame in iter(source.read, None)]
@@ -49,7 +63,7 @@ def test_no_usable_image_is_a_clear_error(tmp_path: Path) -> None:
 
 def test_a_long_pause_is_shortened(tmp_path: Path, caplog) -> None:
     _images(tmp_path, ["0.000.png", "1000.000.png", "1000.100.png"])  # two sessions' clocks
-    source = DirectorySource(str(tmp_path), MonotonicClock(), max_gap_s=0.2)
+    source = DirectorySource(str(tmp_path), _StepClock(), max_gap_s=0.2)
     assert len(source.paths) == 3  # not out of line: a gap, not a stray
     with caplog.at_level(logging.WARNING, logger="companion.service.camera"):
         stamps = _played(source)
