@@ -79,6 +79,8 @@ class AugmentedStates:
         """Phi and Qd over all states from the INS ones over ``dt``, each augmented state
         first-order Gauss-Markov (Phi a = e^(-dt/tau), Qd S (1 - a^2)); its estimate decays
         by a."""
+        if self.n == N_STATES:  # none on: the INS ones as they are (P epochs, hot path)
+            return phi, qd
         phi, qd = _embed(phi, self.n), _embed(qd, self.n)
         prm = self.params
         gnss_err, k = self.estimate.gnss_err_ned_m, self.estimate.speed_scale

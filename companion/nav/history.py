@@ -22,9 +22,9 @@ from companion.nav.augmented import AugmentedEstimate
 EPS_T = 1e-6  # s: stamps this close are the same instant
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built at every covariance epoch, frozen costs 4x more
 class Snapshot:
-    """The filter at a covariance epoch: what a rewind restores."""
+    """The filter at a covariance epoch: what a rewind restores (never changed once made)."""
 
     t_s: float
     ins: tuple  # Strapdown.snapshot()
