@@ -26,6 +26,7 @@ REST_GYRO_RADPS = 0.02  # mean |gyro| below this (and accel steady): at rest
 REST_ACCEL_STD_MPS2 = 0.2
 REST_MAX_SPEED_MPS = 0.5
 
+
 @dataclass(frozen=True)
 class InitConfig:
     mode: str = option(

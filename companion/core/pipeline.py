@@ -33,7 +33,6 @@ GNSS_AGREE_D2 = float(chi2.ppf(0.999, 2))
 REPOSITION_VEL_VAR_M2PS2 = 1.0  # velocity variance added on a reposition (the INS drifted)
 
 
-
 # the methods whose calls are recorded as events (and so may be replayed)
 INPUT_KINDS = frozenset({"imu", "gnss", "attitude", "vision", "speed", "reset", "reposition",
                          "block_gnss", "unblock_gnss"})

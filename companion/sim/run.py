@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from companion.nav.earth import geodetic_offset_ned_m
+from companion.nav.earth import geodetic_offset_ned_m, offset_geodetic
 from companion.nav.filter import NavFilter, UpdateResult
 from companion.nav.params import NavParams
 from companion.nav.rotations import quat_mult, rotvec_to_quat
@@ -174,7 +174,7 @@ def initial_estimate(traj: Trajectory, params: NavParams, rng: np.random.Generat
     dv = rng.standard_normal(3) * params.init_vel_sigma_mps
     phi = rng.standard_normal(3) * np.array(
         [params.init_level_sigma_rad, params.init_level_sigma_rad, params.init_heading_sigma_rad])
-    lat, lon, h = sensors.offset_geodetic(lat, lon, h, -dp)
+    lat, lon, h = offset_geodetic(lat, lon, h, -dp)
     # C_est = exp(-[phi x]) C_true, so that C_true = (I + [phi x]) C_est to first order
     return lat, lon, h, vel - dv, quat_mult(rotvec_to_quat(-phi), q)
 

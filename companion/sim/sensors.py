@@ -152,7 +152,6 @@ def _epochs(traj: Trajectory, rate_hz: float) -> np.ndarray:
     return np.arange(step, len(traj.t_s), step)
 
 
-
 def simulate_gnss(traj: Trajectory, cfg: GnssConfig, rng: np.random.Generator) -> GnssSeries:
     """GNSS fixes at the antenna: white + correlated errors, outages, jumps and spoofing."""
     idx = _epochs(traj, cfg.rate_hz)

@@ -209,7 +209,7 @@ class SceneMatcher:
         try:
             inputs = self._check_inputs(frame, attitude_rad, height_agl_m, prior_lat_deg,
                                         prior_lon_deg, prior_cov_ne_m2)
-            fix = self._match(frame, inputs)
+            fix = self._match(t_s, inputs)
         except NoFix as exc:
             fix = VisionFix(t_s=t_s, ok=False, reason=str(exc))
         except (ValueError, cv2.error) as exc:
@@ -244,14 +244,14 @@ class SceneMatcher:
             raise NoFix(f"tilt: camera {math.degrees(tilt):.0f} deg off vertical")
         return _Inputs(gray, roll, pitch, yaw, height_agl_m, lat0, lon0, sigma_m, tilt)
 
-    def _match(self, frame: Frame, inputs: _Inputs) -> VisionFix:
+    def _match(self, t_s: float, inputs: _Inputs) -> VisionFix:
         """The steps in order; each raises :class:`NoFix` at its first failed check."""
         plan = self._plan(inputs)
         coarse = self._search_heading(plan, self._sweep_height(plan, inputs.height_m))
         fine = self._fine_level(plan, coarse, coarse.d_yaw, coarse.best.j, coarse.best.i)
         log.debug("fine/coarse score %.4f / %.4f", fine.peak.score, coarse.best.score)
         ratio = self._verify_rivals(plan, coarse, fine)
-        return self._fix(float(frame.t_s), inputs, plan, coarse, fine, ratio)
+        return self._fix(t_s, inputs, plan, coarse, fine, ratio)
 
     def _plan(self, inputs: _Inputs) -> _Plan:
         """Project the prior into the map, prepare the frame, choose the levels and search radius.

@@ -49,7 +49,5 @@ class Nominal:
 Model = Callable[[Nominal, Any, NavParams], Measurement]
 
 
-
-
 def valid_variance(v: float) -> bool:
     return math.isfinite(v) and v > 0.0
