@@ -32,7 +32,7 @@ import numpy as np
 from companion.core.pipeline import Pipeline, PipelineOptions, replay
 from companion.loopback.autopilot import ScaledClock, SimAutopilot, free_udp_port
 from companion.loopback.scoring import Truth
-from companion.nav.earth import G0_MPS2
+from companion.nav.earth import G0_MPS2, offset_geodetic
 from companion.nav.params import NavParams
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
@@ -142,7 +142,7 @@ class FreshGnssSource(TrajectorySource):
         i = int(np.searchsorted(self._fix_t, fix.t_s))
         k = int(self.data.gnss.index[i])
         dt_s = t_s - fix.t_s
-        lat, lon, h = sensors.offset_geodetic(
+        lat, lon, h = offset_geodetic(
             math.radians(fix.lat_deg), math.radians(fix.lon_deg), fix.height_m,
             self.data.traj.vel_ned_mps[k] * dt_s)
         return replace(fix, t_s=t_s, lat_deg=math.degrees(lat), lon_deg=math.degrees(lon),
