@@ -70,6 +70,9 @@ class LoopbackPlan:
     speed_mps: float = 20.0
     camera: bool = True
     camera_fps: float = 2.0
+    # render every frame before the flight starts: the frames then never depend on how busy the
+    # machine is (tests); off, the camera renders live and a slow one skips frames, as real ones do
+    camera_prerender: bool = False
     denied: bool = True
     spoof: bool = True
     spoof_start_s: float | None = None  # default: 62.5 % of the flight
@@ -172,11 +175,13 @@ def service_config(plan: LoopbackPlan, port: int) -> ServiceConfig:
     )
 
 
-def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, out: Any) -> None:
+def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, out: Any,
+                   prerender: bool, ready: Any) -> None:
     """Render process: one frame per pose row (t, lat, lon, agl, roll, pitch, yaw), in order.
 
-    A frame that could no longer be ready by its capture time (``t0`` + t on ``clock``) is
-    skipped: a camera slower than the sim runs delivers fewer frames, never stale ones.
+    Live (``prerender`` off), a frame that could no longer be ready by its capture time (``t0`` +
+    t on ``clock``) is skipped: a camera slower than the sim runs delivers fewer frames, never
+    stale ones. Prerendered, every frame is made before ``ready`` is set and none is skipped.
     """
     from companion.sim.camera import Photometric, render_view
     from companion.vision.camera import load_calibration
@@ -186,17 +191,29 @@ def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, ou
     source = MapStore.open(SIM_IMAGE_DIR)
     photometric = Photometric()
     rng = np.random.default_rng(seed + 1000)
+
+    def render(row: np.ndarray) -> np.ndarray:
+        return render_view(source, camera, *row[1:], photometric, rng)
+
+    if prerender:
+        images = [render(row) for row in poses]
+        ready.set()
+        for row, image in zip(poses, images, strict=True):
+            out.put((float(row[0]), image))
+        out.put(None)
+        return
+    ready.set()
     render_sim_s = 0.0
-    for t_s, lat, lon, agl, roll, pitch, yaw in poses:
+    for row in poses:
         while math.isnan(t0.value):
             time.sleep(0.01)
-        if clock.now() + render_sim_s > t0.value + t_s:
-            out.put((float(t_s), None))  # skipped: counted by the reader
+        if clock.now() + render_sim_s > t0.value + row[0]:
+            out.put((float(row[0]), None))  # skipped: counted by the reader
             continue
         start = time.monotonic()
-        image = render_view(source, camera, lat, lon, agl, roll, pitch, yaw, photometric, rng)
+        image = render(row)
         render_sim_s = (time.monotonic() - start) * clock.speedup
-        out.put((float(t_s), image))
+        out.put((float(row[0]), image))
     out.put(None)
 
 
@@ -208,7 +225,8 @@ class SimCamera:
     time on the shared clock (``t0_s`` + flight time).
     """
 
-    def __init__(self, truth: Truth, fps: float, seed: int, clock: ScaledClock) -> None:
+    def __init__(self, truth: Truth, fps: float, seed: int, clock: ScaledClock,
+                 prerender: bool = False) -> None:
         times = np.arange(1.0, truth.end_s, 1.0 / fps)
         rows = []
         for t in times:
@@ -219,17 +237,26 @@ class SimCamera:
         ctx = multiprocessing.get_context("fork")
         self._t0 = ctx.Value("d", math.nan)
         self.queue = ctx.Queue(maxsize=8)
+        self._ready = ctx.Event()
         self.process = ctx.Process(
-            target=_render_frames, args=(np.array(rows), seed, clock, self._t0, self.queue),
+            target=_render_frames,
+            args=(np.array(rows), seed, clock, self._t0, self.queue, prerender, self._ready),
             name="sim-camera", daemon=True)
         self.process.start()
         self.skipped = 0
+
+    def wait_ready(self, timeout_s: float = 600.0) -> None:
+        """Block until the renderer has loaded the map (and, prerendering, made every frame)."""
+        if not self._ready.wait(timeout_s):
+            raise TimeoutError(f"simulated camera not ready after {timeout_s:.0f} s")
 
     def start_at(self, t0_s: float) -> None:
         """Flight time 0 on the shared clock: rendering starts."""
         self._t0.value = t0_s
 
     def __iter__(self) -> Iterator[tuple[float, np.ndarray]]:
+        while math.isnan(self._t0.value):  # prerendered frames queue up before the flight starts
+            time.sleep(0.01)
         while True:
             try:
                 item = self.queue.get(timeout=30.0)
@@ -305,6 +332,8 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledC
         cfg = replace(cfg, recorder=replace(cfg.recorder, enabled=True, directory=record_dir))
     observed = ServiceLog()
     frames = ScheduledFrameSource(camera, clock) if camera is not None else None
+    if camera is not None:
+        camera.wait_ready()
     service = Service(cfg, clock=clock, frame_source=frames, observer=observed, record=True,
                       mqtt=mqtt)
     task = asyncio.create_task(service.run())
@@ -480,7 +509,8 @@ def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
     progress = Progress(progress_stream, truth.end_s) if progress_stream is not None else None
     wall0 = time.monotonic()
     clock = ScaledClock(plan.speedup)
-    camera = SimCamera(truth, plan.camera_fps, plan.seed, clock) if plan.camera else None
+    camera = (SimCamera(truth, plan.camera_fps, plan.seed, clock, plan.camera_prerender)
+              if plan.camera else None)
     service, autopilot, observed, t0_s = asyncio.run(
         fly(plan, data, truth, clock, camera, progress, mqtt, record_dir))
     wall_s = time.monotonic() - wall0

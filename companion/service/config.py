@@ -55,8 +55,9 @@ class VisionConfig:
         "ground ellipsoidal height (flat-ground model); nan = 0 (heights then count as "
         "above the ground)",
     )
-    max_frame_age_s: float = option(0.5, "frames older than this when the matcher is free are "
-                                          "dropped (counted): a slow match never queues up", gt=0)
+    max_frame_age_s: float = option(0.5, "frames older than this (behind the newest navigation "
+                                          "state) when the matcher is free are dropped (counted): "
+                                          "a slow match never queues up", gt=0)
     min_height_agl_m: float = option(50.0, "no matching below this height above ground", gt=0)
     min_tilt_sigma_deg: float = option(
         0.0, "floor on the INS tilt sigma the vision consistency checks add to each fix's "

@@ -217,7 +217,7 @@ class Service:
             if not loop.is_closed():
                 loop.call_soon_threadsafe(self._on_vision, fix, prior)
 
-        self.worker = VisionWorker(capture, matcher, self.history.at, deliver, self.clock,
+        self.worker = VisionWorker(capture, matcher, self.history, deliver, self.clock,
                                    self.cfg.vision.max_frame_age_s)
         self.worker.start()
 

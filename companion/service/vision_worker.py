@@ -1,8 +1,9 @@
 """Map matching off the event loop: a slow match never delays IMU processing.
 
 One worker thread takes the newest captured frame, drops it if it is already older than
-``max_frame_age_s`` (counted), looks up the navigation state at the frame's capture time as the
-prior, runs the matcher and delivers the VisionFix (stamped with the capture time, so the filter
+``max_frame_age_s`` on the navigation's own time (counted), looks up the navigation state at the
+frame's capture time as the prior (waiting for it while navigation lags the camera), runs the
+matcher and delivers the VisionFix (stamped with the capture time, so the filter
 fuses it at that time) through a thread-safe callback. OpenCV releases the GIL in its heavy calls,
 so the loop keeps running while a frame is matched.
 
@@ -44,14 +45,14 @@ class VisionWorker:
         self,
         capture: CaptureThread,
         matcher: Matcher,
-        prior_at: Callable[[float], NavState | None],
+        history: StateHistory,
         deliver: Callable[[VisionFix, NavState], None],
         clock: Clock,
         max_frame_age_s: float,
     ) -> None:
         self.capture = capture
         self.matcher = matcher
-        self.prior_at = prior_at
+        self.history = history
         self.deliver = deliver
         self.clock = clock
         self.max_frame_age_s = max_frame_age_s
@@ -80,13 +81,8 @@ class VisionWorker:
 
     def process(self, frame: Frame) -> VisionFix | None:
         """Match one frame (also the synchronous entry for tests and replay)."""
-        age_s = self.clock.now() - frame.t_s
-        if age_s > self.max_frame_age_s:
-            self.counters["dropped_stale"] += 1
-            return None
-        prior = self.prior_at(frame.t_s)
+        prior = self._prior(frame.t_s)
         if prior is None:
-            self.counters["dropped_no_prior"] += 1
             return None
         try:
             fix = self.matcher(frame, prior)
@@ -96,6 +92,36 @@ class VisionWorker:
         self.counters["matched" if fix.ok else "no_fix"] += 1
         self.deliver(fix, prior)
         return fix
+
+
+    def _prior(self, t_s: float) -> NavState | None:
+        """The state at capture time ``t_s``, or None (counted: stale or no prior).
+
+        Age is judged on the navigation's newest state, not on the clock: the filter fuses a fix
+        against its own time, so a navigation loop that lags the camera (a busy CPU) must not
+        make every frame look stale. A frame newer than the newest state waits for it, for at
+        most the history's horizon on the clock (navigation stopped, not merely late).
+        """
+        if not math.isfinite(t_s):
+            self.counters["dropped_bad_stamp"] += 1
+            return None
+        waited = False
+        while True:
+            newest_s = self.history.newest_t_s()
+            if newest_s is not None and newest_s - t_s > self.max_frame_age_s:
+                self.counters["dropped_stale"] += 1
+                return None
+            caught_up = newest_s is not None and newest_s >= t_s
+            if caught_up or self.clock.now() - t_s > self.history.horizon_s or \
+                    self._stop.wait(0.01):
+                break
+            waited = True
+        prior = self.history.at(t_s)
+        if prior is None:
+            self.counters["dropped_no_prior"] += 1
+        elif waited:
+            self.counters["prior_late"] += 1
+        return prior
 
 
 class StateHistory:
@@ -119,6 +145,10 @@ class StateHistory:
         with self._lock:
             self._t.clear()
             self._states.clear()
+
+    def newest_t_s(self) -> float | None:
+        with self._lock:
+            return self._t[-1] if self._t else None
 
     def at(self, t_s: float) -> NavState | None:
         """The state nearest to ``t_s``, or None if none within one output period or so."""

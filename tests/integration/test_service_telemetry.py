@@ -34,7 +34,8 @@ def mqtt(url: str, vehicle: str) -> MqttConfig:
 @pytest.mark.skipif(not (MAP_DIR.is_dir() and SIM_IMAGE_DIR.is_dir()),
                     reason="shipped maps missing")
 def test_loopback_publishes_schema_valid_telemetry(broker, collector):
-    plan = LoopbackPlan(duration_s=16.0, speedup=4.0, camera=True, denied=False, spoof=False)
+    plan = LoopbackPlan(duration_s=16.0, speedup=4.0, camera=True, denied=False, spoof=False,
+                        camera_prerender=True)
     run = fly_loopback(plan, None, mqtt=mqtt(broker.url, "loop1"))
     assert collector.wait_for(lambda: "offline" in collector.of("status"), 5.0)
     invalid = [(n, v, e) for _, n, v, e in collector.messages if e]
@@ -121,8 +122,8 @@ def test_last_will_offline_when_killed(broker, collector):
                     reason="shipped maps missing")
 def test_recorded_loopback_replays_exactly(tmp_path):
     """With vision fixes fused between IMU samples and the spoofing monitor acting."""
-    plan = LoopbackPlan(duration_s=14.0, speedup=4.0, camera=True, denied=False, spoof=True,
-                        spoof_start_s=7.0, seed=4)
+    plan = LoopbackPlan(duration_s=14.0, speedup=1.0, camera=True, denied=False, spoof=True,
+                        spoof_start_s=7.0, seed=4, camera_prerender=True)
     run = fly_loopback(plan, None, record_dir=str(tmp_path))
     assert run.result["vision_fixes_accepted"] > 5
     recorder = run.service.recorder

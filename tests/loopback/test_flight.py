@@ -39,7 +39,8 @@ def test_short_flight_both_dialects(dialect, imu_message):
 @pytest.mark.skipif(not (MAP_DIR.is_dir() and SIM_IMAGE_DIR.is_dir()),
                     reason="shipped maps missing")
 def test_short_flight_with_camera():
-    plan = LoopbackPlan(duration_s=20.0, speedup=4.0, camera=True, denied=False, spoof=False)
+    plan = LoopbackPlan(duration_s=20.0, speedup=4.0, camera=True, denied=False, spoof=False,
+                        camera_prerender=True)
     run = fly_loopback(plan, None)
     worker = run.service.worker
     assert worker is not None

@@ -3,6 +3,8 @@ that fails; the cross-check raises only on consistent disagreement."""
 
 from __future__ import annotations
 
+import math
+import threading
 import time
 from pathlib import Path
 
@@ -18,7 +20,7 @@ from companion.service.camera import (
     open_source,
 )
 from companion.service.crosscheck import Disagreement, VisionCrossCheck, fix_offset
-from companion.service.vision_worker import VisionWorker
+from companion.service.vision_worker import StateHistory, VisionWorker
 from companion.types import Frame, NavState, VisionFix
 
 
@@ -83,7 +85,10 @@ def test_worker_drops_stale_and_survives_matcher_errors():
         delivered.append(fix)
         priors.append(prior)
 
-    worker = VisionWorker(capture, matcher, lambda t: state(t), deliver, clock, 0.5)
+    history = StateHistory(5.0)
+    for t_s in np.arange(99.0, 100.001, 0.05):
+        history.add(state(float(t_s)))
+    worker = VisionWorker(capture, matcher, history, deliver, clock, 0.5)
     img = np.zeros((4, 4, 3), np.uint8)
     assert worker.process(Frame(99.0, img)) is None  # 1 s old: dropped before matching
     assert worker.counters["dropped_stale"] == 1 and not calls
@@ -91,7 +96,35 @@ def test_worker_drops_stale_and_survives_matcher_errors():
     assert fix is not None and not fix.ok and fix.reason.startswith("error:")
     assert worker.process(Frame(99.95, img)).ok
     assert [f.ok for f in delivered] == [False, True]
-    assert [p.t_s for p in priors] == [state(99.9).t_s, state(99.95).t_s]  # the matcher's own
+    assert [p.t_s for p in priors] == pytest.approx([99.9, 99.95])  # the matcher's own
+
+
+def test_worker_waits_for_a_prior_that_lags_the_camera():
+    """Navigation behind the camera (a loaded CPU): the frame waits for its prior rather than
+    being dropped, and its age counts from the navigation's newest state, not the clock."""
+    clock = _Clock()
+    history = StateHistory(5.0)
+    history.add(state(97.0))  # navigation 3 s behind the clock and the camera
+    matched: list[float] = []
+
+    def matcher(frame: Frame, prior: NavState) -> VisionFix:
+        matched.append(prior.t_s)
+        return VisionFix(t_s=frame.t_s, ok=False, reason="test")
+
+    capture = CaptureThread(ScheduledFrameSource([], clock), 10.0, clock)
+    worker = VisionWorker(capture, matcher, history, lambda f, p: None, clock, 0.5)
+    catch_up = threading.Timer(0.2, lambda: history.add(state(99.0)))
+    catch_up.start()
+    assert worker.process(Frame(99.0, np.zeros((4, 4, 3), np.uint8))) is not None
+    catch_up.join()
+    assert matched == [99.0] and worker.counters["prior_late"] == 1
+    assert worker.process(Frame(98.4, np.zeros((4, 4, 3), np.uint8))) is None  # 0.6 s behind
+    assert worker.counters["dropped_stale"] == 1
+    assert worker.process(Frame(math.nan, np.zeros((4, 4, 3), np.uint8))) is None  # not a hang
+    assert worker.counters["dropped_bad_stamp"] == 1
+    clock.t = 110.0  # navigation stopped: a newer frame is given up after the history horizon
+    assert worker.process(Frame(104.0, np.zeros((4, 4, 3), np.uint8))) is None
+    assert worker.counters["dropped_no_prior"] == 1
 
 
 def test_scheduled_frames_released_at_capture_time():
