@@ -320,13 +320,16 @@ class Progress:
 
 async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,
               camera: SimCamera | None, progress: Progress | None, mqtt: MqttConfig | None = None,
-              record_dir: str | None = None) -> tuple[Service, SimAutopilot, ServiceLog, float]:
+              record_dir: str | None = None, port: int | None = None
+              ) -> tuple[Service, SimAutopilot, ServiceLog, float]:
     """Run autopilot + service until the flight ends; return them for scoring.
 
     ``mqtt`` publishes telemetry as ``companion run --mqtt`` does; ``record_dir`` records the
-    flight as ``--record`` does (the in-memory copy of the inputs is kept for scoring too).
+    flight as ``--record`` does (the in-memory copy of the inputs is kept for scoring too);
+    ``port`` is the service's UDP port on 127.0.0.1 (a free one by default), for a third party
+    on the link such as the fuzzing bench.
     """
-    port = free_udp_port()
+    port = free_udp_port() if port is None else port
     cfg = service_config(plan, port)
     if record_dir:
         cfg = replace(cfg, recorder=replace(cfg.recorder, enabled=True, directory=record_dir))
