@@ -9,8 +9,9 @@ ArduPilot's convention and recorded with their receive time for scoring against 
 Dialects (see /work/shared/notes/autopilot-interfaces.md):
 
 * ``ardupilot``: RAW_IMU in mG / mrad/s (also SCALED_IMU, HIGHRES_IMU) on request;
-* ``px4``: refuses RAW_IMU (COMMAND_ACK FAILED), offers HIGHRES_IMU (SI) and SCALED_IMU, and
-  sends TIMESYNC requests at 10 Hz.
+* ``px4``: refuses RAW_IMU (COMMAND_ACK FAILED), offers HIGHRES_IMU (SI) and SCALED_IMU,
+  sends TIMESYNC requests at 10 Hz, and GPS_RAW_INT with ``time_usec`` 0 (PX4 sends the
+  receiver's UTC time there, which its SIH simulator leaves 0: checked on PX4 SITL SIH).
 """
 
 from __future__ import annotations
@@ -335,8 +336,9 @@ class SimAutopilot:
             cog = round(math.degrees(math.atan2(ve, vn)) * 100.0) % 36000
         else:
             vel = cog = 65535
+        time_usec = 0 if self.dialect == "px4" else round(boot_s * 1e6)
         return mavlink.MAVLink_gps_raw_int_message(
-            round(boot_s * 1e6), fix.fix_type, round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7),
+            time_usec, fix.fix_type, round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7),
             round((fix.height_m - self.geoid_undulation_m) * 1000.0), 120, 180, vel, cog,
             fix.satellites, 0, _mm(fix.sigma_h_m), _mm(fix.sigma_v_m), _mm(fix.sigma_vel_mps))
 

@@ -100,7 +100,11 @@ def _sigma_m(acc_mm: int, dop_x100: int, uere_m: float) -> float:
 
 
 def gps_time_boot_s(time_usec: int, unix_minus_boot_us: int | None) -> float | None:
-    """GPS_RAW_INT ``time_usec`` as time since boot: it may be boot time or Unix time."""
+    """GPS_RAW_INT ``time_usec`` as time since boot: it may be boot time or Unix time, or 0 when
+    the autopilot has no time for the fix (PX4 sends the receiver's UTC time, 0 under SIH):
+    None then, and the link stamps the fix on arrival."""
+    if time_usec <= 0:
+        return None
     if time_usec < UNIX_EPOCH_THRESHOLD_US:
         return time_usec * 1e-6
     if unix_minus_boot_us is None:

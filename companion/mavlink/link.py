@@ -100,7 +100,7 @@ class MavlinkLink:
         self._pending_sync_ns: dict[int, None] = {}
         self._last_imu_boot_s: float | None = None
         self._last_imu_arrival_s = 0.0
-        self._last_gps_usec: int | None = None
+        self._last_gps_key: object = None
         self._unix_minus_boot_us: int | None = None
         self._conn = None
         self._conn_failing = False
@@ -385,7 +385,7 @@ class MavlinkLink:
         self.plan.restart()
         self._next_sync_s = 0.0
         self._last_imu_boot_s = None
-        self._last_gps_usec = None
+        self._last_gps_key = None
         log.info("streams re-requested: %s", why)
 
     def _observe_boot(self, time_boot_s: float, now: float) -> None:
@@ -426,10 +426,12 @@ class MavlinkLink:
         self._emit(ImuSample(t_s, reading.accel_body_mps2, reading.gyro_radps, dt_s))
 
     def _on_gps(self, msg: object, now: float) -> None:
-        if msg.time_usec == self._last_gps_usec:
+        # a fix without a time (time_usec 0: PX4 SIH) is told from a repeat by its contents
+        key = msg.time_usec or (msg.lat, msg.lon, msg.alt, msg.vel, msg.cog, msg.eph)
+        if key == self._last_gps_key:
             self.counters["gnss_repeated"] += 1
             return
-        self._last_gps_usec = msg.time_usec
+        self._last_gps_key = key
         fix = decode_gps_raw_int(msg, self._gnss_options)
         boot_s = gps_time_boot_s(msg.time_usec, self._unix_minus_boot_us)
         fix.t_s = now if boot_s is None else self.mapper.to_companion(boot_s, now)

@@ -107,6 +107,7 @@ def test_gps_time_boot_or_unix():
     unix_us = 1_765_000_000_000_000
     assert gps_time_boot_s(unix_us, None) is None
     assert gps_time_boot_s(unix_us, unix_us - 7_000_000) == pytest.approx(7.0)
+    assert gps_time_boot_s(0, unix_us - 7_000_000) is None  # PX4 SIH: no time for the fix
 
 
 def test_attitude_and_origin():

@@ -273,6 +273,19 @@ async def test_tcp_reconnects_after_the_autopilot_restarts(udp_port):
 
 
 @run_async
+async def test_px4_gps_raw_int_without_time_is_stamped_on_arrival(udp_port):
+    """PX4 (SIH) sends GPS_RAW_INT with time_usec 0: every fix is used, not one then "repeats",
+    and it is stamped now, not at the autopilot's boot (issue 11)."""
+    async with linked(udp_port, "px4") as (link, _):
+        items = await collect(link, lambda it: count(it, GnssFix) >= 4)
+        assert link.counters["gnss_repeated"] == 0
+        imu_t = np.array([i.t_s for i in items if isinstance(i, ImuSample)])
+        fix_t = np.array([i.t_s for i in items if isinstance(i, GnssFix)])
+        assert np.all(np.diff(fix_t) > 0.05)  # 5 Hz fixes, each stamped when it came
+        assert np.min(np.abs(imu_t - fix_t[-1])) < 0.5  # on the IMU's time axis
+
+
+@run_async
 async def test_faster_than_real_time_with_a_shared_sim_clock(udp_port):
     async with linked(udp_port, "px4", clock=ScaledClock(speedup=4.0), seed=1) as (link, _):
         items = await collect(link, lambda it: count(it, ImuSample) >= 800)

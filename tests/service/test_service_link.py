@@ -111,6 +111,32 @@ def test_link_drop_and_reconnect():
     asyncio.run(main())
 
 
+def test_px4_on_the_ground_starts_within_10_s():
+    """PX4 SITL SIH at rest on the ground (GPS_RAW_INT time_usec 0, HIGHRES_IMU, TIMESYNC
+    requests): the service navigates and sends VISION_POSITION_ESTIMATE within 10 s (issue 11)."""
+    async def main() -> None:
+        clock = ScaledClock(2.0)
+        port = free_udp_port()
+        service = Service(config(port), clock=clock)
+        task = asyncio.create_task(service.run())
+        await asyncio.sleep(0.2)
+        t0_s = clock.now()
+        autopilot = SimAutopilot(StationarySource(LAT, LON, imu_rate_hz=250.0), "px4",
+                                 connect=f"udpout:127.0.0.1:{port}", clock=clock).start()
+        try:
+            assert await wait_for(lambda: len(autopilot.state.vpe) > 0, 30.0), \
+                service.pipeline.status
+            assert autopilot.state.vpe[0].recv_t_s - t0_s < 10.0
+            assert service.pipeline.started_how in ("static", "gnss+attitude")
+            assert abs(autopilot.state.vpe[-1].lat_deg - LAT) < 3e-4
+        finally:
+            service.request_stop()
+            await task
+            autopilot.stop()
+
+    asyncio.run(main())
+
+
 def test_autopilot_reboot_reinitialises_with_reset_counter():
     async def main() -> None:
         clock = ScaledClock(4.0)
