@@ -1,0 +1,1 @@
+"""Tests against real autopilot SITL binaries (skipped where none is available)."""

@@ -1,0 +1,124 @@
+"""PX4 SITL (SIH quad, no GNSS in EKF2) flies on companion's VISION_POSITION_ESTIMATE.
+
+EKF2_GPS_CTRL=0 takes GNSS out of PX4's estimator and EKF2_EV_CTRL=3 fuses external vision
+(horizontal and vertical position): any horizontal position EKF2 has comes from companion,
+which runs INS + GNSS on PX4's HIGHRES_IMU and GPS_RAW_INT (config/px4.toml, no camera).
+Issue 11: the service used to wait for ATTITUDE forever on this stack.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from companion.mavlink._pymavlink import mavlink
+from companion.nav.earth import offset_geodetic
+from companion.service.config import load_config
+from companion.service.service import Service
+from sitl.gcs import Gcs, ServiceThread, horizontal_m
+from sitl.stacks import binary, px4_tree, started
+
+pytestmark = pytest.mark.timeout(180)
+REPO = Path(__file__).resolve().parents[2]
+PARAMS = {"EKF2_GPS_CTRL": 0, "EKF2_EV_CTRL": 3, "EKF2_EV_DELAY": 0, "COM_RC_IN_MODE": 4}
+LEG_NE_M = (25.0, 15.0)
+
+
+def free_instance() -> int:
+    """A PX4 instance whose onboard port (14540 + i) and GCS port (18570 + i) are free."""
+    for i in range(1, 10):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+            try:
+                a.bind(("127.0.0.1", 14540 + i))
+                b.bind(("127.0.0.1", 18570 + i))
+            except OSError:
+                continue
+            return i
+    pytest.skip("no free PX4 SITL instance ports")
+
+
+def test_px4_sih_quad_flies_on_companion(tmp_path):
+    px4, etc = px4_tree(binary("COMPANION_PX4", "px4/bin/px4"), tmp_path)
+    instance = free_instance()
+    env = {"PX4_SIM_MODEL": "sihsim_quadx", "PX4_SIMULATOR": "sihsim",
+           "PATH": f"{px4.parent}:/usr/bin:/bin",
+           **{f"PX4_PARAM_{k}": str(v) for k, v in PARAMS.items()}}
+    cfg = load_config(REPO / "config" / "px4.toml")
+    cfg = replace(cfg, link=replace(cfg.link, connect=f"udpin:127.0.0.1:{14540 + instance}"),
+                  logging=replace(cfg.logging, status_s=1e9))
+    argv = [str(px4), "-d", "-i", str(instance), "-w", str(tmp_path / "w"), str(etc)]
+    with started(argv, tmp_path, env) as log_path:
+        service = ServiceThread(Service(cfg))
+        gcs = Gcs(f"udpout:127.0.0.1:{18570 + instance}")
+        try:
+            fly(service.service, gcs)
+        finally:
+            gcs.close()
+            service.stop()
+        assert "ERROR [px4] Startup script returned" not in log_path.read_text(errors="replace")
+
+
+def fly(service: Service, gcs: Gcs) -> None:
+    gcs.wait("PX4's HEARTBEAT", lambda: gcs.get("HEARTBEAT") is not None, 30.0)
+    for msg_id in (mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                   mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                   mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS):
+        gcs.stream(msg_id, 10.0)
+    gcs.wait("the service to see PX4", lambda: service.link.connected, 30.0)
+    t_link_s = time.monotonic()
+    gcs.wait("the service navigating", lambda: service.last_state is not None, 10.0)
+    start_s = time.monotonic() - t_link_s
+    assert service.link.imu_source == "HIGHRES_IMU"
+    # EKF2 has no GNSS: a horizontal position (absolute, with the origin companion set) that
+    # matches truth is companion's
+    gcs.wait("EKF2 fusing external vision", lambda: _ev_position(gcs), 30.0)
+    assert service.output.sent > 0
+    gcs.wait("EKF2 settled on the vision position", lambda: _error_m(gcs) < 1.5, 20.0)
+
+    truth0 = gcs.track.truth
+    gcs.recording = True
+    deadline = time.monotonic() + 60.0
+    while gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != mavlink.MAV_RESULT_ACCEPTED:
+        assert time.monotonic() < deadline, f"PX4 refused to arm: {gcs.texts[-8:]}"
+        time.sleep(1.0)
+    home_amsl_m = gcs.get("GLOBAL_POSITION_INT").alt * 1e-3
+    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
+                       home_amsl_m + 10.0) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.wait("10 m up", lambda: gcs.track.estimate[2] > 8.5, 40.0)
+    lat, lon, _ = offset_geodetic(math.radians(truth0[0]), math.radians(truth0[1]), 0.0,
+                                  (*LEG_NE_M, 0.0))
+    target = (math.degrees(lat), math.degrees(lon))
+    assert gcs.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, *target,
+                       home_amsl_m + 10.0) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.wait("the end of the leg", lambda: horizontal_m(*gcs.track.truth, *target) < 2.0, 40.0)
+    assert gcs.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
+                       math.nan) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.wait("landed", lambda: gcs.track.estimate[2] < 0.5, 40.0)
+    gcs.recording = False
+
+    errors = gcs.track.errors_m
+    rms_m = gcs.track.rms_m()
+    print(f"PX4 SIH: service navigating {start_s:.1f} s after the link came up; EKF2 vs truth "
+          f"{rms_m:.2f} m RMS, max {max(errors):.2f} m over {len(errors)} samples; landed "
+          f"{horizontal_m(*gcs.track.truth, *target):.2f} m from the leg's end")
+    assert start_s < 10.0
+    assert len(errors) > 100
+    assert rms_m < 2.0 and max(errors) < 5.0
+    assert service.pipeline.reset_counter == 0
+
+
+def _ev_position(gcs: Gcs) -> bool:
+    status = gcs.get("ESTIMATOR_STATUS")
+    wanted = mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_HORIZ_ABS
+    return status is not None and status.flags & wanted == wanted and _error_m(gcs) < 10.0
+
+
+def _error_m(gcs: Gcs) -> float:
+    t, e = gcs.track.truth, gcs.track.estimate
+    return math.inf if t is None or e is None else horizontal_m(*t, *e[:2])
