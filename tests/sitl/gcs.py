@@ -17,9 +17,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.mavlink._pymavlink import mavlink, mavutil
-from companion.nav.earth import offset_ne_m
+from companion.nav.earth import offset_geodetic, offset_ne_m
 from companion.service.service import Service
 
+UNSUPPORTED_MAV_FRAME = 9  # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, newer than pymavlink's
 TRUTH = {"SIMSTATE": ("lat", "lng"), "HIL_STATE_QUATERNION": ("lat", "lon")}
 
 
@@ -123,6 +124,23 @@ class Gcs:
                 time.sleep(0.05)
         raise AssertionError(f"no COMMAND_ACK for {command}; autopilot said {self.texts[-12:]}")
 
+    def command_int(self, command: int, p1: float, p2: float, p3: float, p4: float,
+                    lat_deg: float, lon_deg: float, alt_amsl_m: float) -> int:
+        """COMMAND_INT in MAV_FRAME_GLOBAL (AMSL), once; the MAV_RESULT."""
+        with self._lock:
+            n = len(self.acks)
+        self.conn.mav.command_int_send(self.target, 1, mavlink.MAV_FRAME_GLOBAL, command, 0, 0,
+                                       p1, p2, p3, p4, round(lat_deg * 1e7), round(lon_deg * 1e7),
+                                       alt_amsl_m)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            with self._lock:
+                for cmd, result in self.acks[n:]:
+                    if cmd == command:
+                        return result
+            time.sleep(0.05)
+        raise AssertionError(f"no COMMAND_ACK for {command}; autopilot said {self.texts[-12:]}")
+
     def stream(self, msg_id: int, rate_hz: float) -> None:
         assert self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id,
                             1e6 / rate_hz) == mavlink.MAV_RESULT_ACCEPTED
@@ -131,6 +149,59 @@ class Gcs:
         """PARAM_SET (as a float; both stacks take integers that way over MAVLink here)."""
         self.conn.mav.param_set_send(self.target, 1, name.encode(), value,
                                      mavlink.MAV_PARAM_TYPE_REAL32)
+
+
+def error_m(gcs: Gcs) -> float:
+    """Autopilot estimate vs truth now (inf before both arrived)."""
+    t, e = gcs.track.truth, gcs.track.estimate
+    return math.inf if t is None or e is None else horizontal_m(*t, *e[:2])
+
+
+@dataclass
+class Flight:
+    """What ``fly_leg`` measured."""
+
+    rms_m: float
+    p95_m: float  # the latest truth and estimate pair up to one stream period apart
+    max_m: float
+    samples: int
+    landing_error_m: float  # truth at touchdown from the planned landing point
+
+    def __str__(self) -> str:
+        return (f"estimate vs truth {self.rms_m:.2f} m RMS, 95 % {self.p95_m:.2f} m, max "
+                f"{self.max_m:.2f} m over {self.samples} samples; landed "
+                f"{self.landing_error_m:.2f} m from the planned point")
+
+
+def fly_leg(gcs: Gcs, takeoff: Callable[[float], None], leg_ne_m: tuple[float, float],
+            alt_m: float = 10.0) -> Flight:
+    """Arm, ``takeoff(home_amsl_m)`` to ``alt_m``, fly ``leg_ne_m`` from launch, land there;
+    the autopilot's error against truth is recorded from arming to touchdown."""
+    lat0, lon0 = gcs.track.truth
+    gcs.recording = True
+    deadline = time.monotonic() + 60.0
+    while gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != mavlink.MAV_RESULT_ACCEPTED:
+        assert time.monotonic() < deadline, f"the autopilot refused to arm: {gcs.texts[-8:]}"
+        time.sleep(1.0)
+    home_amsl_m = gcs.get("GLOBAL_POSITION_INT").alt * 1e-3
+    takeoff(home_amsl_m)
+    gcs.wait(f"{alt_m:g} m up", lambda: gcs.track.estimate[2] > alt_m - 1.5, 40.0)
+    lat, lon, _ = offset_geodetic(math.radians(lat0), math.radians(lon0), 0.0, (*leg_ne_m, 0.0))
+    target = (math.degrees(lat), math.degrees(lon))
+    reposition = (mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan)
+    result = gcs.command_int(*reposition, *target, home_amsl_m + alt_m)
+    if result == UNSUPPORTED_MAV_FRAME:  # PX4 refuses this frame: as COMMAND_LONG
+        result = gcs.command(*reposition, *target, home_amsl_m + alt_m)
+    assert result == mavlink.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: {result} {gcs.texts[-5:]}"
+    gcs.wait("the end of the leg", lambda: horizontal_m(*gcs.track.truth, *target) < 2.0, 40.0)
+    assert gcs.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
+                       math.nan) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.wait("touchdown", lambda: gcs.track.estimate[2] < 0.5, 40.0)
+    gcs.recording = False
+    errors = gcs.track.errors_m
+    assert errors, "no estimate against truth was recorded"
+    return Flight(gcs.track.rms_m(), float(np.percentile(errors, 95)), max(errors), len(errors),
+                  horizontal_m(*gcs.track.truth, *target))
 
 
 class ServiceThread:

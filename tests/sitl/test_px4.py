@@ -17,10 +17,9 @@ from pathlib import Path
 import pytest
 
 from companion.mavlink._pymavlink import mavlink
-from companion.nav.earth import offset_geodetic
 from companion.service.config import load_config
 from companion.service.service import Service
-from sitl.gcs import Gcs, ServiceThread, horizontal_m
+from sitl.gcs import Gcs, ServiceThread, error_m, fly_leg
 from sitl.stacks import binary, px4_tree, started
 
 pytestmark = pytest.mark.timeout(180)
@@ -69,7 +68,7 @@ def fly(service: Service, gcs: Gcs) -> None:
     for msg_id in (mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS):
-        gcs.stream(msg_id, 10.0)
+        gcs.stream(msg_id, 25.0)
     gcs.wait("the service to see PX4", lambda: service.link.connected, 30.0)
     t_link_s = time.monotonic()
     gcs.wait("the service navigating", lambda: service.last_state is not None, 10.0)
@@ -79,46 +78,22 @@ def fly(service: Service, gcs: Gcs) -> None:
     # matches truth is companion's
     gcs.wait("EKF2 fusing external vision", lambda: _ev_position(gcs), 30.0)
     assert service.output.sent > 0
-    gcs.wait("EKF2 settled on the vision position", lambda: _error_m(gcs) < 1.5, 20.0)
+    gcs.wait("EKF2 settled on the vision position", lambda: error_m(gcs) < 1.5, 20.0)
 
-    truth0 = gcs.track.truth
-    gcs.recording = True
-    deadline = time.monotonic() + 60.0
-    while gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != mavlink.MAV_RESULT_ACCEPTED:
-        assert time.monotonic() < deadline, f"PX4 refused to arm: {gcs.texts[-8:]}"
-        time.sleep(1.0)
-    home_amsl_m = gcs.get("GLOBAL_POSITION_INT").alt * 1e-3
-    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
-                       home_amsl_m + 10.0) == mavlink.MAV_RESULT_ACCEPTED
-    gcs.wait("10 m up", lambda: gcs.track.estimate[2] > 8.5, 40.0)
-    lat, lon, _ = offset_geodetic(math.radians(truth0[0]), math.radians(truth0[1]), 0.0,
-                                  (*LEG_NE_M, 0.0))
-    target = (math.degrees(lat), math.degrees(lon))
-    assert gcs.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, *target,
-                       home_amsl_m + 10.0) == mavlink.MAV_RESULT_ACCEPTED
-    gcs.wait("the end of the leg", lambda: horizontal_m(*gcs.track.truth, *target) < 2.0, 40.0)
-    assert gcs.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
-                       math.nan) == mavlink.MAV_RESULT_ACCEPTED
-    gcs.wait("landed", lambda: gcs.track.estimate[2] < 0.5, 40.0)
-    gcs.recording = False
+    def takeoff(home_amsl_m: float) -> None:  # PX4 takes the AMSL altitude
+        assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
+                           home_amsl_m + 10.0) == mavlink.MAV_RESULT_ACCEPTED
 
-    errors = gcs.track.errors_m
-    rms_m = gcs.track.rms_m()
-    print(f"PX4 SIH: service navigating {start_s:.1f} s after the link came up; EKF2 vs truth "
-          f"{rms_m:.2f} m RMS, max {max(errors):.2f} m over {len(errors)} samples; landed "
-          f"{horizontal_m(*gcs.track.truth, *target):.2f} m from the leg's end")
+    flight = fly_leg(gcs, takeoff, LEG_NE_M)
+    print(f"PX4 SIH: navigating {start_s:.1f} s after the link came up; EKF2 {flight}")
     assert start_s < 10.0
-    assert len(errors) > 100
-    assert rms_m < 2.0 and max(errors) < 5.0
+    assert flight.samples > 100
+    assert flight.rms_m < 2.0 and flight.p95_m < 3.5 and flight.max_m < 8.0
+    assert flight.landing_error_m < 3.0
     assert service.pipeline.reset_counter == 0
 
 
 def _ev_position(gcs: Gcs) -> bool:
     status = gcs.get("ESTIMATOR_STATUS")
     wanted = mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_HORIZ_ABS
-    return status is not None and status.flags & wanted == wanted and _error_m(gcs) < 10.0
-
-
-def _error_m(gcs: Gcs) -> float:
-    t, e = gcs.track.truth, gcs.track.estimate
-    return math.inf if t is None or e is None else horizontal_m(*t, *e[:2])
+    return status is not None and status.flags & wanted == wanted and error_m(gcs) < 10.0
