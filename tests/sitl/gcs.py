@@ -107,48 +107,43 @@ class Gcs:
             time.sleep(0.1)
         raise AssertionError(f"timed out waiting for {what}; autopilot said {self.texts[-12:]}")
 
+    def _ack(self, command: int, after: int, timeout_s: float) -> int | None:
+        """The result of the first COMMAND_ACK for ``command`` past ``after`` acks, or None."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                for cmd, result in self.acks[after:]:
+                    if cmd == command:
+                        return result
+            time.sleep(0.05)
+        return None
+
     def command(self, command: int, *params: float, timeout_s: float = 5.0,
                 retries: int = 3) -> int:
         """COMMAND_LONG until acknowledged; returns the MAV_RESULT (asserting one came)."""
         p = [*params, *[0.0] * (7 - len(params))]
         for _ in range(retries):
-            with self._lock:
-                n = len(self.acks)
+            n = len(self.acks)
             self.conn.mav.command_long_send(self.target, 1, command, 0, *p)
-            deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline:
-                with self._lock:
-                    for cmd, result in self.acks[n:]:
-                        if cmd == command:
-                            return result
-                time.sleep(0.05)
+            result = self._ack(command, n, timeout_s)
+            if result is not None:
+                return result
         raise AssertionError(f"no COMMAND_ACK for {command}; autopilot said {self.texts[-12:]}")
 
     def command_int(self, command: int, p1: float, p2: float, p3: float, p4: float,
                     lat_deg: float, lon_deg: float, alt_amsl_m: float) -> int:
         """COMMAND_INT in MAV_FRAME_GLOBAL (AMSL), once; the MAV_RESULT."""
-        with self._lock:
-            n = len(self.acks)
+        n = len(self.acks)
         self.conn.mav.command_int_send(self.target, 1, mavlink.MAV_FRAME_GLOBAL, command, 0, 0,
                                        p1, p2, p3, p4, round(lat_deg * 1e7), round(lon_deg * 1e7),
                                        alt_amsl_m)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:
-            with self._lock:
-                for cmd, result in self.acks[n:]:
-                    if cmd == command:
-                        return result
-            time.sleep(0.05)
-        raise AssertionError(f"no COMMAND_ACK for {command}; autopilot said {self.texts[-12:]}")
+        result = self._ack(command, n, 5.0)
+        assert result is not None, f"no COMMAND_ACK for {command}; said {self.texts[-12:]}"
+        return result
 
     def stream(self, msg_id: int, rate_hz: float) -> None:
         assert self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id,
                             1e6 / rate_hz) == mavlink.MAV_RESULT_ACCEPTED
-
-    def set_param(self, name: str, value: float) -> None:
-        """PARAM_SET (as a float; both stacks take integers that way over MAVLink here)."""
-        self.conn.mav.param_set_send(self.target, 1, name.encode(), value,
-                                     mavlink.MAV_PARAM_TYPE_REAL32)
 
 
 def error_m(gcs: Gcs) -> float:
@@ -202,6 +197,20 @@ def fly_leg(gcs: Gcs, takeoff: Callable[[float], None], leg_ne_m: tuple[float, f
     assert errors, "no estimate against truth was recorded"
     return Flight(gcs.track.rms_m(), float(np.percentile(errors, 95)), max(errors), len(errors),
                   horizontal_m(*gcs.track.truth, *target))
+
+
+def fly_beside(service: Service, gcs: Callable[[], Gcs],
+               fly: Callable[[Service, Gcs], None]) -> None:
+    """``fly(service, gcs)`` with the service running on its own loop; both stopped after."""
+    runner = ServiceThread(service)
+    station = None
+    try:
+        station = gcs()
+        fly(service, station)
+    finally:
+        if station is not None:
+            station.close()
+        runner.stop()
 
 
 class ServiceThread:

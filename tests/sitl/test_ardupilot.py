@@ -18,7 +18,7 @@ from companion.loopback.autopilot import free_udp_port
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
-from sitl.gcs import Gcs, ServiceThread, error_m, fly_leg
+from sitl.gcs import Gcs, error_m, fly_beside, fly_leg
 from sitl.stacks import binary, started
 
 pytestmark = pytest.mark.timeout(180)
@@ -54,13 +54,7 @@ def test_arducopter_flies_on_companion(tmp_path):
     cfg = replace(cfg, link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}"),
                   logging=replace(cfg.logging, status_s=1e9))
     with started(argv, tmp_path):
-        service = ServiceThread(Service(cfg))
-        gcs = _connect(f"tcp:127.0.0.1:{5760 + 10 * instance}")
-        try:
-            fly(service.service, gcs)
-        finally:
-            gcs.close()
-            service.stop()
+        fly_beside(Service(cfg), lambda: _connect(f"tcp:127.0.0.1:{5760 + 10 * instance}"), fly)
 
 
 def _connect(url: str) -> Gcs:

@@ -19,7 +19,7 @@ import pytest
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import load_config
 from companion.service.service import Service
-from sitl.gcs import Gcs, ServiceThread, error_m, fly_leg
+from sitl.gcs import Gcs, error_m, fly_beside, fly_leg
 from sitl.stacks import binary, px4_tree, started
 
 pytestmark = pytest.mark.timeout(180)
@@ -53,13 +53,7 @@ def test_px4_sih_quad_flies_on_companion(tmp_path):
                   logging=replace(cfg.logging, status_s=1e9))
     argv = [str(px4), "-d", "-i", str(instance), "-w", str(tmp_path / "w"), str(etc)]
     with started(argv, tmp_path, env) as log_path:
-        service = ServiceThread(Service(cfg))
-        gcs = Gcs(f"udpout:127.0.0.1:{18570 + instance}")
-        try:
-            fly(service.service, gcs)
-        finally:
-            gcs.close()
-            service.stop()
+        fly_beside(Service(cfg), lambda: Gcs(f"udpout:127.0.0.1:{18570 + instance}"), fly)
         assert "ERROR [px4] Startup script returned" not in log_path.read_text(errors="replace")
 
 
