@@ -10,8 +10,10 @@ Dialects (see /work/shared/notes/autopilot-interfaces.md):
 
 * ``ardupilot``: RAW_IMU in mG / mrad/s (also SCALED_IMU, HIGHRES_IMU) on request;
 * ``px4``: refuses RAW_IMU (COMMAND_ACK FAILED), offers HIGHRES_IMU (SI) and SCALED_IMU,
-  sends TIMESYNC requests at 10 Hz, and GPS_RAW_INT with ``time_usec`` 0 (PX4 sends the
-  receiver's UTC time there, which its SIH simulator leaves 0: checked on PX4 SITL SIH).
+  sends TIMESYNC requests at 10 Hz, GPS_RAW_INT with ``time_usec`` 0 (PX4 sends the
+  receiver's UTC time there, which its SIH simulator leaves 0) and refuses the COMMAND_INT
+  MAV_CMD_DO_SET_GLOBAL_ORIGIN (result COMMAND_UNSUPPORTED_MAV_FRAME) but takes the
+  SET_GPS_GLOBAL_ORIGIN message: both checked on PX4 SITL SIH.
 """
 
 from __future__ import annotations
@@ -27,7 +29,11 @@ from typing import Protocol
 import numpy as np
 
 from companion.mavlink import apgeo
-from companion.mavlink._pymavlink import mavlink, mavutil
+from companion.mavlink._pymavlink import (
+    MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME,
+    mavlink,
+    mavutil,
+)
 from companion.mavlink.connection import setup_signing
 from companion.mavlink.decode import GlobalOrigin
 from companion.mavlink.output import ardupilot_errors
@@ -377,6 +383,10 @@ class SimAutopilot:
             elif name == "COMMAND_LONG":
                 self._command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4,
                                             msg.param5, msg.param6, msg.param7))
+            elif name == "COMMAND_INT" and self.dialect == "px4" \
+                    and msg.command == mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN:
+                self.state.commands.append((msg.command, ()))  # refused as the real PX4 does
+                self._ack(msg.command, MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME)
             elif name == "COMMAND_INT":
                 self._command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4,
                                             msg.x, msg.y, msg.z))

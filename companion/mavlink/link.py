@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from companion.mavlink import connection
-from companion.mavlink._pymavlink import mavlink
+from companion.mavlink._pymavlink import mavlink, result_name
 from companion.mavlink.decode import (
     IMU_MESSAGES,
     AutopilotAttitude,
@@ -466,18 +466,17 @@ class MavlinkLink:
             self._emit(origin)
 
     def _on_ack(self, msg: object, now: float) -> None:
-        result = mavlink.enums["MAV_RESULT"].get(msg.result)
-        result_name = result.name if result else str(msg.result)
+        result = result_name(msg.result)
         if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             refused = self.plan.on_ack(msg.result)
             if refused is not None:
-                self._event("stream_refused", f"{refused} {result_name}")
+                self._event("stream_refused", f"{refused} {result}")
             return
         if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE:  # our origin polling: count only
-            self.counters[f"request_message_{result_name}"] += 1
+            self.counters[f"request_message_{result}"] += 1
             return
         cmd = mavlink.enums["MAV_CMD"].get(msg.command)
-        self._event("command_ack", f"{cmd.name if cmd else msg.command} {result_name}")
+        self._event("command_ack", f"{cmd.name if cmd else msg.command} {result}")
         if msg.command == mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN:
             self._next_origin_req_s = 0.0
 

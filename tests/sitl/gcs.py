@@ -16,11 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.mavlink._pymavlink import mavlink, mavutil
+from companion.mavlink._pymavlink import MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, mavlink, mavutil
 from companion.nav.earth import offset_geodetic, offset_ne_m
 from companion.service.service import Service
 
-UNSUPPORTED_MAV_FRAME = 9  # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, newer than pymavlink's
 TRUTH = {"SIMSTATE": ("lat", "lng"), "HIL_STATE_QUATERNION": ("lat", "lon")}
 
 
@@ -185,7 +184,7 @@ def fly_leg(gcs: Gcs, takeoff: Callable[[float], None], leg_ne_m: tuple[float, f
     target = (math.degrees(lat), math.degrees(lon))
     reposition = (mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan)
     result = gcs.command_int(*reposition, *target, home_amsl_m + alt_m)
-    if result == UNSUPPORTED_MAV_FRAME:  # PX4 refuses this frame: as COMMAND_LONG
+    if result == MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME:  # PX4: send it as COMMAND_LONG
         result = gcs.command(*reposition, *target, home_amsl_m + alt_m)
     assert result == mavlink.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: {result} {gcs.texts[-5:]}"
     gcs.wait("the end of the leg", lambda: horizontal_m(*gcs.track.truth, *target) < 2.0, 40.0)
