@@ -9,7 +9,9 @@ Three verdicts, each from the part that knows best:
 
 Changes are reported once (STATUSTEXT); the numbers periodically (NAMED_VALUE_FLOAT); the heartbeat
 carries a MAV_STATE. The EKF source-set switch has hysteresis: to vision at once when GNSS is
-judged lost or spoofed, back to GNSS only after it has been good for ``ekf_switch_back_s``.
+judged lost or spoofed while the filter navigates (before it has started there is nothing to
+fuse: the "lost" of a service still waiting for its first fix must not move the autopilot off
+GNSS), back to GNSS only after it has been good for ``ekf_switch_back_s``.
 """
 
 from __future__ import annotations
@@ -101,7 +103,8 @@ class HealthMonitor:
         if gnss != "good":  # the hold counts uninterrupted good GNSS only
             self._gnss_good_since_s = math.nan
         if gnss in ("lost", "spoof_suspected"):
-            want = self.cfg.ekf_source_set_vision
+            navigating = self.current.filter == "ok"
+            want = self.cfg.ekf_source_set_vision if navigating else self.source_set
         elif gnss == "good":
             if math.isnan(self._gnss_good_since_s):
                 self._gnss_good_since_s = t_s

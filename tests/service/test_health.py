@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from companion.mavlink._pymavlink import mavlink
 from companion.service import health
 from companion.service.config import HealthConfig
 from companion.service.health import Health, HealthMonitor
+from companion.types import NavState
+
+NAV = NavState(0.0, 47.0, 8.0, 500.0, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
+               np.zeros(3), np.zeros(3), np.eye(15))  # a filter navigating
 
 
 def test_mav_state_numbers_are_common_xml() -> None:
@@ -33,20 +38,31 @@ def test_heartbeat_state_of_each_verdict(gnss: str, vision: str, filt: str, stat
 def test_source_set_switches_at_once_and_back_after_the_hold() -> None:
     cfg = HealthConfig(ekf_source_switch=True, ekf_switch_back_s=5.0)
     monitor = HealthMonitor(cfg, vision_stale_s=2.0, vision_configured=True)
-    monitor.assess(0.0, "good", None, 0.0)
+    monitor.assess(0.0, "good", NAV, 0.0)
     assert monitor.wanted_source_set(0.0) is None  # starts on the GNSS set
-    monitor.assess(1.0, "spoof_suspected", None, 1.0)
+    monitor.assess(1.0, "spoof_suspected", NAV, 1.0)
     assert monitor.wanted_source_set(1.0) == cfg.ekf_source_set_vision
     assert monitor.wanted_source_set(1.1) is None  # asked once
-    monitor.assess(2.0, "good", None, 2.0)
+    monitor.assess(2.0, "good", NAV, 2.0)
     assert monitor.wanted_source_set(2.0) is None
     assert monitor.wanted_source_set(6.9) is None  # good for 4.9 s: not yet
-    monitor.assess(6.95, "degraded", None, 6.95)  # not good: the hold starts again
+    monitor.assess(6.95, "degraded", NAV, 6.95)  # not good: the hold starts again
     assert monitor.wanted_source_set(6.95) is None
-    monitor.assess(7.0, "good", None, 7.0)
+    monitor.assess(7.0, "good", NAV, 7.0)
     assert monitor.wanted_source_set(7.0) is None
     assert monitor.wanted_source_set(11.9) is None
     assert monitor.wanted_source_set(12.0) == cfg.ekf_source_set_gnss
+
+
+def test_no_switch_to_vision_before_the_filter_navigates() -> None:
+    """At start GNSS reads "lost" until the first fix: the autopilot must stay on GNSS (seen
+    on ArduPilot SITL: it was switched to ExternalNav before companion sent anything)."""
+    monitor = HealthMonitor(HealthConfig(ekf_source_switch=True), 2.0, False)
+    monitor.assess(0.0, "lost", None, 0.0)
+    assert monitor.current.filter == "initialising"
+    assert monitor.wanted_source_set(0.0) is None
+    monitor.assess(1.0, "lost", NAV, 0.0)  # navigating (INS only) with GNSS lost: switch
+    assert monitor.wanted_source_set(1.0) == monitor.cfg.ekf_source_set_vision
 
 
 def test_switching_off_never_asks() -> None:

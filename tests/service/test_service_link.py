@@ -111,18 +111,26 @@ def test_link_drop_and_reconnect():
     asyncio.run(main())
 
 
+async def service_and_autopilot(
+    speedup: float, dialect: str = "ardupilot", imu_rate_hz: float = 100.0,
+) -> tuple[ScaledClock, Service, asyncio.Task, SimAutopilot]:
+    """A running service, then (0.2 s later) a simulated autopilot at rest sending to it."""
+    clock = ScaledClock(speedup)
+    port = free_udp_port()
+    service = Service(config(port), clock=clock)
+    task = asyncio.create_task(service.run())
+    await asyncio.sleep(0.2)
+    autopilot = SimAutopilot(StationarySource(LAT, LON, imu_rate_hz=imu_rate_hz), dialect,
+                             connect=f"udpout:127.0.0.1:{port}", clock=clock).start()
+    return clock, service, task, autopilot
+
+
 def test_px4_on_the_ground_starts_within_10_s():
     """PX4 SITL SIH at rest on the ground (GPS_RAW_INT time_usec 0, HIGHRES_IMU, TIMESYNC
     requests): the service navigates and sends VISION_POSITION_ESTIMATE within 10 s (issue 11)."""
     async def main() -> None:
-        clock = ScaledClock(2.0)
-        port = free_udp_port()
-        service = Service(config(port), clock=clock)
-        task = asyncio.create_task(service.run())
-        await asyncio.sleep(0.2)
-        t0_s = clock.now()
-        autopilot = SimAutopilot(StationarySource(LAT, LON, imu_rate_hz=250.0), "px4",
-                                 connect=f"udpout:127.0.0.1:{port}", clock=clock).start()
+        clock, service, task, autopilot = await service_and_autopilot(2.0, "px4", 250.0)
+        t0_s = clock.now()  # the autopilot has just started
         try:
             assert await wait_for(lambda: len(autopilot.state.vpe) > 0, 30.0), \
                 service.pipeline.status
@@ -139,13 +147,7 @@ def test_px4_on_the_ground_starts_within_10_s():
 
 def test_autopilot_reboot_reinitialises_with_reset_counter():
     async def main() -> None:
-        clock = ScaledClock(4.0)
-        port = free_udp_port()
-        service = Service(config(port), clock=clock)
-        task = asyncio.create_task(service.run())
-        await asyncio.sleep(0.2)
-        autopilot = SimAutopilot(StationarySource(LAT, LON, imu_rate_hz=100.0),
-                                 connect=f"udpout:127.0.0.1:{port}", clock=clock).start()
+        _, service, task, autopilot = await service_and_autopilot(4.0)
         try:
             assert await wait_for(lambda: len(autopilot.state.vpe) > 40, 20.0)
             counter_before = autopilot.state.vpe[-1].reset_counter

@@ -140,6 +140,11 @@ class Gcs:
         assert result is not None, f"no COMMAND_ACK for {command}; said {self.texts[-12:]}"
         return result
 
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET as a float (ArduPilot stores every parameter as one); not awaited."""
+        self.conn.mav.param_set_send(self.target, 1, name.encode(), value,
+                                     mavlink.MAV_PARAM_TYPE_REAL32)
+
     def stream(self, msg_id: int, rate_hz: float) -> None:
         assert self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id,
                             1e6 / rate_hz) == mavlink.MAV_RESULT_ACCEPTED

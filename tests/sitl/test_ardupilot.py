@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -25,6 +27,11 @@ pytestmark = pytest.mark.timeout(180)
 HOME = "-35.363261,149.165230,584,0"  # ArduPilot's own test site (CMAC)
 PARAMS = {"VISO_TYPE": 1, "VISO_DELAY_MS": 10, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 0,
           "EK3_SRC1_POSZ": 1, "EK3_SRC1_YAW": 1}
+# the integrator's setup for GNSS loss: set 1 GNSS, set 2 companion (docs/sitl.md)
+SOURCE_SET_PARAMS = {"VISO_TYPE": 1, "VISO_DELAY_MS": 10, "EK3_SRC1_POSXY": 3,
+                     "EK3_SRC1_VELXY": 3, "EK3_SRC1_POSZ": 1, "EK3_SRC1_YAW": 1,
+                     "EK3_SRC2_POSXY": 6, "EK3_SRC2_VELXY": 0, "EK3_SRC2_POSZ": 1,
+                     "EK3_SRC2_YAW": 1}
 LEG_NE_M = (30.0, 20.0)
 COPTER_GUIDED = 4
 
@@ -42,15 +49,30 @@ def free_instance() -> int:
 
 
 def test_arducopter_flies_on_companion(tmp_path):
+    run_copter(tmp_path, PARAMS, ServiceConfig(), fly)
+
+
+def test_arducopter_source_set_follows_the_gnss_verdict(tmp_path):
+    """EK3_SRC1 GPS, EK3_SRC2 ExternalNav: GNSS jammed on the ground (SIM_GPS1_ENABLE=0; 4.7
+    renamed SIM_GPS_DISABLE), the service's verdict switches EKF3 to companion within 5 s, and
+    back once GNSS is good again."""
+    cfg = ServiceConfig()
+    cfg = replace(cfg, health=replace(cfg.health, ekf_source_switch=True, ekf_switch_back_s=5.0))
+    run_copter(tmp_path, SOURCE_SET_PARAMS, cfg, jam)
+
+
+def run_copter(tmp_path: Path, params: dict[str, float], cfg: ServiceConfig,
+               fly: Callable[[Service, Gcs], None]) -> None:
+    """ArduCopter SITL (its parameters plus ``params``) with the service on SERIAL1 and a
+    ground station on SERIAL0, ``fly(service, gcs)``."""
     copter = binary("COMPANION_ARDUCOPTER", "ardupilot/arducopter")
     parms = copter.parent / "copter.parm"
     extra = tmp_path / "companion.parm"
-    extra.write_text("".join(f"{k} {v}\n" for k, v in PARAMS.items()))
+    extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
     defaults = f"{parms},{extra}" if parms.is_file() else str(extra)
     instance, port = free_instance(), free_udp_port()
     argv = [str(copter), "--model", "+", "--speedup", "1", "--defaults", defaults,
             "-I", str(instance), "--home", HOME, "--serial1", f"udpclient:127.0.0.1:{port}"]
-    cfg = ServiceConfig()
     cfg = replace(cfg, link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}"),
                   logging=replace(cfg.logging, status_s=1e9))
     with started(argv, tmp_path):
@@ -69,12 +91,38 @@ def _connect(url: str) -> Gcs:
             time.sleep(0.5)
 
 
-def fly(service: Service, gcs: Gcs) -> None:
+def _sending(service: Service, gcs: Gcs) -> None:
     gcs.wait("ArduPilot's HEARTBEAT", lambda: gcs.get("HEARTBEAT") is not None, 30.0)
     for msg_id in (mavlink.MAVLINK_MSG_ID_SIMSTATE, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
         gcs.stream(msg_id, 25.0)
     gcs.wait("the service to see ArduPilot", lambda: service.link.connected, 30.0)
     gcs.wait("the service sending", lambda: service.output.sent > 0, 60.0)
+
+
+def jam(service: Service, gcs: Gcs) -> None:
+    _sending(service, gcs)
+    gcs.wait("GNSS judged good", lambda: service.health.current.gnss == "good", 30.0)
+    assert service.health.source_set == 1
+    assert not any("is using external nav" in t for t in gcs.texts)
+    gcs.set_param("SIM_GPS1_ENABLE", 0)
+    t_jam_s = time.monotonic()
+    gcs.wait("GNSS judged lost", lambda: service.health.current.gnss == "lost", 30.0)
+    t_verdict_s = time.monotonic()
+    gcs.wait("EKF3 on external nav", lambda: any("is using external nav" in t
+                                                  for t in gcs.texts), 20.0)
+    switch_s = time.monotonic() - t_verdict_s
+    assert service.health.source_set == 2
+    gcs.set_param("SIM_GPS1_ENABLE", 1)
+    t_unjam_s = time.monotonic()
+    gcs.wait("the switch back to GNSS", lambda: service.health.source_set == 1, 60.0)
+    print(f"ArduCopter: GNSS judged lost {t_verdict_s - t_jam_s:.1f} s after the jam, EKF3 on "
+          f"companion {switch_s:.1f} s after that verdict, back on GNSS "
+          f"{time.monotonic() - t_unjam_s:.1f} s after GNSS returned")
+    assert switch_s < 5.0
+
+
+def fly(service: Service, gcs: Gcs) -> None:
+    _sending(service, gcs)
     gcs.wait("EKF3 using external nav", lambda: any(
         "is using external nav" in t for t in gcs.texts), 60.0)
     gcs.wait("EKF3 settled on the vision position", lambda: error_m(gcs) < 1.5, 30.0)
