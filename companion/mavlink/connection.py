@@ -7,8 +7,10 @@ from importlib.util import find_spec
 from pathlib import Path
 
 from companion.mavlink._pymavlink import mavutil
+from companion.mavlink.udpin import UdpinConnection
 
 NETWORK_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+LISTENING_UDP_SCHEMES = ("udpin", "udp")  # pymavlink's ``udp:`` listens like ``udpin:``
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamp epoch
 
 
@@ -30,9 +32,13 @@ def check_connection_string(connect: str) -> None:
 def open_connection(
     connect: str, baud: int, source_system: int, source_component: int
 ) -> mavutil.mavfile:
-    """A pymavlink connection (MAVLink 2, robust parsing: bad bytes become BAD_DATA)."""
+    """A pymavlink connection (MAVLink 2, robust parsing: bad bytes become BAD_DATA); a
+    listening UDP one answers a single peer (``UdpinConnection``)."""
     check_connection_string(connect)
-    if connect.partition(":")[0] not in NETWORK_SCHEMES and find_spec("serial") is None:
+    scheme, _, address = connect.partition(":")
+    if scheme in LISTENING_UDP_SCHEMES:
+        return UdpinConnection(address, source_system, source_component)
+    if scheme not in NETWORK_SCHEMES and find_spec("serial") is None:
         raise RuntimeError(f"{connect}: serial devices need the pyserial package")
     conn = mavutil.mavlink_connection(
         connect,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -34,11 +35,18 @@ from companion.mavlink.decode import (
     gps_time_boot_s,
 )
 from companion.mavlink.options import LinkOptions
+from companion.mavlink.origin import OriginGate, OriginRules
+from companion.mavlink.reboot import RebootDetector, RebootRules
 from companion.mavlink.streams import StreamPlan
 from companion.mavlink.timesync import TimeMapper
+from companion.mavlink.udpin import PeerLock, UdpinConnection
 from companion.types import GnssFix, ImuSample
 
 log = logging.getLogger(__name__)
+
+WARN_EVERY_S = 10.0  # a kind of suspicious frame is logged at most this often (all are counted)
+SIGNATURE_REJECTED = "Invalid signature"  # pymavlink's BAD_DATA reason: unsigned or bad signature
+SUSPICIOUS = ("origin_", "boot_time_", "reboot_held_off", "ignored_address", "signature_rejected")
 
 AUTOPILOT_KINDS = {
     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
@@ -50,8 +58,9 @@ AUTOPILOT_KINDS = {
 class LinkEvent:
     """Something the service must react to.
 
-    kinds: ``vehicle`` (first autopilot HEARTBEAT), ``link_lost``, ``link_restored``,
-    ``reboot`` (time since boot went back; streams are re-requested), ``imu_source`` (the IMU
+    kinds: ``vehicle`` (first autopilot HEARTBEAT), ``peer_locked`` (udpin: replies now go to
+    this address), ``link_lost``, ``link_restored``, ``reboot`` (time since boot went back,
+    proven by ``companion.mavlink.reboot``; streams are re-requested), ``imu_source`` (the IMU
     message now used), ``stream_refused``, ``streams_stalled`` (no IMU although the autopilot is
     there: asked again), ``imu_gap``, ``command_ack``, ``connection_error``.
     """
@@ -81,6 +90,14 @@ class MavlinkLink:
         self.imu_source: str | None = None
         self.health = mavlink.MAV_STATE_BOOT
         self.mapper = TimeMapper(options.reboot_threshold_s)
+        self.reboots = RebootDetector(RebootRules(
+            options.reboot_threshold_s, options.reboot_samples, options.reboot_confirm_s,
+            options.reboot_holdoff_s,
+        ))
+        self.origin_gate = OriginGate(OriginRules(options.origin_max_distance_m,
+                                                  options.origin_confirmations))
+        self.peer = PeerLock(options.timeout_s, options.peer_relock_heartbeats)
+        self._next_warn_s: dict[str, float] = {}
         self.plan = StreamPlan(
             options.imu_rate_hz, options.gnss_rate_hz, options.attitude_rate_hz,
             options.system_time_rate_hz, options.imu_candidates,
@@ -175,6 +192,10 @@ class MavlinkLink:
         self.send(self._command_long(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                      mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
 
+    def set_position_hint(self, lat_deg: float, lon_deg: float) -> None:
+        """Where the vehicle is (our solution): a reported EKF origin is judged against it."""
+        self.origin_gate.position = (lat_deg, lon_deg)
+
     def target(self) -> tuple[int, int]:
         """(system id, component id) of the autopilot."""
         return self._sysid or 1, self._compid
@@ -241,6 +262,8 @@ class MavlinkLink:
             )
             if self._signing_key is not None:
                 connection.setup_signing(conn, self._signing_key)
+            if isinstance(conn, UdpinConnection):
+                conn.peer = self.peer.address
         except (OSError, ValueError) as exc:
             self.counters["connection_errors"] += 1
             if not self._conn_failing:  # one event per outage, every attempt counted
@@ -331,7 +354,7 @@ class MavlinkLink:
                 self.counters["stream_stalls"] += 1
                 self._event("streams_stalled", "no IMU message: streams requested again")
                 self.plan.restart()
-        if self.origin is None and now >= self._next_origin_req_s:
+        if (self.origin is None or self.origin_gate.changing) and now >= self._next_origin_req_s:
             self._next_origin_req_s = now + 2.0
             self.request_origin()
 
@@ -344,9 +367,14 @@ class MavlinkLink:
     def _handle(self, msg: object, now: float) -> None:
         name = msg.get_type()
         if name == "BAD_DATA":
-            self.counters["bad_data"] += 1
+            if msg.reason == SIGNATURE_REJECTED:
+                self._suspicious("signature_rejected", "unsigned or badly signed frame", now)
+            else:
+                self.counters["bad_data"] += 1
             return
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if not self._from_peer(msg, sysid, compid, now):
+            return
         if name == "HEARTBEAT":
             self._on_heartbeat(msg, sysid, compid, now)
             return
@@ -359,16 +387,50 @@ class MavlinkLink:
             if handler is not None:
                 handler(self, msg, now)
         except Rejected as exc:
-            self.counters[exc.reason] += 1
+            if exc.reason.startswith(SUSPICIOUS):
+                self._suspicious(exc.reason, str(exc), now)
+            else:
+                self.counters[exc.reason] += 1
+
+    def _suspicious(self, reason: str, detail: str, now: float) -> None:
+        """Count a frame that may be forged; log it at most every WARN_EVERY_S per reason."""
+        self.counters[reason] += 1
+        if now >= self._next_warn_s.get(reason, -math.inf):
+            self._next_warn_s[reason] = now + WARN_EVERY_S
+            log.warning("mavlink rejected %s (%d so far; logged at most every %.0f s)",
+                        detail, self.counters[reason], WARN_EVERY_S)
+
+    def _is_autopilot_heartbeat(self, msg: object, sysid: int, compid: int) -> bool:
+        """Not a ground station, another companion or a gimbal; the locked vehicle's id."""
+        return (msg.get_type() == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+                and msg.type != mavlink.MAV_TYPE_GCS
+                and compid == self.options.autopilot_component
+                and (not self._sysid or sysid == self._sysid))
+
+    def _from_peer(self, msg: object, sysid: int, compid: int, now: float) -> bool:
+        """udpin: only the locked autopilot address is heard (and answered); see ``PeerLock``."""
+        conn = self._conn
+        if not isinstance(conn, UdpinConnection):
+            return True
+        address = conn.rx_address
+        locked = self.peer.address
+        if not self.peer.accepts(address, self._is_autopilot_heartbeat(msg, sysid, compid), now):
+            self._suspicious("ignored_address", f"frame from {address[0]}:{address[1]}, "
+                             "not the autopilot's address", now)
+            return False
+        if self.peer.address != locked:
+            with self._send_lock:
+                conn.peer = self.peer.address
+            self._event("peer_locked", f"{address[0]}:{address[1]}")
+        return True
 
     def _on_heartbeat(self, msg: object, sysid: int, compid: int, now: float) -> None:
-        if (msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS
-                or compid != self.options.autopilot_component):
+        if not self._is_autopilot_heartbeat(msg, sysid, compid):
+            if self._sysid and sysid != self._sysid:
+                self.counters["ignored_source"] += 1
             return  # a ground station, another companion, a gimbal: not the autopilot
-        if self._sysid and sysid != self._sysid:
-            self.counters["ignored_source"] += 1
-            return
         self._last_hb_s = now
+        self.reboots.heartbeat(now)
         if not self._vehicle_seen:
             self._vehicle_seen = True
             self._sysid, self._compid, self._autopilot = sysid, compid, msg.autopilot
@@ -389,11 +451,22 @@ class MavlinkLink:
         log.info("streams re-requested: %s", why)
 
     def _observe_boot(self, time_boot_s: float, now: float) -> None:
-        if self.mapper.observe(time_boot_s, now):
+        """A current boot-time stamp; ``Rejected`` (the message dropped) if off the timeline."""
+        if self.reboots.observe(time_boot_s, now):
             self._on_reboot(f"time since boot went back to {time_boot_s:.3f} s")
+        self.mapper.observe(time_boot_s, now)
+
+    def _reboot_allowed(self, now: float) -> bool:
+        """TIMESYNC's reboot evidence, subject to the same hold-off (counted when held off)."""
+        if self.reboots.may_reboot(now):
+            return True
+        self._suspicious("reboot_held_off", "TIMESYNC offset fell back within the hold-off", now)
+        return False
 
     def _on_reboot(self, why: str) -> None:
         self.counters["reboots"] += 1
+        self.mapper.reset()
+        self.origin_gate.forget()
         self.origin = None
         self._unix_minus_boot_us = None
         self._restart_after("autopilot reboot")
@@ -401,6 +474,7 @@ class MavlinkLink:
 
     def _on_imu(self, msg: object, now: float) -> None:
         reading = decode_imu(msg, self.options.imu_limits)
+        self._observe_boot(reading.time_boot_s, now)
         if reading.source != self.imu_source:
             requested = self.plan.imu_requested
             silent = now - self._last_imu_arrival_s > self.options.imu_switch_s
@@ -410,7 +484,6 @@ class MavlinkLink:
             self.imu_source = reading.source
             self._last_imu_boot_s = None
             self._event("imu_source", reading.source)
-        self._observe_boot(reading.time_boot_s, now)
         last = self._last_imu_boot_s
         if last is not None and reading.time_boot_s <= last:
             same = reading.time_boot_s == last
@@ -433,6 +506,7 @@ class MavlinkLink:
         fix = decode_gps_raw_int(msg, self._gnss_options)
         boot_s = gps_time_boot_s(msg.time_usec, self._unix_minus_boot_us)
         fix.t_s = now if boot_s is None else self.mapper.to_companion(boot_s, now)
+        self.origin_gate.position = (fix.lat_deg, fix.lon_deg)
         self._emit(fix)
 
     def _on_attitude(self, msg: object, now: float) -> None:
@@ -453,13 +527,22 @@ class MavlinkLink:
         if msg.ts1 in self._pending_sync_ns:
             del self._pending_sync_ns[msg.ts1]
             rejected = self.mapper.timesync.rejected
-            if self.mapper.observe_sync(msg.ts1 * 1e-9, msg.tc1 * 1e-9, now):
+            if self.mapper.observe_sync(msg.ts1 * 1e-9, msg.tc1 * 1e-9, now,
+                                        lambda: self._reboot_allowed(now)):
+                self.reboots.rebooted(now)
                 self._on_reboot(f"TIMESYNC offset fell back, uptime {msg.tc1 * 1e-9:.3f} s")
             self.counters["timesync_rejected"] += self.mapper.timesync.rejected - rejected
 
     def _on_origin(self, msg: object, now: float) -> None:
         origin = decode_global_origin(msg, self.geoid_undulation_m)
-        if origin != self.origin:
+        try:
+            taken = self.origin_gate.take(origin, self.origin, now)
+        finally:
+            if self.origin_gate.changing:  # ask the autopilot itself at once
+                self._next_origin_req_s = min(self._next_origin_req_s, now)
+        if taken:
+            if self.origin is not None:
+                log.warning("EKF origin changed from %s to %s", self.origin, origin)
             self.origin = origin
             self._emit(origin)
 

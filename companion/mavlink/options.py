@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from companion.config import ConfigError, check_section, option
 from companion.mavlink import connection
 from companion.mavlink.decode import ImuLimits
+from companion.mavlink.origin import MAX_ORIGIN_DISTANCE_M
 from companion.mavlink.streams import IMU_CANDIDATES
 
 
@@ -40,6 +41,10 @@ class LinkOptions:
     )
     signing_key_file: str = option("", "file with a 32-byte MAVLink 2 signing key (hex or raw); "
                                        "empty = unsigned")
+    origin_max_distance_m: float = option(
+        MAX_ORIGIN_DISTANCE_M, "an EKF origin (GPS_GLOBAL_ORIGIN) further than this from the "
+                               "vehicle (GNSS fix or our solution) is refused as implausible, "
+                               "and no position this far from the origin is sent (m)", gt=0)
     timeout_s: float = option(3.0, "no autopilot HEARTBEAT for this long = link lost; a stream "
                                    "connection is then reopened", gt=0)
     reconnect_s: float = option(1.0, "delay between reconnection attempts", gt=0)
@@ -57,6 +62,17 @@ class LinkOptions:
     reboot_threshold_s: float = option(1.0, "autopilot boot time going back by more than this = "
                                             "a reboot (streams are requested again)",
                                        internal=True)
+    reboot_samples: int = option(5, "consecutive low boot-time stamps that prove a reboot "
+                                    "(fewer: rejected, counted)", internal=True, min=1)
+    reboot_confirm_s: float = option(0.5, "the low stamps must span this long and include an "
+                                          "autopilot HEARTBEAT", internal=True, min=0)
+    reboot_holdoff_s: float = option(5.0, "no second reboot within this long of one",
+                                     internal=True, min=0)
+    origin_confirmations: int = option(3, "reports in a row that a held EKF origin changed "
+                                          "before the new one is taken", internal=True, min=1)
+    peer_relock_heartbeats: int = option(2, "udpin: autopilot HEARTBEATs in a row from a new "
+                                            "address, the locked one silent for timeout_s, "
+                                            "before replies go there", internal=True, min=1)
     imu_gap_s: float = option(0.1, "IMU samples further apart than this are counted and "
                                    "reported as a gap", internal=True)
     imu_switch_s: float = option(1.0, "the IMU message in use silent this long: take another",
@@ -75,3 +91,11 @@ class LinkOptions:
             connection.check_connection_string(self.connect)
         except ValueError as exc:
             raise ConfigError("link.connect", str(exc)) from exc
+        if self.signing_key_file:  # read as ``run`` will, so ``config --check`` refuses it too
+            try:
+                connection.read_signing_key(self.signing_key_file)
+            except OSError as exc:
+                raise ConfigError("link.signing_key_file",
+                                  f"cannot read {self.signing_key_file}: {exc.strerror}") from exc
+            except ValueError as exc:
+                raise ConfigError("link.signing_key_file", str(exc)) from exc

@@ -21,6 +21,7 @@ import numpy as np
 from companion.mavlink import apgeo
 from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import GlobalOrigin, Rejected
+from companion.mavlink.origin import MAX_ORIGIN_DISTANCE_M
 from companion.nav.rotations import quat_to_dcm
 from companion.types import NavState
 
@@ -126,16 +127,23 @@ class VpeEncoder:
     # ODOMETRY frame_id: ArduPilot takes only LOCAL_FRD; PX4 reads LOCAL_NED as north-aligned
     # and LOCAL_FRD as of unknown heading
     odometry_frame: int = mavlink.MAV_FRAME_LOCAL_FRD
+    # further from the origin is no position the autopilot can decode sensibly (a wrong origin)
+    max_offset_m: float = MAX_ORIGIN_DISTANCE_M
 
     def __post_init__(self) -> None:
         self.reset_counter = Counter(self.jump_m)
         self._last_usec = -1
 
     def local_ned_m(self, state: NavState) -> np.ndarray:
+        """Position relative to the origin; ``Rejected`` beyond ``max_offset_m``."""
         o = self.origin
-        return apgeo.ned_from_geodetic(
+        ned_m = apgeo.ned_from_geodetic(
             o.lat_deg, o.lon_deg, o.height_m, state.lat_deg, state.lon_deg, state.height_m
         )
+        offset_m = math.hypot(float(ned_m[0]), float(ned_m[1]))
+        if offset_m > self.max_offset_m:
+            raise Rejected("far_from_origin", f"{offset_m / 1000.0:.1f} km from the EKF origin")
+        return ned_m
 
     def _usec(self, t_s: float) -> int:
         usec = round(t_s * 1e6)
@@ -145,7 +153,8 @@ class VpeEncoder:
         return usec
 
     def encode(self, state: NavState) -> object:
-        """Raises ``Rejected`` (state_not_finite, output_time_not_increasing) instead of sending."""
+        """Raises ``Rejected`` (state_not_finite, far_from_origin, output_time_not_increasing)
+        instead of sending."""
         _require_finite(state)
         ned_m = self.local_ned_m(state)
         usec = self._usec(state.t_s)
@@ -297,6 +306,7 @@ class AutopilotOutput:
         encoding: Encoding | None = None,
         jump_m: float = 2.0,
         unix_clock: Callable[[], float] = time.time,
+        max_offset_m: float = MAX_ORIGIN_DISTANCE_M,
     ) -> None:
         if message not in self.MESSAGES:
             raise ValueError(f"output message {message!r} is not one of {self.MESSAGES}")
@@ -306,6 +316,7 @@ class AutopilotOutput:
         self.encoding = encoding
         self.jump_m = jump_m
         self.unix_clock = unix_clock  # GPS week/ms of GPS_INPUT
+        self.max_offset_m = max_offset_m
         self.rejected: dict[str, int] = {}
         self.sent = 0
         self._encoder: VpeEncoder | None = None
@@ -325,7 +336,8 @@ class AutopilotOutput:
             px4 = self.link.autopilot_kind() == "px4"
             encoding = self.encoding or ("variance" if px4 else "ardupilot")
             frame = mavlink.MAV_FRAME_LOCAL_NED if px4 else mavlink.MAV_FRAME_LOCAL_FRD
-            self._encoder = VpeEncoder(origin, encoding, self.min_sigma_m, self.jump_m, frame)
+            self._encoder = VpeEncoder(origin, encoding, self.min_sigma_m, self.jump_m, frame,
+                                       self.max_offset_m)
             if old is not None:  # a new origin moves every local position: a jump
                 self._encoder.reset_counter.value = (old.reset_counter.value + 1) % 256
         return self._encoder

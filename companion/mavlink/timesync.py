@@ -10,14 +10,16 @@ Two offset sources, ``offset = autopilot_boot_s - companion_s``:
   was stamped, so ``boot_s - arrival_s`` is at most the true offset; the window maximum is the
   least-delayed message. Used only until a TIMESYNC estimate exists.
 
-Reboots: time since boot falling back by more than a threshold, or a TIMESYNC offset that
-drops by more than the threshold from the previous one (this also catches a reboot whose new
-uptime already exceeds the old; a stalled reader cannot fake it, its RTT would be rejected).
+Reboots: a TIMESYNC offset that drops by more than the threshold from the previous one (this
+also catches a reboot whose new uptime already exceeds the old; a stalled reader cannot fake
+it, its RTT would be rejected). Time since boot falling back is judged, on consistent evidence,
+by ``companion.mavlink.reboot``.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +52,11 @@ class TimeSync:
         self._samples.append(sample)
         self._fit = self._fit_line()
         return sample
+
+    def discard_latest(self) -> None:
+        """Drop the newest exchange again (one that must not move the mapping)."""
+        self._samples.pop()
+        self._fit = self._fit_line() if self._samples else None
 
     def latest(self) -> SyncSample | None:
         return self._samples[-1] if self._samples else None
@@ -108,42 +115,34 @@ class ArrivalSync:
 
 
 class TimeMapper:
-    """Maps autopilot boot time to the companion clock and detects autopilot reboots.
-
-    A reboot is declared when a current time since boot (IMU, ATTITUDE, SYSTEM_TIME; not the
-    GPS time of the last fix, which stalls) falls back by more than ``reboot_threshold_s``.
-    """
+    """Maps autopilot boot time to the companion clock; a TIMESYNC offset that falls back by
+    more than ``reboot_threshold_s`` reveals a reboot."""
 
     def __init__(self, reboot_threshold_s: float = 1.0) -> None:
         self.timesync = TimeSync()
         self.arrival = ArrivalSync()
         self.reboot_threshold_s = reboot_threshold_s
-        self.latest_boot_s: float | None = None
 
-    def observe_sync(self, ts1_s: float, tc1_s: float, t_recv_s: float) -> bool:
-        """Feed a TIMESYNC reply; True when its offset reveals a reboot (state reset)."""
+    def observe_sync(self, ts1_s: float, tc1_s: float, t_recv_s: float,
+                     reboot_allowed: Callable[[], bool] = lambda: True) -> bool:
+        """Feed a TIMESYNC reply; True when its offset reveals a reboot (state reset). An offset
+        that fell back while ``reboot_allowed()`` says no is dropped, the mapping kept."""
         previous = self.timesync.latest()
         sample = self.timesync.add_exchange(ts1_s, tc1_s, t_recv_s)
         if sample is None or previous is None:
             return False
         if sample.offset_s < previous.offset_s - self.reboot_threshold_s:
+            if not reboot_allowed():
+                self.timesync.discard_latest()
+                return False
             self.reset()
             self.timesync.add_exchange(ts1_s, tc1_s, t_recv_s)
             return True
         return False
 
-    def observe(self, time_boot_s: float, arrival_s: float) -> bool:
-        """Feed a current boot-time stamp; returns True when it reveals a reboot (state reset)."""
-        rebooted = (
-            self.latest_boot_s is not None
-            and time_boot_s < self.latest_boot_s - self.reboot_threshold_s
-        )
-        if rebooted:
-            self.reset()
-        if self.latest_boot_s is None or time_boot_s > self.latest_boot_s:
-            self.latest_boot_s = time_boot_s
+    def observe(self, time_boot_s: float, arrival_s: float) -> None:
+        """Feed a current boot-time stamp (one ``companion.mavlink.reboot`` accepted)."""
         self.arrival.add(time_boot_s, arrival_s)
-        return rebooted
 
     def offset_s(self, t_s: float | None = None) -> float | None:
         """boot - companion offset (at companion time ``t_s``, default the latest sample)."""
@@ -167,4 +166,3 @@ class TimeMapper:
     def reset(self) -> None:
         self.timesync.reset()
         self.arrival.reset()
-        self.latest_boot_s = None

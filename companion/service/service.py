@@ -118,7 +118,8 @@ class Service:
                               observers[0] if observers else ServiceObserver())
         self.link = MavlinkLink(cfg.link, clock=self.clock.now)
         self.output = (None if cfg.output.message == "none" else
-                       AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m))
+                       AutopilotOutput(self.link, cfg.output.message, cfg.output.min_sigma_m,
+                                       max_offset_m=cfg.link.origin_max_distance_m))
         vision_on = cfg.vision.enabled and frame_source is not None
         self.pipeline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
             use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record))
@@ -344,6 +345,7 @@ class Service:
             event(log, "navigating", how=self.pipeline.started_how, t_s=t_s,
                   resets=self.pipeline.reset_counter)
         self.last_state = state
+        self.link.set_position_hint(state.lat_deg, state.lon_deg)
         self.history.add(state)
         if self.recorder is not None:
             self.recorder.record_state(state)

@@ -340,7 +340,7 @@ async def test_signed_link_rejects_unsigned_autopilot(udp_port, tmp_path):
             peer.send(_heartbeat().pack(mav_encoder))
         await asyncio.sleep(0.5)
         assert not link.connected
-        assert link.counters["bad_data"] >= 10
+        assert link.counters["signature_rejected"] >= 10
     finally:
         peer.close()
         await link.close()

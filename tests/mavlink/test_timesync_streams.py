@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from companion.mavlink._pymavlink import mavlink
+from companion.mavlink.decode import Rejected
+from companion.mavlink.reboot import RebootDetector, RebootRules
 from companion.mavlink.streams import MSG_IDS, StreamPlan
 from companion.mavlink.timesync import TimeMapper, TimeSync
 
@@ -63,13 +65,49 @@ def test_reboot_detected_from_timesync_even_when_new_uptime_is_longer():
     assert m.offset_s() == pytest.approx(4.0 - 110.0, abs=1e-3)
 
 
-def test_reboot_detected_when_boot_time_goes_back():
+def test_timesync_fall_back_within_the_hold_off_keeps_the_mapping():
     m = TimeMapper(reboot_threshold_s=1.0)
-    assert not any(m.observe(t, t + 50.0) for t in np.arange(0.0, 30.0, 0.5))
-    assert not m.observe(29.2, 80.0)  # a late message, within the threshold
-    assert m.observe(0.3, 80.5)
-    assert m.latest_boot_s == pytest.approx(0.3)
-    assert m.offset_s() == pytest.approx(0.3 - 80.5)  # old estimate discarded
+    for k in range(5):
+        m.observe_sync(100.0 + k, 2.0 + k + 0.0005, 100.001 + k)
+    before = m.offset_s()
+    assert not m.observe_sync(110.0, 4.0005, 110.001, reboot_allowed=lambda: False)
+    assert m.offset_s() == before
+
+
+def test_reboot_needs_a_consistent_low_timeline_with_a_heartbeat():
+    d = RebootDetector(RebootRules(threshold_s=1.0, samples=5, confirm_s=0.5, holdoff_s=5.0))
+    for t in np.arange(0.0, 30.0, 0.1):
+        assert not d.observe(t, t + 50.0)
+    assert not d.observe(29.2, 80.0)  # a late message, within the threshold
+    d.heartbeat(80.0)
+    # low stamps interleaved with the old timeline: never a reboot however many arrive
+    for k in range(100):
+        with pytest.raises(Rejected, match="boot_time_low"):
+            d.observe(0.3 + 0.01 * k, 80.0 + 0.01 * k)
+        assert not d.observe(30.0 + 0.01 * k, 80.0 + 0.01 * k)
+    # ahead of the timeline faster than time passes: refused, the timeline kept
+    with pytest.raises(Rejected, match="boot_time_jump"):
+        d.observe(1000.0, 81.1)
+    assert d.latest_boot_s == pytest.approx(30.99)
+    # the old timeline stops, a new one runs: a reboot after 5 stamps over 0.5 s and a
+    # HEARTBEAT among them
+    stamps = [(5.0 + 0.1 * k, 82.0 + 0.1 * k) for k in range(10)]
+    verdicts = []
+    for k, (boot, arrival) in enumerate(stamps):
+        if k == 7:
+            d.heartbeat(arrival)
+        try:
+            verdicts.append(d.observe(boot, arrival))
+        except Rejected as exc:
+            verdicts.append(exc.reason)
+    assert verdicts == ["boot_time_low"] * 7 + [True, False, False]
+    # another one at once is held off
+    for k in range(8):
+        d.heartbeat(83.0 + 0.1 * k)
+        with pytest.raises(Rejected, match=r"boot_time_low|reboot_held_off"):
+            d.observe(0.1 + 0.1 * k, 83.0 + 0.1 * k)
+    with pytest.raises(Rejected, match="reboot_held_off"):
+        d.observe(0.9, 83.9)
 
 
 def test_stream_plan_px4_fallback_and_restart():
