@@ -46,7 +46,9 @@ log = logging.getLogger(__name__)
 
 WARN_EVERY_S = 10.0  # a kind of suspicious frame is logged at most this often (all are counted)
 SIGNATURE_REJECTED = "Invalid signature"  # pymavlink's BAD_DATA reason: unsigned or bad signature
-SUSPICIOUS = ("origin_", "boot_time_", "reboot_held_off", "ignored_address", "signature_rejected")
+SUSPICIOUS = ("origin_null_island", "origin_bad_position", "origin_implausible",
+              "origin_change_unconfirmed", "boot_time_", "reboot_held_off", "ignored_address",
+              "signature_rejected")
 
 AUTOPILOT_KINDS = {
     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
@@ -506,6 +508,8 @@ class MavlinkLink:
         fix = decode_gps_raw_int(msg, self._gnss_options)
         boot_s = gps_time_boot_s(msg.time_usec, self._unix_minus_boot_us)
         fix.t_s = now if boot_s is None else self.mapper.to_companion(boot_s, now)
+        if self.origin is None and self.origin_gate.position is None:
+            self._next_origin_req_s = now  # an origin refused as unverified can be judged now
         self.origin_gate.position = (fix.lat_deg, fix.lon_deg)
         self._emit(fix)
 
