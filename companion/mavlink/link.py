@@ -306,8 +306,6 @@ class MavlinkLink:
         msg = conn.recv_msg()
         now = self.clock()
         if msg is not None:
-            if self.raw_tap is not None:
-                self.raw_tap(msg.get_msgbuf(), now, True)
             self._handle(msg, now)
         self._housekeeping(now)
         if msg is None and self._conn is not None:
@@ -371,12 +369,14 @@ class MavlinkLink:
         if name == "BAD_DATA":
             if msg.reason == SIGNATURE_REJECTED:
                 self._suspicious("signature_rejected", "unsigned or badly signed frame", now)
-            else:
-                self.counters["bad_data"] += 1
+                return
+            self._tap(msg, now)
+            self.counters["bad_data"] += 1
             return
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if not self._from_peer(msg, sysid, compid, now):
             return
+        self._tap(msg, now)
         if name == "HEARTBEAT":
             self._on_heartbeat(msg, sysid, compid, now)
             return
@@ -393,6 +393,12 @@ class MavlinkLink:
                 self._suspicious(exc.reason, str(exc), now)
             else:
                 self.counters[exc.reason] += 1
+
+    def _tap(self, msg: object, now: float) -> None:
+        """The recorder gets what the link heard: not unsigned frames on a signed link nor
+        frames from another address, which a replay (no key, no addresses) would take."""
+        if self.raw_tap is not None:
+            self.raw_tap(msg.get_msgbuf(), now, True)
 
     def _suspicious(self, reason: str, detail: str, now: float) -> None:
         """Count a frame that may be forged; log it at most every WARN_EVERY_S per reason."""

@@ -243,6 +243,8 @@ async def test_udpin_answers_only_the_autopilot_address_never_a_stray_sender(udp
         await collect(link, lambda it: count(it, GlobalOrigin) == 1
                       and count(it, ImuSample) >= 20)
         held = link.origin
+        recorded: list[bytes] = []
+        link.raw_tap = lambda data, t_s, rx: rx and recorded.append(bytes(data))
         stray = stray_socket(udp_port)
         try:
             got = await _stray_attack(link, ap, stray, encoder, 100)
@@ -250,6 +252,9 @@ async def test_udpin_answers_only_the_autopilot_address_never_a_stray_sender(udp
             assert len(ap.state.vpe) == 100
             assert link.counters["ignored_address"] >= 300
             assert link.origin == held and link.counters["reboots"] == 0
+            # the recorder got the autopilot's frames only: a replay cannot take the stray's
+            origins = [m for m in parsed(recorded) if m.get_type() == "GPS_GLOBAL_ORIGIN"]
+            assert recorded and all(m.latitude != 0 for m in origins)
         finally:
             stray.close()
 
@@ -274,6 +279,7 @@ async def test_udpin_relocks_only_when_the_autopilot_address_falls_silent(udp_po
         second.send(encoder(_heartbeat()))
         items = await collect(link, lambda it: bool(events(it, "peer_locked")))
         assert events(items, "peer_locked")[0].detail.endswith(str(second.getsockname()[1]))
+        drain(first)  # what was sent before the re-lock
         await asyncio.sleep(1.2)  # a HEARTBEAT of ours is due every second
         assert drain(second) and not drain(first)
     finally:
@@ -329,3 +335,24 @@ def test_config_check_refuses_a_missing_or_short_signing_key(tmp_path, capsys, c
     assert "link.signing_key_file" in capsys.readouterr().err
     key.write_bytes(KEY)
     assert config_cli.handler(check) == 0
+
+
+@run_async
+async def test_without_gnss_an_origin_is_judged_against_our_solution(udp_port, encoder):
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}",
+                                   origin_max_distance_m=5000.0))
+    await link.start()
+    ap = _raw_peer(udp_port)
+    try:
+        ap.send(encoder(_heartbeat()))
+        await collect(link, lambda it: bool(events(it, "vehicle")))
+        link.set_position_hint(47.1, 8.0)  # the service's solution, no GNSS on the link
+        ap.send(encoder(_origin(47.0, 8.0)))  # 11 km: beyond the configured 5 km
+        await wait_for(lambda: link.counters["origin_implausible"] == 1, "refused", link)
+        link.set_position_hint(47.02, 8.0)
+        ap.send(encoder(_origin(47.0, 8.0)))
+        await collect(link, lambda it: count(it, GlobalOrigin) == 1)
+        assert link.origin.lat_deg == pytest.approx(47.0)
+    finally:
+        ap.close()
+        await link.close()
