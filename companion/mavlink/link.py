@@ -423,6 +423,9 @@ class MavlinkLink:
         address = conn.rx_address
         locked = self.peer.address
         if not self.peer.accepts(address, self._is_autopilot_heartbeat(msg, sysid, compid), now):
+            if locked is None:  # e.g. the autopilot's streams before its first HEARTBEAT
+                self.counters["before_peer_lock"] += 1
+                return False
             self._suspicious("ignored_address", f"frame from {address[0]}:{address[1]}, "
                              "not the autopilot's address", now)
             return False

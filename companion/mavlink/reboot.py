@@ -7,8 +7,8 @@ resets in 20 s). A reboot is declared only when
 * ``samples`` consecutive current-time stamps (IMU, ATTITUDE, SYSTEM_TIME, PX4's TIMESYNC
   request) lie more than ``threshold_s`` below the latest accepted one, with no stamp of the
   old timeline between them (the real autopilot, still running, interleaves its own);
-* they form one timeline: never going back, advancing no faster than their arrival allows
-  (``allowed_advance_s``);
+* they form one timeline, never going back (its rate is not bounded: SITL's clock may run
+  several times faster than ours with ``--speedup``);
 * they span at least ``confirm_s`` of arrival time and an autopilot HEARTBEAT arrived
   during them (a rebooted autopilot heart-beats on its new timeline);
 * the previous reboot is at least ``holdoff_s`` old (a real boot takes seconds).
@@ -29,7 +29,6 @@ from companion.mavlink.decode import Rejected
 class _Candidate:
     """A run of low stamps that may be the rebooted autopilot's new timeline."""
 
-    first_boot_s: float
     first_arrival_s: float
     last_boot_s: float
     count: int = 1
@@ -113,14 +112,8 @@ class RebootDetector:
 
     def _extend_candidate(self, time_boot_s: float, arrival_s: float) -> None:
         c = self._candidate
-        consistent = (
-            c is not None
-            and time_boot_s >= c.last_boot_s
-            and time_boot_s - c.first_boot_s
-            <= allowed_advance_s(arrival_s - c.first_arrival_s, self.rules)
-        )
-        if consistent:
+        if c is not None and time_boot_s >= c.last_boot_s:
             c.last_boot_s = time_boot_s
             c.count += 1
         else:
-            self._candidate = _Candidate(time_boot_s, arrival_s, time_boot_s)
+            self._candidate = _Candidate(arrival_s, time_boot_s)
