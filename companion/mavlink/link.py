@@ -114,6 +114,7 @@ class MavlinkLink:
         self._next_hb_s = 0.0
         self._next_sync_s = 0.0
         self._next_origin_req_s = 0.0
+        self._last_origin_req_s = -math.inf
         self._next_stall_check_s = 0.0
         self._stall_wait_s = options.stall_s
         self._pending_sync_ns: dict[int, None] = {}
@@ -356,6 +357,7 @@ class MavlinkLink:
                 self.plan.restart()
         if (self.origin is None or self.origin_gate.changing) and now >= self._next_origin_req_s:
             self._next_origin_req_s = now + 2.0
+            self._last_origin_req_s = now
             self.request_origin()
 
     def _remember_sync(self, ts1_ns: int) -> None:
@@ -464,6 +466,7 @@ class MavlinkLink:
     def _observe_boot(self, time_boot_s: float, now: float) -> None:
         """A current boot-time stamp; ``Rejected`` (the message dropped) if off the timeline."""
         if self.reboots.observe(time_boot_s, now):
+            self.mapper.reset()  # (a TIMESYNC reboot resets it itself, keeping its new sample)
             self._on_reboot(f"time since boot went back to {time_boot_s:.3f} s")
         self.mapper.observe(time_boot_s, now)
 
@@ -476,7 +479,6 @@ class MavlinkLink:
 
     def _on_reboot(self, why: str) -> None:
         self.counters["reboots"] += 1
-        self.mapper.reset()
         self.origin_gate.forget()
         self.origin = None
         self._unix_minus_boot_us = None
@@ -548,11 +550,14 @@ class MavlinkLink:
 
     def _on_origin(self, msg: object, now: float) -> None:
         origin = decode_global_origin(msg, self.geoid_undulation_m)
+        was_changing = self.origin_gate.changing
         try:
             taken = self.origin_gate.take(origin, self.origin, now)
         finally:
-            if self.origin_gate.changing:  # ask the autopilot itself at once
-                self._next_origin_req_s = min(self._next_origin_req_s, now)
+            if self.origin_gate.changing and not was_changing:  # ask the autopilot now (at
+                # most every 0.5 s however a forger alternates), then every 2 s while pending
+                self._next_origin_req_s = min(self._next_origin_req_s,
+                                              self._last_origin_req_s + 0.5)
         if taken:
             if self.origin is not None:
                 log.warning("EKF origin changed from %s to %s", self.origin, origin)

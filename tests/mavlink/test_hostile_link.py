@@ -109,18 +109,20 @@ async def test_origin_must_be_plausible_and_a_change_needs_consistent_reports(ud
         await wait_for(lambda: link.counters["origin_change_unconfirmed"] == 1, "held", link)
         assert link.origin == held
 
-        def asked() -> bool:
-            return any(m.get_type() == "COMMAND_LONG"
+        def requests() -> int:
+            return sum(m.get_type() == "COMMAND_LONG"
                        and m.command == mavlink.MAV_CMD_REQUEST_MESSAGE
                        and int(m.param1) == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
                        for m in parsed(drain(ap)))
 
-        await wait_for(asked, "origin request", link, timeout_s=3.0)
-        # the real answer interrupts the run; a forger repeating a new origin must start over
-        for lat in (47.0, 47.2, 47.2, 47.0, 47.2):
+        await wait_for(lambda: requests() > 0, "origin request", link, timeout_s=3.0)
+        # the real answer interrupts the run; a forger repeating a new origin must start over,
+        # and alternating origins do not make us ask at message rate
+        for lat in (47.0, 47.2, 47.2, 47.0, 47.2) + (47.0, 47.2) * 20:
             ap.send(encoder(_origin(lat, 8.0)))
-        await wait_for(lambda: link.counters["origin_change_unconfirmed"] == 4, "held", link)
+        await wait_for(lambda: link.counters["origin_change_unconfirmed"] == 24, "held", link)
         assert link.origin == held
+        assert requests() <= 3
         # a consistent run over more than a second is a real change
         for _ in range(3):
             ap.send(encoder(_origin(47.1, 8.0)))
