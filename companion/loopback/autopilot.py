@@ -9,8 +9,11 @@ ArduPilot's convention and recorded with their receive time for scoring against 
 Dialects (see /work/shared/notes/autopilot-interfaces.md):
 
 * ``ardupilot``: RAW_IMU in mG / mrad/s (also SCALED_IMU, HIGHRES_IMU) on request;
-* ``px4``: refuses RAW_IMU (COMMAND_ACK FAILED), offers HIGHRES_IMU (SI) and SCALED_IMU, and
-  sends TIMESYNC requests at 10 Hz.
+* ``px4``: refuses RAW_IMU (COMMAND_ACK FAILED), offers HIGHRES_IMU (SI) and SCALED_IMU,
+  sends TIMESYNC requests at 10 Hz, GPS_RAW_INT with ``time_usec`` 0 (PX4 sends the
+  receiver's UTC time there, which its SIH simulator leaves 0) and refuses the COMMAND_INT
+  MAV_CMD_DO_SET_GLOBAL_ORIGIN (result COMMAND_UNSUPPORTED_MAV_FRAME) but takes the
+  SET_GPS_GLOBAL_ORIGIN message: both checked on PX4 SITL SIH.
 """
 
 from __future__ import annotations
@@ -26,7 +29,11 @@ from typing import Protocol
 import numpy as np
 
 from companion.mavlink import apgeo
-from companion.mavlink._pymavlink import mavlink, mavutil
+from companion.mavlink._pymavlink import (
+    MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME,
+    mavlink,
+    mavutil,
+)
 from companion.mavlink.connection import setup_signing
 from companion.mavlink.decode import GlobalOrigin
 from companion.mavlink.output import ardupilot_errors
@@ -335,8 +342,9 @@ class SimAutopilot:
             cog = round(math.degrees(math.atan2(ve, vn)) * 100.0) % 36000
         else:
             vel = cog = 65535
+        time_usec = 0 if self.dialect == "px4" else round(boot_s * 1e6)
         return mavlink.MAVLink_gps_raw_int_message(
-            round(boot_s * 1e6), fix.fix_type, round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7),
+            time_usec, fix.fix_type, round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7),
             round((fix.height_m - self.geoid_undulation_m) * 1000.0), 120, 180, vel, cog,
             fix.satellites, 0, _mm(fix.sigma_h_m), _mm(fix.sigma_v_m), _mm(fix.sigma_vel_mps))
 
@@ -375,6 +383,10 @@ class SimAutopilot:
             elif name == "COMMAND_LONG":
                 self._command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4,
                                             msg.param5, msg.param6, msg.param7))
+            elif name == "COMMAND_INT" and self.dialect == "px4" \
+                    and msg.command == mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN:
+                self.state.commands.append((msg.command, ()))  # refused as the real PX4 does
+                self._ack(msg.command, MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME)
             elif name == "COMMAND_INT":
                 self._command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4,
                                             msg.x, msg.y, msg.z))
