@@ -27,15 +27,15 @@ from fuzzing.tally import Tally  # noqa: E402
 
 
 def _print(tallies: list[Tally]) -> None:
-    print(f"{'target':18} {'cases':>9} {'escapes':>8} {'hangs':>6} {'recovery max s':>15}")
+    print(f"{'target':24} {'cases':>9} {'escapes':>8} {'hangs':>6} {'recovery max s':>15}")
     for t in tallies:
         if t.skipped:
-            print(f"{t.target:18} skipped: {t.skipped}")
+            print(f"{t.target:24} skipped: {t.skipped}")
             continue
         rec = [r for r in t.recovery_s if math.isfinite(r)]
         worst = "-" if not t.recovery_s else ("never" if len(rec) < len(t.recovery_s)
                                               else f"{max(rec):.2f}")
-        print(f"{t.target:18} {t.cases:>9} {t.escapes:>8} {t.hangs:>6} {worst:>15}")
+        print(f"{t.target:24} {t.cases:>9} {t.escapes:>8} {t.hangs:>6} {worst:>15}")
     for t in tallies:
         for line in t.examples:
             print(f"  {t.target}: {line}")
@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=1_000_000, help="MAVLink frames (0: skip)")
     ap.add_argument("--rate", type=float, default=20_000.0, help="MAVLink frames per second")
     ap.add_argument("--bursts", type=int, default=5)
+    ap.add_argument("--via", choices=("link", "stray"), action="append",
+                    help="MAVLink from inside the autopilot's path (default) or another "
+                         "address; repeat for both")
     ap.add_argument("--files", type=int, default=10_000, help="file mutations (0: skip)")
     ap.add_argument("--seed-file", type=Path, action="append", default=[],
                     help="another file to mutate (default: the shared DataFlash sample if "
@@ -61,8 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         tallies.append(at_replay.run(args.files, args.seed, extra, args.timeout))
     if args.payloads:
         tallies.append(at_monitor.run(args.payloads, args.bursts, args.seed))
-    if args.frames:
-        plan = at_service.Plan(args.frames, args.rate, args.bursts, args.seed)
+    for via in (args.via or ["link"]) if args.frames else []:
+        plan = at_service.Plan(args.frames, args.rate, args.bursts, args.seed, via)
         tallies.append(at_service.run(plan))
     _print(tallies)
     if args.json:

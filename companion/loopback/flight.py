@@ -320,14 +320,15 @@ class Progress:
 
 async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,
               camera: SimCamera | None, progress: Progress | None, mqtt: MqttConfig | None = None,
-              record_dir: str | None = None, port: int | None = None
-              ) -> tuple[Service, SimAutopilot, ServiceLog, float]:
+              record_dir: str | None = None, port: int | None = None,
+              autopilot_to: int | None = None) -> tuple[Service, SimAutopilot, ServiceLog, float]:
     """Run autopilot + service until the flight ends; return them for scoring.
 
     ``mqtt`` publishes telemetry as ``companion run --mqtt`` does; ``record_dir`` records the
     flight as ``--record`` does (the in-memory copy of the inputs is kept for scoring too);
     ``port`` is the service's UDP port on 127.0.0.1 (a free one by default), for a third party
-    on the link such as the fuzzing bench.
+    on the link such as the fuzzing bench; ``autopilot_to`` is where the autopilot sends
+    instead (a router or radio link in between that forwards to ``port``).
     """
     port = free_udp_port() if port is None else port
     cfg = service_config(plan, port)
@@ -342,7 +343,7 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledC
     task = asyncio.create_task(service.run())
     await asyncio.sleep(0.2)  # the link is bound before the autopilot sends
     autopilot = SimAutopilot(FreshGnssSource(data, truth.end_s), plan.dialect,
-                             f"udpout:127.0.0.1:{port}", clock)
+                             f"udpout:127.0.0.1:{autopilot_to or port}", clock)
     t0_s = clock.now() - autopilot.time_boot_s()  # source time 0 on the shared clock
     if camera is not None:
         camera.start_at(t0_s)

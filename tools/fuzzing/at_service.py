@@ -1,9 +1,12 @@
 """Hostile MAVLink at a running service: the loopback flight with a third sender on the link.
 
 The service is the one ``companion run`` runs, on 127.0.0.1 UDP, flying the simulated
-autopilot's racetrack in real time. A separate process (another machine on the link, with its
-own interpreter) fires bursts of frames from ``frames.frames`` at the service's port, several
-frames per datagram as a radio bridge would pack them. Measured per burst: how far the output
+autopilot's racetrack in real time. A separate process (another machine, its own interpreter)
+fires bursts of frames from ``frames.frames`` at the service's port, several frames per
+datagram as a radio bridge would pack them: ``via="link"`` from inside the autopilot's own path
+(a relay between autopilot and service, as a router or a radio link is, so the frames come from
+the autopilot's address: only signing could tell them apart), ``via="stray"`` from another
+address on the network. Measured per burst: how far the output
 moved from the truth (and in units of its own stated sigma), and the recovery time: from the
 burst's end to the first output within ``RECOVERED_M`` of the truth. An escape is an exception
 out of the service or an error it logged with a traceback; a hang is an output gap longer than
@@ -13,9 +16,11 @@ out of the service or an error it logged with a traceback; a hang is an output g
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import multiprocessing
+import select
 import socket
 import time
 import traceback
@@ -44,6 +49,7 @@ class Plan:
     rate_fps: float = 20_000.0
     bursts: int = 5
     seed: int = 1
+    via: str = "link"  # or "stray"
     warmup_s: float = 25.0  # navigating before the first burst
     window_s: float = 30.0  # after each burst: time to recover
 
@@ -59,35 +65,59 @@ class Plan:
         return self.warmup_s + self.bursts * (self.burst_s + self.window_s)
 
 
-def _sender(port: int, plan: Plan, start_s: Any, go: Any, counts: Any) -> None:
-    """Sender process: on each ``go``, one burst of ``frames / bursts`` frames at ``rate_fps``."""
+def _sender(port: int, relay_port: int, plan: Plan, start_s: Any, go: Any, counts: Any) -> None:
+    """Sender process: relays the autopilot's traffic through ``relay_port`` both ways and, on
+    each ``go``, sends one burst of ``frames / bursts`` frames at ``rate_fps``, from the relay's
+    socket (``via="link"``) or from a socket of its own (``via="stray"``)."""
     stream = frames(plan.seed)
     per_burst = plan.frames // plan.bursts
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    target = ("127.0.0.1", port)
+    relay = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    relay.bind(("127.0.0.1", relay_port))
+    relay.setblocking(False)
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    out = relay if plan.via == "link" else stray
+    service = ("127.0.0.1", port)
+    autopilot: tuple[str, int] | None = None
     kinds: Counter[str] = Counter()
-    for k in range(plan.bursts):
-        if not go[k].wait(plan.duration_s + 60.0):
-            break
-        t_start = time.monotonic()
-        sent = 0
-        while sent < per_burst:
+    k, sent, t_start = 0, 0, math.nan
+    deadline = time.monotonic() + plan.duration_s + 60.0
+    while k < plan.bursts and time.monotonic() < deadline:
+        readable, _, _ = select.select([relay], [], [], 0.0005 if go[k].is_set() else 0.005)
+        while readable:
+            try:
+                datagram, sender = relay.recvfrom(65536)
+            except BlockingIOError:
+                break
+            if sender == service:
+                if autopilot is not None:
+                    relay.sendto(datagram, autopilot)
+            else:
+                autopilot = sender
+                relay.sendto(datagram, service)
+        if not go[k].is_set():
+            continue
+        if math.isnan(t_start):
+            t_start, sent = time.monotonic(), 0
+        due = min(per_burst, int((time.monotonic() - t_start) * plan.rate_fps) + 1)
+        while sent < due:
             buf = bytearray()
-            while len(buf) < DATAGRAM_BYTES and sent < per_burst:
+            while len(buf) < DATAGRAM_BYTES and sent < due:
                 kind, frame = next(stream)
                 kinds[kind] += 1
                 buf += frame
                 sent += 1
-            try:
-                sock.sendto(buf, target)
-            except OSError:
-                pass  # a full socket buffer is the link's loss, not the bench's
-            ahead_s = t_start + sent / plan.rate_fps - time.monotonic()
-            if ahead_s > 0:
-                time.sleep(ahead_s)
-        start_s[k] = t_start
-        counts.put((k, time.monotonic(), sent, dict(kinds)))
-        kinds.clear()
+            with contextlib.suppress(OSError):  # a full socket buffer is the link's loss
+                out.sendto(buf, service)
+        if sent >= per_burst:
+            start_s[k] = t_start
+            counts.put((k, time.monotonic(), sent, dict(kinds)))
+            kinds.clear()
+            k, t_start = k + 1, math.nan
+    while time.monotonic() < deadline:  # keep relaying until the flight ends
+        if select.select([relay], [], [], 0.1)[0]:
+            with contextlib.suppress(BlockingIOError):
+                datagram, sender = relay.recvfrom(65536)
+                relay.sendto(datagram, autopilot if sender == service else service)
 
 
 class _Errors(logging.Handler):
@@ -134,25 +164,26 @@ def _horizontal(observed: ServiceLog, truth: Truth, t0_s: float) -> np.ndarray:
 
 def run(plan: Plan) -> Tally:
     """One flight with ``plan.bursts`` bursts; the tally of what the service did."""
-    tally = Tally("mavlink→service")
+    tally = Tally(f"mavlink→service/{plan.via}")
     loop_plan = LoopbackPlan(duration_s=plan.duration_s, speedup=1.0, camera=False,
                              denied=False, spoof=False, seed=plan.seed)
     data = sensor_data(loop_plan, NavParams())
     truth = Truth(data.traj, loop_plan.duration_s)
-    port = free_udp_port()
+    port, relay_port = free_udp_port(), free_udp_port()
     ctx = multiprocessing.get_context("fork")
     go = [ctx.Event() for _ in range(plan.bursts)]
     start_s = ctx.Array("d", [math.nan] * plan.bursts)
     counts = ctx.Queue()
-    sender = ctx.Process(target=_sender, args=(port, plan, start_s, go, counts), daemon=True,
-                         name="fuzz-sender")
+    sender = ctx.Process(target=_sender, args=(port, relay_port, plan, start_s, go, counts),
+                         daemon=True, name="fuzz-sender")
     sender.start()
     errors = _Errors()
     logging.getLogger().addHandler(errors)
     clock = ScaledClock(1.0)
     try:
         service, _, observed, t0_s = asyncio.run(
-            fly(loop_plan, data, truth, clock, None, _Scheduler(plan.starts_s(), go), port=port))
+            fly(loop_plan, data, truth, clock, None, _Scheduler(plan.starts_s(), go), port=port,
+                autopilot_to=relay_port))
     except Exception as exc:  # the service itself fell over: the worst escape
         where = traceback.extract_tb(exc.__traceback__)[-1]
         tally.escape(f"service run raised {type(exc).__name__}: {exc} "
@@ -160,9 +191,8 @@ def run(plan: Plan) -> Tally:
         return tally
     finally:
         logging.getLogger().removeHandler(errors)
-        sender.join(timeout=plan.burst_s + 10.0)
-        if sender.is_alive():
-            sender.terminate()
+        sender.terminate()  # its relay outlives the flight by design
+        sender.join(timeout=5.0)
     for record in errors.records:
         tally.escape(f"{record.name}: {record.getMessage()[:200]}")
     bursts = []
