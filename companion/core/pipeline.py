@@ -287,8 +287,11 @@ class Pipeline:
 
     def _fuse_gnss(self, fix: GnssFix) -> None:
         assert self.filter is not None
+        flags = self.filter.integrity.flags
         result = self.filter.update_gnss(fix)
         self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
+        if self.filter.integrity.flags > flags:  # kept here: a reset drops the filter's own
+            self.counters["gnss_spoof_suspected"] += 1
         self.on_gnss(fix, result)
 
     def on_gnss(self, fix: GnssFix, result: UpdateResult) -> None:

@@ -1,0 +1,76 @@
+"""tools/bench_logs.py: one row per log, a log that raises or hangs is a row, JSON as the table."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.support.logfiles import SHARED, need, write_tlog
+
+TOOL = Path(__file__).resolve().parents[2] / "tools" / "bench_logs.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_logs_tool", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("logs")
+    (root / "sub").mkdir()
+    write_tlog(root / "sub" / "flight.tlog", seconds=12.0, speed_mps=3.0)
+    (root / "garbage.bin").write_bytes(b"not a log at all" * 10)
+    (root / "notes.txt").write_text("ignored: not a log suffix")
+    return root
+
+
+def test_every_log_is_a_row_and_json_has_the_table_keys(bench, folder, tmp_path, capsys) -> None:
+    out = tmp_path / "bench.json"
+    assert bench.main([str(folder), "--json", str(out), "--timeout-s", "300"]) == 0
+    doc = json.loads(out.read_text())
+    rows = {r["log"]: r for r in doc["rows"]}
+    assert set(rows) == {"flight.tlog", "garbage.bin"}  # recursive, by suffix
+    keys = {k for k, _, _ in bench.COLUMNS}
+    assert keys <= set(doc["totals"]) and all(keys <= set(r) for r in rows.values())
+    flight = rows["flight.tlog"]
+    assert flight["estimates"] > 50 and flight["status"].startswith("navigating")
+    assert flight["imu_hz"] == pytest.approx(50.0, rel=0.05)
+    assert flight["gnss_hz"] == pytest.approx(5.0, rel=0.05)
+    assert flight["dist_median_m"] < 2.0 and flight["spoof_claims"] == 0
+    assert flight["gnss_accepted_pct"] > 90.0 and math.isfinite(flight["nis_mean"])
+    assert rows["garbage.bin"]["status"].startswith("refused: ")
+    assert doc["totals"]["estimates"] == flight["estimates"]
+    table = capsys.readouterr().out
+    assert "| flight.tlog |" in table and "| 2 logs |" in table
+
+
+def test_a_hanging_log_is_a_timeout_row(bench, folder) -> None:
+    row = bench.bench_log(folder / "sub" / "flight.tlog", timeout_s=0.001)
+    assert row["status"].startswith("timeout") and row["estimates"] == 0
+
+
+def test_a_raising_log_is_a_row(bench, folder, monkeypatch) -> None:
+    def boom(path: Path, init_mode: str) -> dict:
+        raise KeyError("TimeUS")
+
+    monkeypatch.setattr(bench, "bench_one", boom)
+    row = bench.bench_log(folder / "sub" / "flight.tlog", timeout_s=60.0)
+    assert row["status"].startswith("raised KeyError") and row["log"] == "flight.tlog"
+
+
+def test_shared_real_logs_are_found() -> None:
+    root = need(SHARED / "reallogs")
+    spec = importlib.util.spec_from_file_location("bench_logs_tool2", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert len(module.find_logs(root)) >= 16
