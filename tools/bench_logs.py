@@ -6,7 +6,8 @@ Every DataFlash, ULog and tlog file under DIR (recursively) goes through ``compa
 own steps (``read_log``, ``choose_init``, ``start_problem``, ``run_replay``) in a child process
 with a per-log timeout, so a log that raises or hangs becomes a row saying so instead of ending
 the bench. Per log: vehicle (the log's own name for it), IMU and GNSS rates, span, estimates,
-GNSS accepted %, spoofing claims, resets, median / p95 / max horizontal distance from the
+GNSS accepted %, spoofing claims, times GNSS was followed after an inconsistency (INS
+re-aligned), resets, median / p95 / max horizontal distance from the
 estimate to the log's 3-D fixes, mean NIS of the accepted fixes, and the replay's status. The
 distance is to every fix the log holds, a glitch included: a glitch that is correctly rejected
 shows as a large max with a small median, which is why the median and p95 are given too.
@@ -37,7 +38,8 @@ COLUMNS = (  # (key, heading, format)
     ("log", "log", "{}"), ("vehicle", "vehicle", "{}"), ("imu_hz", "IMU Hz", "{:.0f}"),
     ("gnss_hz", "GNSS Hz", "{:.1f}"), ("span_s", "span s", "{:.0f}"),
     ("estimates", "estimates", "{}"), ("gnss_accepted_pct", "GNSS accepted %", "{:.1f}"),
-    ("spoof_claims", "spoofing claims", "{}"), ("resets", "resets", "{}"),
+    ("spoof_claims", "spoofing claims", "{}"),
+    ("gnss_followed", "GNSS followed (inconsistent)", "{}"), ("resets", "resets", "{}"),
     ("dist_median_m", "median m", "{:.2f}"), ("dist_p95_m", "p95 m", "{:.2f}"),
     ("dist_max_m", "max m", "{:.1f}"), ("nis_mean", "NIS mean", "{:.2f}"),
     ("status", "status", "{}"))
@@ -102,6 +104,7 @@ def measure(data: LogData, result: ReplayResult) -> dict[str, Any]:
         "gnss_accepted_pct": 100.0 * sum(i.accepted for i in innov) / len(innov)
         if innov else math.nan,
         "spoof_claims": int(result.counters.get("gnss_spoof_suspected", 0)),
+        "gnss_followed": int(result.counters.get("gnss_followed_inconsistent", 0)),
         "resets": sum(v for k, v in result.counters.items() if k.startswith("reset_")),
         "dist_median_m": pct(50), "dist_p95_m": pct(95), "dist_max_m": pct(100),
         "nis_mean": float(np.mean(nis)) if nis else math.nan,
@@ -113,7 +116,8 @@ def bench_one(path: Path, init_mode: str) -> dict[str, Any]:
     """One log's row; a log that cannot be read or started says why in ``status``."""
     row: dict[str, Any] = {"log": path.name, "vehicle": "-", "imu_hz": math.nan,
                            "gnss_hz": math.nan, "span_s": math.nan, "estimates": 0,
-                           "gnss_accepted_pct": math.nan, "spoof_claims": 0, "resets": 0,
+                           "gnss_accepted_pct": math.nan, "spoof_claims": 0, "gnss_followed": 0,
+                           "resets": 0,
                            "dist_median_m": math.nan, "dist_p95_m": math.nan,
                            "dist_max_m": math.nan, "nis_mean": math.nan, "status": ""}
     try:
@@ -158,7 +162,8 @@ def bench_log(path: Path, init_mode: str = "auto", timeout_s: float = 600.0) -> 
     proc.kill()
     proc.join()
     base = {key: math.nan for key, _, _ in COLUMNS}
-    base.update(log=path.name, vehicle="-", estimates=0, spoof_claims=0, resets=0)
+    base.update(log=path.name, vehicle="-", estimates=0, spoof_claims=0, gnss_followed=0,
+                resets=0)
     return {**base, **row, "path": str(path)}
 
 
@@ -175,6 +180,7 @@ def totals(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "estimates": sum(r["estimates"] for r in rows),
             "gnss_accepted_pct": math.nan,
             "spoof_claims": sum(r["spoof_claims"] for r in rows),
+            "gnss_followed": sum(r["gnss_followed"] for r in rows),
             "resets": sum(r["resets"] for r in rows),
             "dist_median_m": worst("dist_median_m"), "dist_p95_m": worst("dist_p95_m"),
             "dist_max_m": worst("dist_max_m"), "nis_mean": math.nan,

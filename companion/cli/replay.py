@@ -157,6 +157,7 @@ def _print_outcome(result: object, comparison: object) -> None:
     print(f"companion replay: {len(result.estimates)} estimates from t={result.start_t_s:.3f} s "
           f"(start: {result.started_how}), {result.speed_x_realtime:.0f}x real time",
           file=sys.stderr)
+    print(f"companion replay: status: {result.status}", file=sys.stderr)
     if comparison is not None and len(comparison):
         s = summarize(comparison)
         print(f"companion replay: vs {comparison.source}: horizontal RMS {s['h_rms_m']:.3f} m, "

@@ -287,11 +287,15 @@ class Pipeline:
 
     def _fuse_gnss(self, fix: GnssFix) -> None:
         assert self.filter is not None
-        flags = self.filter.integrity.flags
+        integrity = self.filter.integrity
+        flags, followed = integrity.flags, integrity.inconsistencies
         result = self.filter.update_gnss(fix)
         self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
-        if self.filter.integrity.flags > flags:  # kept here: a reset drops the filter's own
+        # kept here as well: a reset drops the filter and its own counts
+        if integrity.flags > flags:
             self.counters["gnss_spoof_suspected"] += 1
+        if integrity.inconsistencies > followed:
+            self.counters["gnss_followed_inconsistent"] += 1
         self.on_gnss(fix, result)
 
     def on_gnss(self, fix: GnssFix, result: UpdateResult) -> None:

@@ -389,8 +389,13 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
     t_vpe = np.array([v.usec * 1e-6 - (v.recv_t_s - v.time_boot_s) for v in vpe])
     e_vpe = np.array([truth.horizontal_error_m(t, v.lat_deg, v.lon_deg)
                       for t, v in zip(t_vpe, vpe, strict=True)])
+    # per-axis errors against what ArduPilot reads from the covariance (one sigma for N, E, D)
+    ned_vpe = np.array([truth.ned_error_m(t, v.lat_deg, v.lon_deg, v.height_m)
+                        for t, v in zip(t_vpe, vpe, strict=True)]).reshape(-1, 3)
+    sig_vpe = np.array([v.pos_err_m for v in vpe])
     ok = np.isfinite(e_vpe)
     t_vpe, e_vpe = t_vpe[ok], e_vpe[ok]
+    inside = np.abs(ned_vpe[ok]) <= 3.0 * sig_vpe[ok, None]
     states = observed.states
     t_st = np.array([s.t_s - t0_s for s in states])
     vel_err = np.array([truth.velocity_error_mps(t, s.vel_ned_mps) for t, s in zip(t_st, states,
@@ -438,6 +443,9 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
                                              else math.nan),
         "pos_rms_m": rms(e_vpe),
         "pos_max_m": float(e_vpe.max()) if len(e_vpe) else math.nan,
+        "vpe_axes_within_3sigma": float(inside.mean()) if inside.size else math.nan,
+        "vpe_horizontal_within_3sigma": (float(inside[:, :2].mean()) if inside.size
+                                         else math.nan),
         "denied_pos_rms_m": rms(e_vpe[denied]),
         "denied_pos_max_m": float(e_vpe[denied].max()) if denied.any() else math.nan,
         "denied_pos_rms_without_vision_m": rms(e_nv[in_window(t_nv, plan.denied_s)]),

@@ -60,6 +60,14 @@ class Truth:
         lat, lon, h = pos
         return offset_ne_m(lat_deg, lon_deg, math.degrees(lat), math.degrees(lon), h)
 
+    def ned_error_m(self, t_s: float, lat_deg: float, lon_deg: float, height_m: float
+                    ) -> np.ndarray:
+        """(north, east, down) m of an estimate from truth; NaN outside the flight."""
+        d = self._offset_ne_m(t_s, lat_deg, lon_deg)
+        if d is None:
+            return np.full(3, np.nan)
+        return np.array([d[0], d[1], self.position_at(t_s)[2] - height_m])
+
     def horizontal_error_m(self, t_s: float, lat_deg: float, lon_deg: float) -> float:
         """Horizontal distance (m, local curvilinear) of an estimate from truth; NaN outside."""
         d = self._offset_ne_m(t_s, lat_deg, lon_deg)

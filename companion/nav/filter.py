@@ -40,6 +40,7 @@ from companion.nav.errormodel import (
     discretize_q,
     state_noise_psd,
 )
+from companion.nav.evidence import GnssSelfCheck, InsCredibility
 from companion.nav.history import EPS_T, Event, History, ImuGap, ImuStep, Snapshot
 from companion.nav.integrity import GnssIntegrity
 from companion.nav.kalman import (
@@ -87,6 +88,7 @@ class Admission:
 
     allowed: bool
     inflation: float  # P scale of a re-admission; 0 when the fix does not re-admit GNSS
+    realign: bool = False  # an undecided inconsistency: the INS is re-aligned to this fix
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +107,8 @@ class NavFilter:
     def __init__(self, params: NavParams | None = None) -> None:
         self.params = params if params is not None else NavParams()
         self.integrity = GnssIntegrity(self.params)
+        self.credibility = InsCredibility(self.params)  # evidence for the integrity verdict
+        self.gnss_check = GnssSelfCheck(self.params)
         self._counters: Counter[str] = Counter()
         self._q = state_noise_psd(self.params)
         self._aug = AugmentedStates(self.params)
@@ -160,6 +164,7 @@ class NavFilter:
         self._history.clear()
         self._new_epoch()
         self.integrity.set_time(self.t)
+        self.credibility.restart(self.t)
 
     @property
     def initialized(self) -> bool:
@@ -199,6 +204,7 @@ class NavFilter:
             return self._reject_imu("imu_bad_shape")
         if dt is None:
             return False
+        self.credibility.imu(imu.t_s, dt, ax, ay, az)
         self._propagate(ImuStep(imu.t_s, (wx * dt, wy * dt, wz * dt),
                                 (ax * dt, ay * dt, az * dt), dt))
         return True
@@ -217,6 +223,7 @@ class NavFilter:
             return self._reject_imu("imu_bad_shape")
         if dt is None:
             return False
+        self.credibility.imu(t_s, dt, ux / dt, uy / dt, uz / dt)
         self._propagate(ImuStep(t_s, (tx, ty, tz), (ux, uy, uz), dt))
         return True
 
@@ -355,6 +362,9 @@ class NavFilter:
     # ------------------------------------------------------------------ updates
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
         """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate."""
+        with contextlib.suppress(Rejected):
+            gnss.check_fix(fix)
+            self.gnss_check.push(fix)
         return self._fuse(Source.GNSS, fix, gnss.check_fix)
 
     def confirm_gnss(self) -> None:
@@ -451,6 +461,7 @@ class NavFilter:
         result = self._gated_update(source.value, [m])
         if source is Source.VISION and result.accepted:
             self.integrity.note_independent_fix()
+            self.credibility.aided(z.t_s)
         return result
 
     def _apply_gnss(self, fix: GnssFix, admission: Admission | None
@@ -466,9 +477,13 @@ class NavFilter:
             nis_d = [_nis(innovation_stats(p_d, m.h, m.r, m.innovation), m) for m in parts]
             allowed = self.integrity.assess(
                 fix.t_s, [_nis(s, m) for s, m in zip(stats, parts, strict=True)],
-                fix.sigma_h_m, nis_d)
+                fix.sigma_h_m, nis_d, self.credibility.doubts(fix.t_s),
+                self.gnss_check.doubts(fix.t_s))
             admission = Admission(allowed, self.integrity.inflation
-                                  if self.integrity.readmitted else 0.0)
+                                  if self.integrity.readmitted else 0.0,
+                                  self.integrity.realign)
+        if admission.realign:
+            return self._realign(parts, stats), admission
         if admission.inflation > 0.0:
             self._count("gnss_readmitted")
             if admission.inflation > 1.0:  # drift: the INS covariance was too small for GNSS
@@ -478,7 +493,42 @@ class NavFilter:
         if not admission.allowed:
             innov = np.concatenate([m.innovation for m in parts])
             return self._rejected("gnss", "integrity", innov), admission
-        return self._gated_update("gnss", parts, stats), admission
+        result = self._gated_update("gnss", parts, stats)
+        if result.accepted:
+            self.credibility.aided(fix.t_s)
+        return result, admission
+
+    def _realign(self, parts: list[Measurement], stats: list) -> UpdateResult:
+        """Follow GNSS after an undecided inconsistency (``GnssIntegrity``, "Verdict"): the INS
+        position and velocity are moved onto the fix (the whole innovation; its H blocks are
+        unit rows), their covariance becomes the fix's, their correlations are dropped, and
+        the attitude block is widened by D0 so that the fixes that follow can correct the tilt
+        that made the INS diverge. ArduPilot EKF3 does the same when it resets to GPS."""
+        dx = np.zeros(self._aug.n)
+        p = self.p
+        kept_var = p.diagonal()[:6].copy()  # of a component the fix does not give (vd)
+        p[:6, :] = 0.0
+        p[:, :6] = 0.0
+        observed = np.zeros(6, dtype=bool)
+        for m in parts:
+            blk = POS if m.kind == "gnss_pos" else VEL
+            h_blk = m.h[:, blk]
+            dx[blk] += h_blk.T @ m.innovation
+            p[blk, blk] += h_blk.T @ m.r @ h_blk
+            observed[blk] |= h_blk.any(axis=0)
+        for i in np.flatnonzero(~observed):
+            p[i, i] = kept_var[i]
+        p[ATT, ATT] += self._dist0[ATT, ATT]
+        self.p = 0.5 * (p + p.T)
+        self._correct(dx)
+        self.credibility.aided(self.t)
+        self._count("gnss_realigned")
+        innov = np.concatenate([m.innovation for m in parts])
+        nis = sum(st[2] for st in stats if st is not None)
+        return UpdateResult(True, nis, len(innov), "gnss_realigned", innov,
+                            tuple(PartResult(m.kind, True, st[2] if st is not None else math.nan,
+                                             len(m.innovation), "gnss_realigned")
+                                  for m, st in zip(parts, stats, strict=True)))
 
     def _apply_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
         """Each constraint fused in turn, built from the state the previous one corrected

@@ -45,6 +45,18 @@ after a long spoof had ended (the clipped NIS of every spoofed epoch must first 
 
 A spoofer that drifts away slower than D0 allows is, by construction, indistinguishable from
 INS drift without an independent source; docs/filter.md states the trade-off.
+
+**Verdict** (``companion.nav.evidence``): a test that fires says GNSS and INS disagree, not
+which is wrong. Spoofing is declared only when GNSS is the odd one out: it contradicts itself
+(``gnss_doubts``: positions off its own velocity, fix type, satellites, sigma), an independent
+fix (vision) backed the INS during the episode, or the INS is credible (``ins_doubts`` empty:
+fast enough, not vibrating or clipping, aided recently). Otherwise the verdict is
+**inconsistent**: GNSS is followed and the caller re-aligns the INS to it (``realign``; as
+ArduPilot EKF3 resets to GPS after its glitch timeout), counted in ``inconsistencies`` and
+logged. A suspicion raised on the INS's word alone is revisited at every epoch: once the INS
+loses its credibility (it has coasted for ``integrity_credible_coast_s``) with nothing else
+against GNSS, it ends the same way, so the estimate does not stay away from a self-consistent
+GNSS without a decision.
 ``lost``: no usable fix for ``integrity_lost_s``; ``degraded``: a recent gate rejection or a
 receiver sigma above ``integrity_max_sigma_h_m``.
 """
@@ -87,6 +99,9 @@ class GnssIntegrity:
         self.inflation = 1.0  # P scale the caller applies when the last assess() re-admitted
         self.readmitted = False
         self.episode = ""  # class of the last flag: "step" or "drift"
+        self.inconsistencies = 0  # undecided disagreements: GNSS followed, INS re-aligned
+        self.realign = False  # the last assess() followed GNSS: the caller re-aligns the INS
+        self._gnss_odd = False  # the current suspicion has evidence against GNSS itself
 
     def set_time(self, t_s: float) -> None:
         self._now = t_s
@@ -146,15 +161,20 @@ class GnssIntegrity:
         return clipped, dof, rejected
 
     def assess(self, t_s: float, parts: Parts, sigma_h_m: float,
-               parts_disturbed: Parts | None = None) -> bool:
+               parts_disturbed: Parts | None = None, ins_doubts: list[str] | None = None,
+               gnss_doubts: list[str] | None = None) -> bool:
         """Record one epoch's (NIS, dof) per part against P and (``parts_disturbed``) against
         P + D0; True if this fix may be fused. When this call ends a suspicion, ``readmitted``
-        is True and the caller scales P by ``inflation`` before fusing."""
+        is True and the caller scales P by ``inflation`` before fusing; when it follows GNSS
+        after an undecided inconsistency, ``realign`` is True. ``ins_doubts``: why the INS
+        cannot be believed now; ``gnss_doubts``: where GNSS contradicts itself (module
+        docstring, "Verdict"; None = none known)."""
         self._update_correlation(t_s)
         self._now = max(self._now, t_s)
         self._last_fix_t = t_s
         self._last_sigma_h_m = sigma_h_m
         self.readmitted = False
+        self.realign = False
         self.inflation = 1.0
         clipped, dof, rejected = self._clip(parts)
         self._window.append((clipped, dof, rejected))
@@ -162,6 +182,10 @@ class GnssIntegrity:
         self._consistent_run = 0 if rejected else self._consistent_run + 1
 
         if self._suspected:
+            self._gnss_odd |= bool(gnss_doubts) or self._independent_support
+            if ins_doubts and not self._gnss_odd:
+                self._suspected = False
+                return self._follow(t_s, "suspicion on the INS's word", ins_doubts)
             self._epochs_suspected += 1
             self._since_flag[0] += clipped
             self._since_flag[1] += dof
@@ -194,8 +218,13 @@ class GnssIntegrity:
                 reason = "windowed_nis"
         if reason:
             self._episode = self._episode or "drift"
-            log.warning("GNSS spoofing suspected at t=%.2f (%s, %s onset)", t_s, reason,
-                        self._episode)
+            self._gnss_odd = bool(gnss_doubts) or self._independent_support
+            if ins_doubts and not self._gnss_odd:
+                return self._follow(t_s, reason, ins_doubts)
+            log.warning("GNSS spoofing suspected at t=%.2f (%s, %s onset; %s)", t_s, reason,
+                        self._episode, "; ".join(gnss_doubts) if gnss_doubts else
+                        "vision backs the INS" if self._independent_support else
+                        "the INS is credible")
             self._suspected = True
             self._consistent_run = 0
             self._epochs_suspected = 0
@@ -204,6 +233,19 @@ class GnssIntegrity:
             self.flags += 1
             self.episode = self._episode
             return False
+        return True
+
+    def _follow(self, t_s: float, reason: str, ins_doubts: list[str]) -> bool:
+        """Inconsistent, nothing decides: follow GNSS, the caller re-aligns the INS to it."""
+        log.warning("GNSS and INS inconsistent at t=%.2f (%s) with nothing against GNSS and "
+                    "the INS not credible (%s): GNSS followed, INS re-aligned", t_s, reason,
+                    ", ".join(ins_doubts))
+        self._episode = ""
+        self._window.clear()
+        self._consecutive_rejects = 0
+        self._consistent_run = 0
+        self.inconsistencies += 1
+        self.realign = True
         return True
 
     def _readmit(self, t_s: float, scale: float) -> bool:

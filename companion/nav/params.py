@@ -127,6 +127,23 @@ class NavParams:
                                                   gt=0)
     integrity_max_inflation: float = option(100.0, "largest covariance scale a re-admission of "
                                                    "GNSS after INS drift may apply", gt=0)
+    # the verdict on an inconsistency: GNSS or INS at fault? (companion.nav.evidence)
+    integrity_credible_imu_hz: float = option(
+        40.0, "IMU sample rate below which the INS cannot outvote GNSS (Hz): point samples "
+               "slower than this carry coning/sculling errors the model does not hold", gt=0)
+    integrity_credible_vibration_mps2: float = option(
+        3.0, "vibration (RMS specific force about its 1 s mean) above which the INS cannot "
+             "outvote GNSS (m/s^2)", gt=0)
+    integrity_clip_accel_mps2: float = option(
+        0.95 * 16.0 * G0_MPS2, "a specific-force component at or above this is clipping: the "
+                               "INS cannot outvote GNSS for integrity_evidence_s (m/s^2)", gt=0)
+    integrity_credible_coast_s: float = option(
+        120.0, "time without an accepted GNSS or vision fix after which the INS cannot "
+               "outvote GNSS (s)", gt=0)
+    integrity_evidence_s: float = option(
+        5.0, "how long a GNSS self-contradiction or an IMU clip counts as evidence (s)", gt=0)
+    integrity_sat_drop: int = option(4, "satellites lost between two fixes that count as the "
+                                        "receiver changing its story", gt=0)
     # correlated GNSS error (docs/filter.md)
     gnss_error_tau_s: float = option(0.0, "correlation time of the GNSS position error (s; 0 = "
                                           "white, Table 1); the integrity sums then use the "

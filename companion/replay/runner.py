@@ -29,6 +29,7 @@ from companion.nav.params import NavParams
 from companion.replay.estimates import Estimates
 from companion.replay.reader import RecordingReader
 from companion.replay.recording import pipeline_from_meta, replay_recording
+from companion.replay.status import describe
 from companion.types import Event, GnssFix, NavState
 
 KIND_ORDER = {"imu": 0, "attitude": 1, "gnss": 2, "speed": 3}
@@ -75,7 +76,7 @@ class ReplayResult:
     estimates: Estimates
     innovations: list[Innovation]
     counters: dict[str, int]
-    status: str  # the pipeline's last status ("navigating" or why it is waiting)
+    status: str  # the pipeline's last status and what happened (companion.replay.status)
     started_how: str
     start_t_s: float  # NaN when the filter never started
     wall_s: float
@@ -176,11 +177,12 @@ def run_replay(data: LogData, params: NavParams | None = None,
     if progress is not None:
         progress(1.0)
     start_t = states[0].t_s if states else math.nan
+    estimates = Estimates.from_states(states)
     return ReplayResult(
-        estimates=Estimates.from_states(states),
+        estimates=estimates,
         innovations=pipe.innovations,
         counters=dict(pipe.counters),
-        status=pipe.status,
+        status=describe(pipe.status, pipe.gnss_status, pipe.counters, estimates, data.gnss),
         started_how=pipe.started_how,
         start_t_s=start_t,
         wall_s=wall,
@@ -209,9 +211,11 @@ def replay_recorded(path: str, data: LogData) -> ReplayResult:
     wall0, cpu0 = time.perf_counter(), time.process_time()
     states = replay_recording(path, pipe)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    estimates = Estimates.from_states(states)
     return ReplayResult(
-        estimates=Estimates.from_states(states), innovations=pipe.innovations,
-        counters=dict(pipe.counters), status=pipe.status, started_how=pipe.started_how,
+        estimates=estimates, innovations=pipe.innovations, counters=dict(pipe.counters),
+        status=describe(pipe.status, pipe.gnss_status, pipe.counters, estimates, data.gnss),
+        started_how=pipe.started_how,
         start_t_s=states[0].t_s if states else math.nan, wall_s=wall,
         log_span_s=data.duration_s, cpu_s=cpu,
         filter_counters=pipe.filter.counters if pipe.filter is not None else {},

@@ -1,0 +1,154 @@
+"""Evidence for the integrity monitor's verdict: is GNSS the odd one out, or the INS?
+
+An inconsistency between GNSS and the INS says that one of them is wrong, not which. Before the
+monitor calls a disagreement spoofing (and coasts on the INS) it asks two questions here:
+
+* ``GnssSelfCheck``: does GNSS contradict *itself*? Consecutive positions must move by the
+  receiver's own mean velocity times the interval (trapezoid rule): with white position noise
+  sigma_h per axis and velocity noise sigma_v, the horizontal miss d = dp - (v1 + v2)/2 dt has
+  covariance (2 sigma_h^2 + sigma_v^2 dt^2 / 2) I, and d' S^-1 d above the chi-square quantile
+  ``1 - integrity_false_alarm`` (2 dof) is a contradiction (a position step without the velocity
+  to make it: a glitch, a step spoofer). A fix-type fall, ``integrity_sat_drop`` satellites lost
+  between two fixes, or the reported sigma more than doubling (and by over 1 m) count as the
+  receiver changing its story. Each is remembered for ``integrity_evidence_s``.
+* ``InsCredibility``: may the INS be believed at all right now? Not when its samples come
+  slower than ``integrity_credible_imu_hz`` (40 Hz: point samples of a vibrating vehicle at
+  25 Hz carry coning, sculling and aliasing errors the strapdown model does not hold), when the
+  vibration (RMS of the specific force about its 1 s low-pass) exceeds
+  ``integrity_credible_vibration_mps2``, when a sample reached the clipping level
+  ``integrity_clip_accel_mps2`` in the last ``integrity_evidence_s``, or when it has coasted
+  for ``integrity_credible_coast_s`` without an accepted GNSS or vision fix.
+
+Pure bookkeeping, a few float operations per IMU sample (the filter's hot path).
+"""
+
+from __future__ import annotations
+
+import math
+
+from companion.nav.earth import offset_ne_m
+from companion.nav.kalman import chi2_threshold
+from companion.nav.params import NavParams
+from companion.types import GnssFix
+
+LOWPASS_TAU_S = 1.0  # vibration is what the specific force does about its 1 s mean
+RATE_TAU_S = 2.0  # averaging time of the sample-rate and vibration estimates
+
+
+class InsCredibility:
+    """Sample rate, vibration, clipping and time since the last good aiding of the INS."""
+
+    def __init__(self, params: NavParams) -> None:
+        self.params = params
+        self._dt_s = math.nan  # smoothed sample interval
+        self._lp = [0.0, 0.0, 0.0]
+        self._lp_ready = False
+        self._vib2 = 0.0  # smoothed squared residual about the low-pass, (m/s^2)^2
+        self._last_clip_t = -math.inf
+        self._last_aided_t = -math.inf
+
+    def imu(self, t_s: float, dt_s: float, ax: float, ay: float, az: float) -> None:
+        """One accepted IMU sample (specific force, m/s^2) over ``dt_s``."""
+        if not self._lp_ready:
+            self._lp = [ax, ay, az]
+            self._dt_s = dt_s
+            self._lp_ready = True
+            return
+        k_rate = min(dt_s / RATE_TAU_S, 1.0)
+        self._dt_s += k_rate * (dt_s - self._dt_s)
+        k = min(dt_s / LOWPASS_TAU_S, 1.0)
+        lp = self._lp
+        rx, ry, rz = ax - lp[0], ay - lp[1], az - lp[2]
+        lp[0] += k * rx
+        lp[1] += k * ry
+        lp[2] += k * rz
+        self._vib2 += k_rate * (rx * rx + ry * ry + rz * rz - self._vib2)
+        if max(abs(ax), abs(ay), abs(az)) >= self.params.integrity_clip_accel_mps2:
+            self._last_clip_t = t_s
+
+    def aided(self, t_s: float) -> None:
+        """A GNSS or vision fix was fused: the INS was corrected at ``t_s``."""
+        self._last_aided_t = max(self._last_aided_t, t_s)
+
+    def restart(self, t_s: float) -> None:
+        """The filter (re)started at ``t_s`` from a fix: that counts as aiding."""
+        self._last_aided_t = t_s
+
+    @property
+    def rate_hz(self) -> float:
+        return 1.0 / self._dt_s if self._dt_s > 0.0 else math.nan
+
+    @property
+    def vibration_mps2(self) -> float:
+        return math.sqrt(max(self._vib2, 0.0))
+
+    def doubts(self, t_s: float) -> list[str]:
+        """Why the INS cannot be believed against GNSS at ``t_s`` (empty: it can)."""
+        p = self.params
+        out = []
+        if not self.rate_hz >= p.integrity_credible_imu_hz:
+            out.append(f"IMU at {self.rate_hz:.0f} Hz < {p.integrity_credible_imu_hz:g} Hz")
+        if self.vibration_mps2 > p.integrity_credible_vibration_mps2:
+            out.append(f"vibration {self.vibration_mps2:.1f} m/s^2")
+        if t_s - self._last_clip_t <= p.integrity_evidence_s:
+            out.append("accelerometer clipping")
+        if t_s - self._last_aided_t > p.integrity_credible_coast_s:
+            out.append(f"coasting {t_s - self._last_aided_t:.0f} s without aiding")
+        return out
+
+
+class GnssSelfCheck:
+    """Does the receiver contradict itself? (see the module docstring)"""
+
+    def __init__(self, params: NavParams) -> None:
+        self.params = params
+        self._prev: GnssFix | None = None
+        self._last_doubt_t = -math.inf
+        self.last_doubt = ""
+        self._gate = chi2_threshold(1.0 - params.integrity_false_alarm, 2)
+
+    def push(self, fix: GnssFix) -> None:
+        """The next fix (finite position) in arrival order."""
+        prev, self._prev = self._prev, fix
+        if prev is None:
+            return
+        dt = fix.t_s - prev.t_s
+        if not 0.0 < dt <= 2.0:
+            return
+        d_ne_m = offset_ne_m(fix.lat_deg, fix.lon_deg, prev.lat_deg, prev.lon_deg, prev.height_m)
+        doubt = self._contradiction(prev, fix, dt, (float(d_ne_m[0]), float(d_ne_m[1])))
+        if doubt:
+            self._last_doubt_t = fix.t_s
+            self.last_doubt = doubt
+
+    def _contradiction(self, prev: GnssFix, fix: GnssFix, dt: float,
+                       d_ne_m: tuple[float, float]) -> str:
+        p = self.params
+        if fix.fix_type < prev.fix_type:
+            return f"fix type {prev.fix_type} -> {fix.fix_type}"
+        if prev.satellites - fix.satellites >= p.integrity_sat_drop:
+            return f"satellites {prev.satellites} -> {fix.satellites}"
+        if fix.sigma_h_m > max(2.0 * prev.sigma_h_m, prev.sigma_h_m + 1.0):  # NaN: False
+            return f"sigma_h {prev.sigma_h_m:.1f} -> {fix.sigma_h_m:.1f} m"
+        v0, v1 = prev.vel_ned_mps, fix.vel_ned_mps
+        if not all(math.isfinite(float(v)) for v in (v0[0], v0[1], v1[0], v1[1])):
+            return ""
+        sig_h2 = max(_var(fix.sigma_h_m, p.gnss_pos_var_ned_m2[0]),
+                     _var(prev.sigma_h_m, p.gnss_pos_var_ned_m2[0]))
+        sig_v2 = _var(fix.sigma_vel_mps, p.gnss_vel_var_m2ps2)
+        var = 2.0 * sig_h2 + 0.5 * sig_v2 * dt * dt
+        mn = d_ne_m[0] - 0.5 * (float(v0[0]) + float(v1[0])) * dt
+        me = d_ne_m[1] - 0.5 * (float(v0[1]) + float(v1[1])) * dt
+        if (mn * mn + me * me) / var > self._gate:
+            return f"moved {math.hypot(mn, me):.1f} m off its own velocity in {dt:.2f} s"
+        return ""
+
+    def doubts(self, t_s: float) -> list[str]:
+        """The receiver's last self-contradiction, if within ``integrity_evidence_s``."""
+        if t_s - self._last_doubt_t <= self.params.integrity_evidence_s:
+            return [self.last_doubt]
+        return []
+
+
+def _var(sigma: float, default_var: float) -> float:
+    return sigma * sigma if math.isfinite(sigma) and sigma > 0.0 else default_var
