@@ -27,6 +27,8 @@ ROWS = (
     ("vision_ground_point_median_err_m", "  its ground point (what is fused) (m)", "{:.1f}"),
     ("pos_rms_m", "horizontal position RMS (m)", "{:.2f}"),
     ("pos_max_m", "horizontal position max (m)", "{:.2f}"),
+    ("vpe_axes_within_3sigma", "VPE N/E/D errors inside 3 sigma ArduPilot reads", "{:.1%}"),
+    ("state_axes_within_3sigma", "  the filter's own N/E/D inside its 3 sigma", "{:.1%}"),
     ("denied_pos_rms_m", "GNSS denied: position RMS (m)", "{:.2f}"),
     ("denied_pos_rms_without_vision_m", "  same inputs without vision (m)", "{:.2f}"),
     ("spoof_detected_s", "spoofing flagged after (s)", "{:.1f}"),

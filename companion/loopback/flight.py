@@ -402,6 +402,13 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
                                                                                   strict=True)])
     att_err = np.array([truth.attitude_error_deg(t, s.q_nb) for t, s in zip(t_st, states,
                                                                            strict=True)])
+    # the filter's own per-axis 3-sigma coverage, to tell its covariance from the encoding's
+    ned_st = np.array([truth.ned_error_m(t, s.lat_deg, s.lon_deg, s.height_m)
+                       for t, s in zip(t_st, states, strict=True)]).reshape(-1, 3)
+    sig_st = np.array([np.sqrt(np.clip(np.diag(s.cov)[:3], 0.0, None)) for s in states]
+                      ).reshape(-1, 3)
+    ok_st = np.isfinite(ned_st).all(axis=1)
+    inside_st = np.abs(ned_st[ok_st]) <= 3.0 * sig_st[ok_st]
     # second pass: the recorded inputs through the same pipeline with vision off
     cfg = service.cfg
     t_nv, e_nv = offline_errors(service, truth, t0_s, recorded_inputs(service), PipelineOptions(
@@ -446,6 +453,8 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
         "vpe_axes_within_3sigma": float(inside.mean()) if inside.size else math.nan,
         "vpe_horizontal_within_3sigma": (float(inside[:, :2].mean()) if inside.size
                                          else math.nan),
+        "state_axes_within_3sigma": (float(inside_st.mean()) if inside_st.size
+                                     else math.nan),
         "denied_pos_rms_m": rms(e_vpe[denied]),
         "denied_pos_max_m": float(e_vpe[denied].max()) if denied.any() else math.nan,
         "denied_pos_rms_without_vision_m": rms(e_nv[in_window(t_nv, plan.denied_s)]),

@@ -6,11 +6,13 @@ monitor calls a disagreement spoofing (and coasts on the INS) it asks two questi
 * ``GnssSelfCheck``: does GNSS contradict *itself*? Consecutive positions must move by the
   receiver's own mean velocity times the interval (trapezoid rule): with white position noise
   sigma_h per axis and velocity noise sigma_v, the horizontal miss d = dp - (v1 + v2)/2 dt has
-  covariance (2 sigma_h^2 + sigma_v^2 dt^2 / 2) I, and d' S^-1 d above the chi-square quantile
-  ``1 - integrity_false_alarm`` (2 dof) is a contradiction (a position step without the velocity
-  to make it: a glitch, a step spoofer). A fix-type fall, ``integrity_sat_drop`` satellites lost
-  between two fixes, or the reported sigma more than doubling (and by over 1 m) count as the
-  receiver changing its story. Each is remembered for ``integrity_evidence_s``.
+  covariance (2 sigma_h^2 + sigma_v^2 dt^2 / 2) I (the height likewise with sigma_v of the
+  height, when the receiver gives a vertical velocity), and d' S^-1 d above the chi-square
+  quantile ``1 - integrity_false_alarm`` (2 or 3 dof) is a contradiction (a position step
+  without the velocity to make it: a glitch, a step spoofer). A fix-type fall,
+  ``integrity_sat_drop`` satellites lost between two fixes, or the reported sigma more than
+  doubling (and by over 1 m) count as the receiver changing its story. Each is remembered
+  for ``integrity_evidence_s``.
 * ``InsCredibility``: may the INS be believed at all right now? Not when its samples come
   slower than ``integrity_credible_imu_hz`` (40 Hz: point samples of a vibrating vehicle at
   25 Hz carry coning, sculling and aliasing errors the strapdown model does not hold), when the
@@ -105,7 +107,7 @@ class GnssSelfCheck:
         self._prev: GnssFix | None = None
         self._last_doubt_t = -math.inf
         self.last_doubt = ""
-        self._gate = chi2_threshold(1.0 - params.integrity_false_alarm, 2)
+        self._gate = {n: chi2_threshold(1.0 - params.integrity_false_alarm, n) for n in (2, 3)}
 
     def push(self, fix: GnssFix) -> None:
         """The next fix (finite position) in arrival order."""
@@ -130,17 +132,25 @@ class GnssSelfCheck:
             return f"satellites {prev.satellites} -> {fix.satellites}"
         if fix.sigma_h_m > max(2.0 * prev.sigma_h_m, prev.sigma_h_m + 1.0):  # NaN: False
             return f"sigma_h {prev.sigma_h_m:.1f} -> {fix.sigma_h_m:.1f} m"
-        v0, v1 = prev.vel_ned_mps, fix.vel_ned_mps
-        if not all(math.isfinite(float(v)) for v in (v0[0], v0[1], v1[0], v1[1])):
+        v0 = [float(v) for v in prev.vel_ned_mps]
+        v1 = [float(v) for v in fix.vel_ned_mps]
+        if not all(math.isfinite(v) for v in (v0[0], v0[1], v1[0], v1[1])):
             return ""
-        sig_h2 = max(_var(fix.sigma_h_m, p.gnss_pos_var_ned_m2[0]),
-                     _var(prev.sigma_h_m, p.gnss_pos_var_ned_m2[0]))
-        sig_v2 = _var(fix.sigma_vel_mps, p.gnss_vel_var_m2ps2)
-        var = 2.0 * sig_h2 + 0.5 * sig_v2 * dt * dt
-        mn = d_ne_m[0] - 0.5 * (float(v0[0]) + float(v1[0])) * dt
-        me = d_ne_m[1] - 0.5 * (float(v0[1]) + float(v1[1])) * dt
-        if (mn * mn + me * me) / var > self._gate:
-            return f"moved {math.hypot(mn, me):.1f} m off its own velocity in {dt:.2f} s"
+        vel_var = _var(fix.sigma_vel_mps, p.gnss_vel_var_m2ps2) * 0.5 * dt * dt
+        var_h = 2.0 * max(_var(fix.sigma_h_m, p.gnss_pos_var_ned_m2[0]),
+                          _var(prev.sigma_h_m, p.gnss_pos_var_ned_m2[0])) + vel_var
+        miss = [d_ne_m[0] - 0.5 * (v0[0] + v1[0]) * dt, d_ne_m[1] - 0.5 * (v0[1] + v1[1]) * dt]
+        stat = (miss[0] ** 2 + miss[1] ** 2) / var_h
+        gate = self._gate[2]
+        if math.isfinite(v0[2]) and math.isfinite(v1[2]):  # and the height, when vd is given
+            var_v = 2.0 * max(_var(fix.sigma_v_m, p.gnss_pos_var_ned_m2[2]),
+                              _var(prev.sigma_v_m, p.gnss_pos_var_ned_m2[2])) + vel_var
+            miss.append((prev.height_m - fix.height_m) - 0.5 * (v0[2] + v1[2]) * dt)
+            stat += miss[2] ** 2 / var_v
+            gate = self._gate[3]
+        if stat > gate:
+            return (f"moved {math.sqrt(sum(m * m for m in miss)):.1f} m off its own velocity "
+                    f"in {dt:.2f} s")
         return ""
 
     def doubts(self, t_s: float) -> list[str]:

@@ -155,3 +155,27 @@ def test_yaw_with_a_realistic_imu_error_is_no_spoofing_claim() -> None:
     sigma_h = np.hypot(r.sigma[:, 0], r.sigma[:, 1])
     assert err_h.max() < 15.0
     assert np.mean(err_h < 3.0 * sigma_h) > 0.97
+
+
+def test_a_height_jump_without_vertical_velocity_is_a_contradiction() -> None:
+    """The erle `_181_gpsglitch` pattern: the height jumps by 500 m between two fixes."""
+    check = GnssSelfCheck(NavParams())
+    check.push(_fix(0.0, 0.0, 0.0))
+    jumped = _fix(0.2, 0.0, 0.0)
+    jumped.height_m += 500.0
+    check.push(jumped)
+    assert check.doubts(0.2) and "off its own velocity" in check.doubts(0.2)[0]
+
+
+def test_a_glitch_with_a_low_rate_imu_is_rejected_and_counted() -> None:
+    """With a 25 Hz IMU the INS cannot outvote GNSS, but a 50 m jump contradicts the receiver's
+    own velocity: flagged (not followed), rejected, and the estimate stays with the truth."""
+    p = NavParams()
+    flight = tr.Flight((tr.Straight(80.0),), speed_mps=10.0)
+    gnss = sensors.GnssConfig(rate_hz=5.0, jumps=(sensors.GnssJump(40.0, 42.0, (50.0, 0, 0)),))
+    sc = Scenario(flight=flight, imu_rate_hz=25.0, gnss=gnss, record_hz=5.0)
+    f = NavFilter(p)
+    r = run(sc, p, seed=2, filt=f)
+    assert f.integrity.flags == 1 and f.integrity.inconsistencies == 0
+    assert f.counters["gnss_integrity"] >= 5
+    assert np.abs(r.err[:, :2]).max() < 15.0
