@@ -53,10 +53,10 @@ fix (vision) backed the INS during the episode, or the INS is credible (``ins_do
 fast enough, not vibrating or clipping, aided recently). Otherwise the verdict is
 **inconsistent**: GNSS is followed and the caller re-aligns the INS to it (``realign``; as
 ArduPilot EKF3 resets to GPS after its glitch timeout), counted in ``inconsistencies`` and
-logged. A suspicion raised on the INS's word alone is revisited at every epoch: once the INS
-loses its credibility (it has coasted for ``integrity_credible_coast_s``) with nothing else
-against GNSS, it ends the same way, so the estimate does not stay away from a self-consistent
-GNSS without a decision.
+logged. A suspicion is revisited at every epoch: once the INS is not credible (or no longer:
+it has coasted for ``integrity_credible_coast_s``) and nothing is against GNSS any more (its
+self-contradiction older than ``integrity_evidence_s``, no vision support), it ends the same
+way, so the estimate does not stay away from a self-consistent GNSS without a decision.
 ``lost``: no usable fix for ``integrity_lost_s``; ``degraded``: a recent gate rejection or a
 receiver sigma above ``integrity_max_sigma_h_m``.
 """
@@ -101,7 +101,7 @@ class GnssIntegrity:
         self.episode = ""  # class of the last flag: "step" or "drift"
         self.inconsistencies = 0  # undecided disagreements: GNSS followed, INS re-aligned
         self.realign = False  # the last assess() followed GNSS: the caller re-aligns the INS
-        self._gnss_odd = False  # the current suspicion has evidence against GNSS itself
+        self._gnss_odd = False  # evidence against GNSS itself at the last epoch
 
     def set_time(self, t_s: float) -> None:
         self._now = t_s
@@ -182,10 +182,12 @@ class GnssIntegrity:
         self._consistent_run = 0 if rejected else self._consistent_run + 1
 
         if self._suspected:
-            self._gnss_odd |= bool(gnss_doubts) or self._independent_support
+            # evidence as of now: a self-contradiction expires, a consistent stream with a
+            # non-credible INS is followed (bounded divergence); vision support lasts
+            self._gnss_odd = bool(gnss_doubts) or self._independent_support
             if ins_doubts and not self._gnss_odd:
                 self._suspected = False
-                return self._follow(t_s, "suspicion on the INS's word", ins_doubts)
+                return self._follow(t_s, "suspicion with no evidence against GNSS left", ins_doubts)
             self._epochs_suspected += 1
             self._since_flag[0] += clipped
             self._since_flag[1] += dof

@@ -169,13 +169,35 @@ def test_a_height_jump_without_vertical_velocity_is_a_contradiction() -> None:
 
 def test_a_glitch_with_a_low_rate_imu_is_rejected_and_counted() -> None:
     """With a 25 Hz IMU the INS cannot outvote GNSS, but a 50 m jump contradicts the receiver's
-    own velocity: flagged (not followed), rejected, and the estimate stays with the truth."""
+    own velocity: flagged (not followed) and rejected while it lasts; once the contradiction is
+    integrity_evidence_s old, the healthy stream is followed again rather than kept out by the
+    step memory of a low-rate INS. The estimate stays with the truth throughout."""
     p = NavParams()
     flight = tr.Flight((tr.Straight(80.0),), speed_mps=10.0)
     gnss = sensors.GnssConfig(rate_hz=5.0, jumps=(sensors.GnssJump(40.0, 42.0, (50.0, 0, 0)),))
     sc = Scenario(flight=flight, imu_rate_hz=25.0, gnss=gnss, record_hz=5.0)
     f = NavFilter(p)
     r = run(sc, p, seed=2, filt=f)
-    assert f.integrity.flags == 1 and f.integrity.inconsistencies == 0
+    assert f.integrity.flags == 1 and f.integrity.inconsistencies == 1
+    t, status = r.integrity_t_s, np.array(r.integrity_status)
+    assert (status[(t >= 41.0) & (t < 42.0)] == SPOOF).all()
+    assert SPOOF not in status[t > 42.0 + p.integrity_evidence_s + 1.0]
     assert f.counters["gnss_integrity"] >= 5
     assert np.abs(r.err[:, :2]).max() < 15.0
+
+
+def test_a_flag_on_expired_gnss_evidence_ends_when_the_ins_is_not_credible() -> None:
+    """A glitch flagged on the receiver's self-contradiction, then a self-consistent stream: a
+    25 Hz INS cannot keep GNSS out on the step memory alone, GNSS is followed."""
+    mon = GnssIntegrity(NavParams())
+    slow = ["IMU at 25 Hz < 40 Hz"]
+    for k in range(10):
+        mon.assess(0.2 * k, CONSISTENT, 1.0, CONSISTENT, slow, [])
+    t = 2.0
+    for _ in range(5):
+        t += 0.2
+        mon.assess(t, INCONSISTENT, 1.0, INCONSISTENT, slow, ["moved 50 m off its velocity"])
+    assert mon.suspected and mon.flags == 1
+    t += 0.2
+    assert mon.assess(t, INCONSISTENT, 1.0, INCONSISTENT, slow, [])
+    assert mon.realign and mon.inconsistencies == 1 and not mon.suspected
