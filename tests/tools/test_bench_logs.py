@@ -68,9 +68,12 @@ def test_a_raising_log_is_a_row(bench, folder, monkeypatch) -> None:
     assert row["status"].startswith("raised KeyError") and row["log"] == "flight.tlog"
 
 
-def test_shared_real_logs_are_found() -> None:
-    root = need(SHARED / "reallogs")
-    spec = importlib.util.spec_from_file_location("bench_logs_tool2", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert len(module.find_logs(root)) >= 16
+def test_a_real_quad_log_tracks_its_gnss_without_a_spoofing_claim(bench) -> None:
+    """rrc_cuav_quad_hover_goodprop_1 (ArduCopter 4.1, 25 Hz IMU): before the integrity
+    verdict "GNSS spoofing suspected" on healthy GNSS, then 513 m median / 3.1 km max away."""
+    log = need(SHARED / "reallogs" / "ardupilot" / "rrc_cuav_quad_hover_goodprop_1.bin")
+    assert len(bench.find_logs(log.parents[1])) >= 16
+    row = bench.bench_one(log, "auto")
+    assert row["spoof_claims"] == 0 and row["resets"] == 0
+    assert row["dist_median_m"] <= 2.0 and row["dist_max_m"] <= 15.0
+    assert row["gnss_followed"] >= 1 and "GNSS followed after an inconsistency" in row["status"]
