@@ -41,6 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="serve the web map on PORT instead of the terminal dashboard")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address of the web server (default %(default)s; it has no login)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a host name the page may be reached by (repeatable); IP addresses and "
+                        "localhost always work, any other Host header gets 421 (DNS rebinding)")
     p.add_argument("--map", type=Path,
                    help=f"GeoTIFF file or folder for the web map (default {DEFAULT_MAP}, "
                    "if present)")

@@ -74,7 +74,7 @@ async def _web(args: argparse.Namespace, model: FleetModel, default_map: Path) -
         except (ValueError, OSError) as exc:  # rasterio's errors derive from these
             print(f"companion monitor: {exc}", file=sys.stderr)
             return 2
-    server = WebMonitor(model, tiles)
+    server = WebMonitor(model, tiles, allowed_hosts=frozenset(args.allow_host))
     try:
         port = await server.start(args.bind, args.web)
     except OSError as exc:

@@ -9,11 +9,15 @@ Standard library only (asyncio streams; HTTP/1.1 GET/HEAD with keep-alive). Rout
 * ``/tiles/Z/X/Y.png`` (or ``.jpg``): Web Mercator tiles warped from the GeoTIFF map.
 
 It binds 127.0.0.1 by default: it has no authentication, so exposing it is a deliberate choice.
+A request is answered only when its Host header names the server by an IP literal, a loopback
+name (``localhost``) or a name given with ``--allow-host``; any other name gets 421, so a page
+elsewhere cannot reach this one through a name re-bound to 127.0.0.1 (DNS rebinding).
 """
 
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 import json
 import logging
 import re
@@ -38,6 +42,29 @@ _STATIC = {
 _TILE_RE = re.compile(r"^/tiles/(\d{1,2})/(\d{1,8})/(\d{1,8})\.(png|jpg)$")
 _MAX_HEADER_BYTES = 16 * 1024
 _IDLE_S = 30.0
+_LOOPBACK_NAMES = ("localhost", "localhost.localdomain")
+
+
+def host_allowed(host_header: str, allowed: frozenset[str] = frozenset()) -> bool:
+    """Whether a request's Host header (``name[:port]``, ``[v6]:port``) names this server as a
+    browser on a re-bound name could not: an IP literal, a loopback name, or one of ``allowed``
+    (lower case)."""
+    host = host_header.strip().lower()
+    if host.startswith("["):  # [v6] or [v6]:port
+        name, bracket, _ = host[1:].partition("]")
+        if not bracket:
+            return False
+    else:
+        name = host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+    name = name.rstrip(".")
+    if not name:
+        return False
+    try:
+        ipaddress.ip_address(name)
+        return True
+    except ValueError:
+        pass
+    return name in _LOOPBACK_NAMES or name.endswith(".localhost") or name in allowed
 
 
 class WebMonitor:
@@ -49,8 +76,11 @@ class WebMonitor:
         tiles: MapTiles | None,
         *,
         clock: Callable[[], float] = time.monotonic,
+        allowed_hosts: frozenset[str] = frozenset(),
     ) -> None:
         self.model = model
+        self.allowed_hosts = frozenset(h.lower().rstrip(".") for h in allowed_hosts)
+        self.refused_hosts = 0
         self.tiles = tiles
         self._clock = clock
         self._server: asyncio.Server | None = None
@@ -100,6 +130,12 @@ class WebMonitor:
             self._send(writer, HTTPStatus.METHOD_NOT_ALLOWED, b"GET only\n", "text/plain",
                        keep_alive, extra={"Allow": "GET, HEAD"})
             return keep_alive
+        if not host_allowed(headers.get("host", ""), self.allowed_hosts):
+            self.refused_hosts += 1
+            self._send(writer, HTTPStatus.MISDIRECTED_REQUEST,
+                       b"unknown Host: use an IP address, localhost or --allow-host NAME\n",
+                       "text/plain", False)
+            return False
         status, body, ctype, cache = await self._route(urlsplit(target))
         self._send(writer, status, body, ctype, keep_alive, cache=cache, head_only=method == "HEAD")
         return keep_alive

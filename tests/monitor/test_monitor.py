@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import http.client
 import json
 import math
 import os
@@ -180,7 +181,8 @@ def test_http_server_routes_and_bad_requests(geotiff):
                 "/../../etc/passwd", "/tiles/16/{}/{}.png".format(*_tile_of(LAT0, LON0, 16)),
                 "/tiles/16/0/0.png")}
             reader, writer = await asyncio.open_connection("127.0.0.1", port)
-            writer.write(b"POST /api/fleet HTTP/1.1\r\nHost: x\r\n\r\nGARBAGE NONSENSE\r\n\r\n")
+            writer.write(b"POST /api/fleet HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
+                         b"GARBAGE NONSENSE\r\n\r\n")
             await writer.drain()
             post_reply = await reader.readline()
             writer.close()
@@ -199,6 +201,40 @@ def test_http_server_routes_and_bad_requests(geotiff):
     assert tile[0] == 200 and tile[1][:8] == b"\x89PNG\r\n\x1a\n"
     assert got["/tiles/16/0/0.png"][0] == 404
     assert post_reply.startswith(b"HTTP/1.1 405")
+
+
+def test_http_server_answers_only_hosts_that_name_it():
+    """DNS rebinding: a page on evil.example re-binds its name to 127.0.0.1; the browser then
+    sends Host: evil.example, which must not reach the page or the API."""
+
+    def fetch(port: int, host: str | None) -> int:
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        try:
+            conn.putrequest("GET", "/api/fleet?since=0", skip_host=True)
+            if host is not None:
+                conn.putheader("Host", host)
+            conn.endheaders()
+            return conn.getresponse().status
+        finally:
+            conn.close()
+
+    hosts = ("evil.example", "evil.example:8080", "127.0.0.1.evil.example", "", None,
+             "127.0.0.1:8080", "localhost:8080", "[::1]:8080", "10.1.2.3", "ground.lan:80",
+             "GROUND.lan")
+
+    async def main():
+        server = WebMonitor(FleetModel(), None, allowed_hosts=frozenset({"Ground.LAN"}))
+        port = await server.start("127.0.0.1", 0)
+        try:
+            return {h: await asyncio.to_thread(fetch, port, h) for h in hosts}, \
+                server.refused_hosts
+        finally:
+            await server.close()
+
+    got, refused = asyncio.run(main())
+    assert [got[h] for h in hosts[:5]] == [421] * 5
+    assert [got[h] for h in hosts[5:]] == [200] * 6
+    assert refused == 5
 
 
 # ---- the command end to end -------------------------------------------------------------------
