@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -178,7 +179,13 @@ def load_calibration(path: str | Path, c_bc: np.ndarray | None = None) -> Camera
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"camera calibration not found: {path}")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:  # OpenCV's parser raises (as SystemError from the bindings) on malformed text
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:
+        text = str(exc.__cause__ or exc).strip()
+        where = re.search(r"in function '(.*)'", text)  # "file(line): what", OpenCV's own words
+        raise ValueError(f"cannot parse camera calibration {path}: "
+                         f"{where[1] if where else text.splitlines()[-1]}") from None
     if not fs.isOpened():
         raise ValueError(f"cannot parse camera calibration {path}")
     try:
@@ -192,6 +199,8 @@ def load_calibration(path: str | Path, c_bc: np.ndarray | None = None) -> Camera
         fs.release()
     if k is None or k.shape != (3, 3):
         raise ValueError(f"{path}: camera_matrix missing or not 3x3")
+    if not (width > 0 and height > 0 and np.isfinite(k).all() and k[0, 0] > 0 and k[1, 1] > 0):
+        raise ValueError(f"{path}: image_width, image_height and the focal lengths must be > 0")
     if dist is None:
         dist = np.zeros(5)
     if c_bc is None:

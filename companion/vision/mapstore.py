@@ -6,6 +6,12 @@ one it is indexed by scanning the tiles' bounds. Reads are windowed and decimate
 two, which GDAL serves from the tiles' overviews, so a coarse search never decodes full
 resolution. Nodata, alpha bands and internal masks are all honoured through GDAL's dataset mask.
 
+A damaged tile must neither stop the flight nor flood the log: ``verify`` reads each tile's
+header, its first and last block and its coarsest overview at start (a truncated copy fails
+there, with the tile and GDAL's reason); a tile that fails later (a flipped bit in the middle)
+is logged once with its reason, counted in ``tile_errors`` and read as no map data from then on.
+GDAL's own per-read error messages are kept out of the log: the reason is taken from the error.
+
 Pixel coordinates here follow OpenCV: pixel ``(col, row)`` has its centre at integer values
 (rasterio's affine puts the centre at ``+0.5``).
 """
@@ -13,6 +19,7 @@ Pixel coordinates here follow OpenCV: pixel ``(col, row)`` has its centre at int
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -23,11 +30,28 @@ import numpy as np
 import rasterio
 from pyproj import CRS, Transformer
 from rasterio.enums import Resampling
+from rasterio.errors import RasterioError
 from rasterio.transform import Affine
+from rasterio.windows import Window
 
 from companion.nav.earth import radii_m
 
 INDEX_NAME = "index.json"
+log = logging.getLogger(__name__)
+# rasterio re-logs every GDAL error of a failed read at INFO (several lines per read, per frame);
+# the one reason that matters is read from the exception and logged once per tile.
+logging.getLogger("rasterio._err").setLevel(logging.WARNING)
+
+
+class MapError(ValueError):
+    """A map tile that cannot be read: the message names the tile and GDAL's reason."""
+
+
+def gdal_reason(exc: BaseException) -> str:
+    """The innermost message of a rasterio error chain (GDAL's own words, e.g. a decoder's)."""
+    while exc.__cause__ is not None:
+        exc = exc.__cause__
+    return str(exc).strip() or type(exc).__name__
 
 
 @dataclass(frozen=True)
@@ -92,13 +116,21 @@ class MapStore:
         self._inv = ~transform
         self._cache: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._cache_tiles = cache_tiles
+        self.bad_tiles: dict[Path, str] = {}  # tile -> why it reads as no data
+        self.tile_errors = 0  # failed tile reads (each bad tile fails once, then is skipped)
 
     # --- opening ---------------------------------------------------------------------------
 
     @classmethod
     def open(cls, path: str | Path) -> MapStore:
-        """Open a GeoTIFF file or a tile folder (``index.json`` if present, else a bounds scan)."""
-        path = Path(path)
+        """Open a GeoTIFF file or a tile folder (``index.json`` if present, else a bounds scan),
+        its tiles checked by ``verify``."""
+        store = cls._open(Path(path))
+        store.verify()
+        return store
+
+    @classmethod
+    def _open(cls, path: Path) -> MapStore:
         if path.is_file():
             return cls._from_files([path], path.parent)
         if not path.is_dir():
@@ -130,12 +162,15 @@ class MapStore:
         """Index tiles by their bounds; they must share the CRS and the pixel grid."""
         metas = []
         for f in files:
-            with rasterio.open(f) as ds:
-                if ds.crs is None:
-                    raise ValueError(f"{f} has no CRS: not a georeferenced map")
-                if ds.transform.b != 0 or ds.transform.d != 0:
-                    raise ValueError(f"{f}: rotated geotransforms are not supported")
-                metas.append((f, ds.crs, ds.transform, ds.width, ds.height))
+            try:
+                with rasterio.open(f) as ds:
+                    metas.append((f, ds.crs, ds.transform, ds.width, ds.height))
+            except RasterioError as exc:
+                raise MapError(f"map tile {f} is unreadable: {gdal_reason(exc)}") from None
+            if metas[-1][1] is None:
+                raise ValueError(f"{f} has no CRS: not a georeferenced map")
+            if metas[-1][2].b != 0 or metas[-1][2].d != 0:
+                raise ValueError(f"{f}: rotated geotransforms are not supported")
         crs0, t0 = metas[0][1], metas[0][2]
         left = min(m[2].c for m in metas)
         top = max(m[2].f for m in metas) if t0.e < 0 else min(m[2].f for m in metas)
@@ -151,6 +186,24 @@ class MapStore:
             tiles.append(TileInfo(f, round(c), round(r), w, h))
             width, height = max(width, round(c) + w), max(height, round(r) + h)
         return cls(CRS.from_user_input(crs0), grid, width, height, tiles)
+
+    def verify(self) -> None:
+        """Raise ``MapError`` for the first tile whose header, first or last block or coarsest
+        overview cannot be decoded (a missing or truncated file); cheap whatever the map's size.
+        """
+        for tile in self.tiles:
+            try:
+                with rasterio.open(tile.path) as ds:
+                    rows, cols = ds.block_shapes[0]
+                    for col, row in ((0, 0), (ds.width - 1, ds.height - 1)):
+                        c0, r0 = col - col % cols, row - row % rows
+                        ds.read(1, window=Window(c0, r0, min(cols, ds.width - c0),
+                                                 min(rows, ds.height - r0)))
+                    if ds.overviews(1):  # decoded from the coarsest overview alone
+                        dec = ds.overviews(1)[-1]
+                        ds.read(1, out_shape=(-(-ds.height // dec), -(-ds.width // dec)))
+            except RasterioError as exc:
+                raise MapError(f"map tile {tile.path} is unreadable: {gdal_reason(exc)}") from None
 
     # --- geometry --------------------------------------------------------------------------
 
@@ -234,11 +287,20 @@ class MapStore:
             self._cache.move_to_end(key)
             return hit
         out_h, out_w = -(-tile.height // dec), -(-tile.width // dec)
-        with rasterio.open(tile.path) as ds:
-            bands = [1, 2, 3] if ds.count >= 3 else [1]
-            data = ds.read(bands, out_shape=(len(bands), out_h, out_w),
-                           resampling=Resampling.average)
-            mask = ds.dataset_mask(out_shape=(out_h, out_w), resampling=Resampling.nearest)
+        if tile.path in self.bad_tiles:
+            return self._no_data(key, out_h, out_w, rgb)
+        try:
+            with rasterio.open(tile.path) as ds:
+                bands = [1, 2, 3] if ds.count >= 3 else [1]
+                data = ds.read(bands, out_shape=(len(bands), out_h, out_w),
+                               resampling=Resampling.average)
+                mask = ds.dataset_mask(out_shape=(out_h, out_w), resampling=Resampling.nearest)
+        except RasterioError as exc:
+            self.tile_errors += 1
+            self.bad_tiles[tile.path] = gdal_reason(exc)
+            log.warning("map tile %s unreadable (%s): read as no map data from now on",
+                        tile.path, self.bad_tiles[tile.path])
+            return self._no_data(key, out_h, out_w, rgb)
         if data.dtype != np.uint8:
             data = _to_uint8(data)
         img = np.ascontiguousarray(np.moveaxis(data, 0, -1))
@@ -248,7 +310,15 @@ class MapStore:
                 img = np.repeat(img[..., None], 3, axis=2)
         elif not rgb:
             img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-        entry = (img, mask > 0)
+        return self._remember(key, (img, mask > 0))
+
+    def _no_data(self, key: tuple, out_h: int, out_w: int, rgb: bool
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        shape = (out_h, out_w, 3) if rgb else (out_h, out_w)
+        return self._remember(key, (np.zeros(shape, np.uint8), np.zeros((out_h, out_w), bool)))
+
+    def _remember(self, key: tuple, entry: tuple[np.ndarray, np.ndarray]
+                  ) -> tuple[np.ndarray, np.ndarray]:
         self._cache[key] = entry
         if len(self._cache) > self._cache_tiles:
             self._cache.popitem(last=False)

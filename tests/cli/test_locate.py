@@ -53,3 +53,47 @@ def test_locate_no_fix_and_bad_args(tmp_path, capsys, scene):
     assert rc == 2 and "cannot read image" in capsys.readouterr().err
     rc = _locate(image, "0,0", f"{lat},{lon},40")
     assert rc == 2
+
+
+def _damaged_map(tmp_path, how: str) -> str:
+    """The shipped map copied with its first tile truncated or bit-flipped (every 5 kB)."""
+    import shutil
+
+    folder = tmp_path / how
+    shutil.copytree(MAP, folder)
+    tile = sorted(folder.glob("*.tif"))[0]
+    raw = bytearray(tile.read_bytes())
+    if how == "truncated":
+        raw = raw[: len(raw) // 3]
+    else:
+        for i in range(20_000, len(raw), 5_000):
+            raw[i] ^= 0xFF
+    tile.write_bytes(bytes(raw))
+    return str(folder)
+
+
+@pytest.mark.parametrize("how", ["truncated", "flipped"])
+def test_locate_damaged_tile_is_one_clean_error(tmp_path, capfd, scene, how):
+    image, lat, lon = scene
+    rc = main(["locate", image, "--map", _damaged_map(tmp_path, how), "--camera", CALIB,
+               "--height-agl", "900", "--attitude=0,2,-119", f"--prior={lat},{lon},40"])
+    err = capfd.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert err.count("\n") == 1 and "tile_r0000_c0000.tif is unreadable" in err
+
+
+@pytest.mark.parametrize("text", [b"%YAML:1.0\ncamera_matrix: [1, 2\n",
+                                  bytes(range(256)) * 4,
+                                  b"%YAML:1.0\n---\nimage_width: 0\nimage_height: 480\n"
+                                  b"camera_matrix: !!opencv-matrix\n  rows: 3\n  cols: 3\n"
+                                  b"  dt: d\n  data: [500, 0, 320, 0, 500, 240, 0, 0, 1]\n"],
+                         ids=["unclosed", "binary", "zero_width"])
+def test_locate_malformed_calibration_is_one_clean_error(tmp_path, capfd, scene, text):
+    image, lat, lon = scene
+    calib = tmp_path / "camera.yaml"
+    calib.write_bytes(text)
+    rc = main(["locate", image, "--map", MAP, "--camera", str(calib), "--height-agl", "900",
+               "--attitude=0,2,-119", f"--prior={lat},{lon},40"])
+    err = capfd.readouterr().err
+    assert rc == 2 and "Traceback" not in err and err.count("\n") == 1
+    assert err.startswith("companion locate: ") and "camera.yaml" in err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import logging
 
 import numpy as np
 import pytest
@@ -88,3 +89,49 @@ def test_bad_maps(tmp_path):
     (tmp_path / "broken" / "index.json").write_text('{"tiles": []}')
     with pytest.raises(ValueError):
         MapStore.open(tmp_path / "broken")
+
+
+def _tiled_tif(path, blocks: int = 4) -> None:
+    """A deflate-compressed, 64 px-tiled 1-band raster of blocks x blocks tiles."""
+    size = 64 * blocks
+    data = np.random.default_rng(5).integers(1, 255, size=(1, size, size), dtype=np.uint8)
+    with rasterio.open(path, "w", driver="GTiff", width=size, height=size, count=1,
+                       dtype="uint8", crs="EPSG:32615", tiled=True, blockxsize=64,
+                       blockysize=64, compress="deflate",
+                       transform=from_origin(576000.0, 5189000.0, 2.0, 2.0)) as dst:
+        dst.write(data)
+
+
+def _spoil(path, offset: int, n: int = 64) -> None:
+    raw = bytearray(path.read_bytes())
+    raw[offset:offset + n] = bytes(b ^ 0x5A for b in raw[offset:offset + n])
+    path.write_bytes(bytes(raw))
+
+
+def test_truncated_tile_is_refused_at_open_naming_it(tmp_path):
+    from companion.vision.mapstore import MapError
+
+    tif = tmp_path / "map.tif"
+    _tiled_tif(tif)
+    tif.write_bytes(tif.read_bytes()[: tif.stat().st_size * 2 // 3])
+    with pytest.raises(MapError, match=r"map tile .*map\.tif is unreadable: .+"):
+        MapStore.open(tif)
+
+
+def test_tile_failing_in_flight_is_logged_once_and_read_as_no_data(tmp_path, caplog):
+    """A bit flip in a middle block passes the start check; reads then give no data, one warning
+    with GDAL's reason, one count, and none of rasterio's per-read GDAL records."""
+    tif = tmp_path / "map.tif"
+    _tiled_tif(tif)
+    with rasterio.open(tif) as ds:
+        offset = int(ds.get_tag_item("BLOCK_OFFSET_1_1", "TIFF", bidx=1))
+    _spoil(tif, offset)
+    store = MapStore.open(tif)
+    caplog.set_level(logging.DEBUG)
+    for _ in range(5):
+        win = store.read(0, 0, 256, 256)
+        assert not win.valid.any()
+    assert store.tile_errors == 1 and list(store.bad_tiles) == [tif]
+    warnings = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 1 and "map.tif unreadable" in warnings[0].getMessage()
+    assert not [r for r in caplog.records if r.name.startswith("rasterio._err")]
