@@ -47,6 +47,7 @@ def apply_overrides(cfg, args: argparse.Namespace):
 
 
 def handler(args: argparse.Namespace) -> int:
+    from companion.cli.preflight import file_problems
     from companion.config import ConfigError
     from companion.service.camera import MonotonicClock, open_source
     from companion.service.config import load_config, mqtt_config
@@ -59,7 +60,16 @@ def handler(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
-    configure_logging(cfg.logging, args.verbose)
+    problems = file_problems(cfg)
+    for problem in problems:
+        print(f"companion run: {problem}", file=sys.stderr)
+    if problems:
+        return 2
+    try:
+        configure_logging(cfg.logging, args.verbose)
+    except OSError as exc:  # the folder vanished since the check, or a full disk
+        print(f"companion run: logging.file: {exc}", file=sys.stderr)
+        return 2
     clock = MonotonicClock()
     if cfg.camera.source == "sim":
         print("companion run: camera.source = sim is only for 'companion sim'", file=sys.stderr)

@@ -25,7 +25,7 @@ class LinkOptions:
         "MAVLink connection string: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
         "tcpin:HOST:PORT, or a serial device path (baud below)",
     )
-    baud: int = option(921600, "serial baud rate (serial devices only)", gt=0)
+    baud: int = option(921600, "serial baud rate (serial devices only)", min=50, max=20_000_000)
     system_id: int = option(0, "vehicle system id; 0 = learn it from the autopilot's HEARTBEAT",
                             min=0, max=255)
     component_id: int = option(197, "our component id (197 = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)",

@@ -167,6 +167,9 @@ def load_config(path: str | Path | None) -> ServiceConfig:
         raise ConfigError("file", f"cannot read {path}: {exc.strerror}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("file", f"{path} is not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:  # TOML is UTF-8 text (TOML 1.0, "Spec")
+        raise ConfigError("file", f"{path} is not a TOML text file: byte {exc.start} is not "
+                                  "UTF-8") from None
     return config_from_dict(data)
 
 
