@@ -38,7 +38,8 @@ def _rows(path: Path, required: tuple[str, ...], optional: tuple[str, ...],
           issues: list[ParseIssue]) -> Iterator[dict[str, float]]:
     """Yield parsed rows as floats; bad rows become issues (the first few with line numbers)."""
     try:
-        fh = open(path, newline="")
+        # undecodable bytes become U+FFFD: that row is then skipped and counted, not a traceback
+        fh = open(path, newline="", encoding="utf-8", errors="replace")
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
     with fh:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -301,3 +302,26 @@ def test_replay_reports_the_wheel_speed_scale(tmp_path: Path) -> None:
     assert result.speed_scale_sigma < 0.005
     text = summary_markdown(build_summary(data, result, None, "gnss"))
     assert f"| wheel speed scale error (1-sigma) | {result.speed_scale:+.4%}" in text
+
+
+@pytest.mark.parametrize("where", ["imu_row", "speed_row", "imu_header"])
+def test_non_utf8_csv_is_a_counted_row_or_one_error_line(tmp_path: Path, capfd, where) -> None:
+    """A stray non-UTF-8 byte: a row holding it is skipped and counted; a header holding it is
+    one error line; never a traceback."""
+    imu, gnss = _moving_csv(tmp_path, seconds=8.0)
+    speed = tmp_path / "speed.csv"
+    speed.write_text("t_s,speed_mps,sigma_mps\n" + "".join(f"{0.1 * k:.1f},5.0,0.05\n"
+                                                            for k in range(1, 60)))
+    target = speed if where == "speed_row" else imu
+    lines = target.read_bytes().split(b"\n")
+    k = 0 if where == "imu_header" else 20
+    lines[k] = lines[k][:3] + b"\xff\xfe" + lines[k][3:]
+    target.write_bytes(b"\n".join(lines))
+    rc = main(["replay", str(imu), "--format", "csv", "--gnss", str(gnss), "--speed", str(speed),
+               "--out", str(tmp_path / "e.csv")])
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "UnicodeDecodeError" not in err
+    if where == "imu_header":
+        assert rc == 1 and "header lacks column" in err
+    else:
+        assert rc == 0 and re.search(rf"{target.name} line \d+: unparsable row", err)
