@@ -1,10 +1,18 @@
-"""``companion sim``: the SITL loopback flight over the sample map, scored against truth."""
+"""``companion sim``: the SITL loopback flight over the sample map, scored against truth.
+
+Exit status: 0 flown and scored; 2 unusable arguments or missing files; 4 flown, but the machine
+could not keep up with ``--speedup`` (IMU received below half its nominal rate, or no position
+sent: the figures do not describe the service; a warning says so); 128 + the signal's number
+(130 SIGINT, 143 SIGTERM, 129 SIGHUP) when a signal stopped the flight early: the summary of
+the part flown is still printed (and written with ``--json``), marked partial.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -37,14 +45,19 @@ ROWS = (
     ("vision_repositions", "  of which repositioned on the map", "{}"),
     ("telemetry_published", "MQTT messages published", "{}"),
     ("recording", "recording (companion replay it)", "{}"),
+    ("stopped_by", "PARTIAL: flight stopped early by", "{}"),
 )
 
-OPTIONAL = ("telemetry_published", "recording")  # rows shown only with --mqtt / --record
+# rows shown only with --mqtt / --record / after a signal
+OPTIONAL = ("telemetry_published", "recording", "stopped_by")
+EXIT_TOO_SLOW = 4
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "sim", help="SITL loopback: simulated autopilot + camera, the service, scored vs truth")
+        "sim", help="SITL loopback: simulated autopilot + camera, the service, scored vs truth",
+        description=__doc__.splitlines()[0],
+        epilog=" ".join(__doc__.split("\n\n", 1)[1].split()))
     p.add_argument("--duration", type=float, default=240.0, metavar="S",
                    help="flight length in sim seconds (default 240)")
     p.add_argument("--speedup", type=float, default=4.0, metavar="K",
@@ -86,7 +99,8 @@ def handler(args: argparse.Namespace) -> int:
     plan = LoopbackPlan(duration_s=args.duration, speedup=args.speedup, dialect=args.dialect,
                         seed=args.seed, imu_rate_hz=args.imu_rate, camera=not args.no_camera)
     try:
-        result = run_loopback(plan, sys.stderr, mqtt=mqtt, record_dir=args.record)
+        result = run_loopback(plan, sys.stderr, mqtt=mqtt, record_dir=args.record,
+                              handle_signals=True)
     except FileNotFoundError as exc:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
@@ -95,9 +109,18 @@ def handler(args: argparse.Namespace) -> int:
         if key in OPTIONAL and key not in result:
             continue
         print(f"{label:<{width}}  {_fmt(result.get(key), fmt)}")
+    sys.stdout.flush()
     if args.json:
         clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                  for k, v in result.items()}
         with open(args.json, "w") as fh:
             json.dump(clean, fh, indent=2)
+    if result.get("stopped_by"):
+        print(f"companion sim: stopped by {result['stopped_by']} after "
+              f"{result['duration_s']:.0f} s of {args.duration:.0f}: partial summary",
+              file=sys.stderr)
+        return 128 + signal.Signals[result["stopped_by"]].value
+    if result["pace_problem"]:
+        print(f"companion sim: WARNING: {result['pace_problem']}", file=sys.stderr)
+        return EXIT_TOO_SLOW
     return 0

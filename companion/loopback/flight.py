@@ -20,7 +20,9 @@ import asyncio
 import logging
 import math
 import multiprocessing
+import os
 import queue
+import signal
 import sys
 import time
 from collections.abc import Iterable, Iterator
@@ -172,12 +174,48 @@ def service_config(plan: LoopbackPlan, port: int) -> ServiceConfig:
     )
 
 
-def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, out: Any) -> None:
+PARENT_POLL_S = 0.5  # wall: how often the renderer looks whether the sim is still there
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux prctl
+    PR_SET_PDEATHSIG); elsewhere, or should the parent be gone already, the caller's own
+    liveness checks (``parent_alive``) end it."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1  # <linux/prctl.h>
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if not parent_alive(parent_pid):
+        os._exit(0)
+
+
+def parent_alive(parent_pid: int) -> bool:
+    """Whether the process that started us is still our parent (an orphan is re-parented)."""
+    return os.getppid() == parent_pid
+
+
+def _put_while_parent(out: Any, item: Any, parent_pid: int) -> bool:
+    """``out.put(item)``, waiting no longer than the parent lives; False when it is gone."""
+    while parent_alive(parent_pid):
+        try:
+            out.put(item, timeout=PARENT_POLL_S)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, out: Any,
+                   parent_pid: int) -> None:
     """Render process: one frame per pose row (t, lat, lon, agl, roll, pitch, yaw), in order.
 
     A frame that could no longer be ready by its capture time (``t0`` + t on ``clock``) is
-    skipped: a camera slower than the sim runs delivers fewer frames, never stale ones.
+    skipped: a camera slower than the sim runs delivers fewer frames, never stale ones. It ends
+    with its parent (killed, crashed or stopped), never waiting for ever on a full queue.
     """
+    die_with_parent(parent_pid)
     from companion.sim.camera import Photometric, render_view
     from companion.vision.camera import load_calibration
     from companion.vision.mapstore import MapStore
@@ -187,17 +225,20 @@ def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, ou
     photometric = Photometric()
     rng = np.random.default_rng(seed + 1000)
     render_sim_s = 0.0
+    while math.isnan(t0.value):
+        if not parent_alive(parent_pid):
+            return
+        time.sleep(0.01)
     for t_s, lat, lon, agl, roll, pitch, yaw in poses:
-        while math.isnan(t0.value):
-            time.sleep(0.01)
-        if clock.now() + render_sim_s > t0.value + t_s:
-            out.put((float(t_s), None))  # skipped: counted by the reader
-            continue
-        start = time.monotonic()
-        image = render_view(source, camera, lat, lon, agl, roll, pitch, yaw, photometric, rng)
-        render_sim_s = (time.monotonic() - start) * clock.speedup
-        out.put((float(t_s), image))
-    out.put(None)
+        image = None  # skipped: counted by the reader
+        if clock.now() + render_sim_s <= t0.value + t_s:
+            start = time.monotonic()
+            image = render_view(source, camera, lat, lon, agl, roll, pitch, yaw, photometric,
+                                rng)
+            render_sim_s = (time.monotonic() - start) * clock.speedup
+        if not _put_while_parent(out, (float(t_s), image), parent_pid):
+            return
+    _put_while_parent(out, None, parent_pid)
 
 
 class SimCamera:
@@ -220,7 +261,8 @@ class SimCamera:
         self._t0 = ctx.Value("d", math.nan)
         self.queue = ctx.Queue(maxsize=8)
         self.process = ctx.Process(
-            target=_render_frames, args=(np.array(rows), seed, clock, self._t0, self.queue),
+            target=_render_frames,
+            args=(np.array(rows), seed, clock, self._t0, self.queue, os.getpid()),
             name="sim-camera", daemon=True)
         self.process.start()
         self.skipped = 0
@@ -291,14 +333,24 @@ class Progress:
             self.stream.write("\n")
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,
               camera: SimCamera | None, progress: Progress | None, mqtt: MqttConfig | None = None,
-              record_dir: str | None = None) -> tuple[Service, SimAutopilot, ServiceLog, float]:
+              record_dir: str | None = None, stopped_by: list[int] | None = None
+              ) -> tuple[Service, SimAutopilot, ServiceLog, float]:
     """Run autopilot + service until the flight ends; return them for scoring.
 
     ``mqtt`` publishes telemetry as ``companion run --mqtt`` does; ``record_dir`` records the
     flight as ``--record`` does (the in-memory copy of the inputs is kept for scoring too).
+    With ``stopped_by`` a list, SIGINT, SIGTERM and SIGHUP end the flight early (cleanly, so the
+    part flown is scored) and their numbers are appended to it.
     """
+    loop = asyncio.get_running_loop()
+    if stopped_by is not None:
+        for sig in STOP_SIGNALS:
+            loop.add_signal_handler(sig, stopped_by.append, sig)
     port = free_udp_port()
     cfg = service_config(plan, port)
     if record_dir:
@@ -316,7 +368,8 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledC
         camera.start_at(t0_s)
     autopilot.start()
     try:
-        while (t_src := clock.now() - t0_s) < truth.end_s + 0.5 and not task.done():
+        while ((t_src := clock.now() - t0_s) < truth.end_s + 0.5 and not task.done()
+               and not stopped_by):
             if progress is not None:
                 progress.show(t_src, status_text(service, observed, truth, t0_s))
             await asyncio.sleep(0.25)
@@ -328,6 +381,9 @@ async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledC
             camera.close()
         if progress is not None:
             progress.done()
+        if stopped_by is not None:  # a second signal while scoring ends the process at once
+            for sig in STOP_SIGNALS:
+                loop.remove_signal_handler(sig)
     return service, autopilot, observed, t0_s
 
 
@@ -381,9 +437,11 @@ def offline_errors(service: Service, truth: Truth, t0_s: float, events: Iterable
 
 
 def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAutopilot,
-          observed: ServiceLog, t0_s: float, wall_s: float, camera_skipped: int = 0
-          ) -> dict[str, Any]:
-    """The summary figures (keys as documented in docs/service.md)."""
+          observed: ServiceLog, t0_s: float, wall_s: float, camera_skipped: int = 0,
+          flown_s: float | None = None) -> dict[str, Any]:
+    """The summary figures (keys as documented in docs/service.md); ``flown_s`` for a flight
+    stopped before its end."""
+    end_s = truth.end_s if flown_s is None else max(min(flown_s, truth.end_s), 1e-3)
     vpe = [v for v in autopilot.state.vpe if math.isfinite(v.lat_deg)]
     # the state's own time on the source axis: usec is the state's companion time
     t_vpe = np.array([v.usec * 1e-6 - (v.recv_t_s - v.time_boot_s) for v in vpe])
@@ -422,10 +480,10 @@ def score(plan: LoopbackPlan, truth: Truth, service: Service, autopilot: SimAuto
     return {
         "dialect": plan.dialect,
         "imu_message": summary["imu_source"],
-        "duration_s": round(truth.end_s, 3),
+        "duration_s": round(end_s, 3),
         "speedup": plan.speedup,
         "wall_s": round(wall_s, 1),
-        "imu_rate_hz": round(imu_rx / truth.end_s, 1),
+        "imu_rate_hz": round(imu_rx / end_s, 1),
         "vpe_sent": summary["vpe_sent"],
         "vpe_received": len(autopilot.state.vpe),
         "vision_fixes_accepted": summary["vision_accepted"],
@@ -466,9 +524,28 @@ class LoopbackRun:
     t0_s: float
 
 
+MIN_IMU_SHARE = 0.5  # of the nominal IMU rate: below, the loopback did not keep up
+
+
+def pace_problem(plan: LoopbackPlan, result: dict[str, Any]) -> str | None:
+    """Why the flight's figures do not describe the service (the machine could not run the
+    loopback at ``plan.speedup``: IMU samples lost on the way, no position sent), or None."""
+    share = result["imu_rate_hz"] / plan.imu_rate_hz
+    if share >= MIN_IMU_SHARE and result["vpe_sent"] > 0:
+        return None
+    return (f"the loopback did not keep up at speedup {plan.speedup:g}: IMU received at "
+            f"{result['imu_rate_hz']:.0f} Hz of {plan.imu_rate_hz:.0f} ({100 * share:.0f} %), "
+            f"{result['vpe_sent']} positions sent; lower --speedup")
+
+
 def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr, *,
-                 mqtt: MqttConfig | None = None, record_dir: str | None = None) -> LoopbackRun:
-    """Simulate, fly and score one loopback flight (telemetry and recording as in ``fly``)."""
+                 mqtt: MqttConfig | None = None, record_dir: str | None = None,
+                 handle_signals: bool = False) -> LoopbackRun:
+    """Simulate, fly and score one loopback flight (telemetry and recording as in ``fly``).
+
+    With ``handle_signals`` (the CLI) SIGINT, SIGTERM and SIGHUP stop the flight early; its
+    summary then says ``partial`` and ``stopped_by``. ``pace_problem`` in the summary says
+    whether the machine kept up with the speedup (None when it did)."""
     if plan.camera:
         missing = [p for p in (MAP_DIR, SIM_IMAGE_DIR, SIM_CALIBRATION) if not p.exists()]
         if missing:
@@ -481,11 +558,16 @@ def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
     wall0 = time.monotonic()
     clock = ScaledClock(plan.speedup)
     camera = SimCamera(truth, plan.camera_fps, plan.seed, clock) if plan.camera else None
+    stopped_by: list[int] | None = [] if handle_signals else None
     service, autopilot, observed, t0_s = asyncio.run(
-        fly(plan, data, truth, clock, camera, progress, mqtt, record_dir))
+        fly(plan, data, truth, clock, camera, progress, mqtt, record_dir, stopped_by))
+    flown_s = clock.now() - t0_s if stopped_by else None
     wall_s = time.monotonic() - wall0
     result = score(plan, truth, service, autopilot, observed, t0_s, wall_s,
-                   camera.skipped if camera is not None else 0)
+                   camera.skipped if camera is not None else 0, flown_s)
+    if stopped_by:
+        result.update(partial=True, stopped_by=signal.Signals(stopped_by[0]).name)
+    result["pace_problem"] = pace_problem(plan, result)
     if service.recorder is not None:
         result["recording"] = str(service.recorder.session_dir or service.recorder.status)
     if service.telemetry is not None:
@@ -494,7 +576,8 @@ def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
 
 
 def run_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr, *,
-                 mqtt: MqttConfig | None = None, record_dir: str | None = None
-                 ) -> dict[str, Any]:
+                 mqtt: MqttConfig | None = None, record_dir: str | None = None,
+                 handle_signals: bool = False) -> dict[str, Any]:
     """The summary of one loopback flight (``companion sim``)."""
-    return fly_loopback(plan, progress_stream, mqtt=mqtt, record_dir=record_dir).result
+    return fly_loopback(plan, progress_stream, mqtt=mqtt, record_dir=record_dir,
+                        handle_signals=handle_signals).result
