@@ -13,8 +13,10 @@ Tasks on the loop:
 
 Map matching runs in ``VisionWorker``'s thread and hands fixes back with
 ``call_soon_threadsafe``. Link loss and reconnection are the link's job (it re-requests streams);
-an autopilot reboot re-initialises the filter (``reset_counter`` incremented). SIGTERM/SIGINT set
-the stop event; shutdown stops the camera and worker threads and closes the link.
+an autopilot reboot re-initialises the filter (``reset_counter`` incremented). SIGTERM, SIGINT
+and SIGHUP (a closed terminal or ssh session; there is no reload) set the stop event, logged with
+the signal's name; shutdown stops the camera and worker threads, closes the link and logs the
+``service_stop`` line.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ log = logging.getLogger("companion.service")
 
 HISTORY_S = 5.0  # output states kept as priors for frames captured in the past
 ORIGIN_WAIT_S = 5.0  # navigating this long with no EKF origin: set it from our own position
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)  # each a clean stop (no reload)
 
 
 class RecordedEvents(list):
@@ -159,12 +162,16 @@ class Service:
     def request_stop(self) -> None:
         self.stop_event.set()
 
+    def _on_signal(self, sig: signal.Signals) -> None:
+        event(log, "stop_requested", signal=sig.name)
+        self.request_stop()
+
     async def run(self, install_signals: bool = False) -> int:
-        """Run until ``request_stop()`` (or SIGTERM/SIGINT with ``install_signals``)."""
+        """Run until ``request_stop()`` (or one of STOP_SIGNALS with ``install_signals``)."""
         loop = asyncio.get_running_loop()
         if install_signals:
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                loop.add_signal_handler(sig, self.request_stop)
+            for sig in STOP_SIGNALS:
+                loop.add_signal_handler(sig, self._on_signal, sig)
         event(log, "service_start", connect=self.cfg.link.connect,
               camera="none" if self._frame_source is None else self.cfg.camera.source,
               output=self.cfg.output.message, rate_hz=self.cfg.output.rate_hz)
@@ -202,7 +209,7 @@ class Service:
             await self._shutdown()
             gc.unfreeze()  # a later service in this process freezes its own start
             if install_signals:
-                for sig in (signal.SIGTERM, signal.SIGINT):
+                for sig in STOP_SIGNALS:
                     loop.remove_signal_handler(sig)
         return 0
 

@@ -140,7 +140,10 @@ def test_autopilot_reboot_reinitialises_with_reset_counter():
     asyncio.run(main())
 
 
-def test_sigterm_clean_shutdown_of_companion_run(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_signal_clean_shutdown_of_companion_run(tmp_path, sig):
+    """SIGTERM (systemd) and SIGHUP (a closed terminal) both stop cleanly: exit 0, the signal
+    named, the stop line with the counters."""
     port = free_udp_port()
     cfg = tmp_path / "c.toml"
     cfg.write_text('[logging]\nformat = "json"\nstatus_s = 1.0\n')
@@ -162,7 +165,7 @@ def test_sigterm_clean_shutdown_of_companion_run(tmp_path):
             assert proc.poll() is None, proc.stderr.read()
             time.sleep(0.1)
         assert len(autopilot.state.vpe) >= 10
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=15.0)
     finally:
         if proc.poll() is None:
@@ -176,6 +179,8 @@ def test_sigterm_clean_shutdown_of_companion_run(tmp_path):
             events.append(json.loads(line))
     names = [e.get("event") for e in events]
     assert "service_start" in names and "service_stop" in names
+    assert {"event": "stop_requested", "signal": sig.name}.items() <= events[
+        names.index("stop_requested")].items()
     stop = next(e for e in events if e.get("event") == "service_stop")
     assert stop["vpe_sent"] >= 10
     # systemd notifications (Type=notify unit): ready at start, stopping at shutdown
