@@ -5,7 +5,9 @@ a file; ``run`` checks the cheap part itself before it opens the link."""
 
 from __future__ import annotations
 
+import errno
 import os
+import socket
 from pathlib import Path
 
 from companion.cli.paths import output_problem
@@ -42,6 +44,29 @@ def file_problems(cfg: ServiceConfig) -> list[str]:
     if cfg.camera.calibration and (why := _unreadable(cfg.camera.calibration)):
         out.append(f"camera.calibration: {why}")
     return out
+
+
+def listen_problem(connect: str) -> str | None:
+    """Why ``udpin:``/``tcpin:`` cannot listen on its address (another program holds it), or
+    None. UDP is bound without SO_REUSEADDR: a second program sharing the port would take the
+    autopilot's datagrams from us, and that is a misconfiguration too."""
+    scheme, _, rest = connect.partition(":")
+    if scheme not in ("udpin", "tcpin"):
+        return None
+    host, _, port = rest.rpartition(":")
+    kind = socket.SOCK_DGRAM if scheme == "udpin" else socket.SOCK_STREAM
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, kind) as sock:
+            if kind == socket.SOCK_STREAM:  # as pymavlink does: a TIME_WAIT port is usable
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((host, int(port)))
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            return f"link.connect: {host}:{port} is already in use by another program"
+        return f"link.connect: cannot listen on {host}:{port}: {exc.strerror or exc}"
+    except ValueError:  # a malformed string: LinkOptions names it
+        return None
+    return None
 
 
 def vision_problems(cfg: ServiceConfig) -> list[str]:

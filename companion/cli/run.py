@@ -47,7 +47,7 @@ def apply_overrides(cfg, args: argparse.Namespace):
 
 
 def handler(args: argparse.Namespace) -> int:
-    from companion.cli.preflight import file_problems
+    from companion.cli.preflight import file_problems, listen_problem
     from companion.config import ConfigError
     from companion.service.camera import MonotonicClock, open_source
     from companion.service.config import load_config, mqtt_config
@@ -60,7 +60,7 @@ def handler(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"companion run: {exc}", file=sys.stderr)
         return 2
-    problems = file_problems(cfg)
+    problems = file_problems(cfg) + [p for p in [listen_problem(cfg.link.connect)] if p]
     for problem in problems:
         print(f"companion run: {problem}", file=sys.stderr)
     if problems:

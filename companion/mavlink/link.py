@@ -11,6 +11,7 @@ the socket. Items are ``ImuSample``, ``GnssFix``, ``AutopilotAttitude``, ``Globa
 from __future__ import annotations
 
 import asyncio
+import errno
 import logging
 import threading
 import time
@@ -229,8 +230,8 @@ class MavlinkLink:
                 self.counters["queue_drops"] += 1
             self._queue.put_nowait(item)
 
-    def _event(self, kind: str, detail: str = "") -> None:
-        log.info("mavlink %s %s", kind, detail)
+    def _event(self, kind: str, detail: str = "", level: int = logging.INFO) -> None:
+        log.log(level, "mavlink %s %s", kind, detail)
         self._emit(LinkEvent(self.clock(), kind, detail))
 
     def _open(self) -> bool:
@@ -244,7 +245,11 @@ class MavlinkLink:
         except (OSError, ValueError) as exc:
             self.counters["connection_errors"] += 1
             if not self._conn_failing:  # one event per outage, every attempt counted
-                self._event("connection_error", str(exc))
+                in_use = isinstance(exc, OSError) and exc.errno == errno.EADDRINUSE
+                self._event("connection_error",
+                            f"{self.options.connect}: address already in use (another program "
+                            f"holds it): {exc}" if in_use else str(exc),
+                            logging.ERROR if in_use else logging.INFO)
             self._conn_failing = True
             return False
         with self._send_lock:

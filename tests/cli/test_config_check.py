@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import logging
+import socket
+
 import pytest
 
 from companion.cli import main
@@ -64,3 +67,42 @@ def test_run_refuses_a_log_file_in_a_missing_folder(tmp_path, capfd):
     assert main(["run", "--config", str(path)]) == 2
     err = capfd.readouterr().err
     assert "logging.file: folder" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("scheme", ["tcpin", "udpin"])
+def test_run_refuses_an_address_in_use(capfd, scheme):
+    """Another program holds the port: one clear error and exit 2, not an info line and a
+    service that waits for ever."""
+    kind = socket.SOCK_STREAM if scheme == "tcpin" else socket.SOCK_DGRAM
+    with socket.socket(socket.AF_INET, kind) as holder:
+        holder.bind(("127.0.0.1", 0))
+        if kind == socket.SOCK_STREAM:
+            holder.listen()
+        port = holder.getsockname()[1]
+        rc = main(["run", "--connect", f"{scheme}:127.0.0.1:{port}", "--camera", "none"])
+    err = capfd.readouterr().err
+    assert rc == 2 and f"127.0.0.1:{port} is already in use" in err
+
+
+def test_link_logs_an_address_in_use_as_an_error(caplog):
+    import asyncio
+
+    from companion.mavlink.link import MavlinkLink
+    from companion.mavlink.options import LinkOptions
+
+    async def main_() -> None:
+        link = MavlinkLink(LinkOptions(connect=f"tcpin:127.0.0.1:{port}", reconnect_s=0.1))
+        await link.start()
+        for _ in range(100):
+            if link.counters["connection_errors"] >= 2:
+                break
+            await asyncio.sleep(0.05)
+        await link.close()
+
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        asyncio.run(main_())
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and "address already in use" in errors[0].getMessage()
