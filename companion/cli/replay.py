@@ -1,7 +1,9 @@
 """``companion replay``: run a recorded log through the navigation pipeline offline.
 
 Exit status: 0 estimates written; 1 nothing usable could be read; 2 bad arguments or
-configuration; 3 the log was read but the filter could not start (e.g. too short to align).
+configuration; 3 the log was read but the filter could not start (e.g. too short to align); 4
+estimates written, but part of the log after the start has none (e.g. after a huge IMU gap with
+no GNSS to start again): where is printed.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 from companion.cli.paths import output_problem
 
 log = logging.getLogger("companion.replay")
+EXIT_INCOMPLETE = 4
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,7 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run a recorded log through the navigation pipeline offline and compare it "
                     "with the log's reference solution (docs/replay.md).",
         epilog="exit status: 0 estimates written; 1 nothing usable read; 2 bad arguments or "
-               "configuration; 3 read, but the filter could not start")
+               "configuration; 3 read, but the filter could not start; 4 written, but part of "
+               "the log after the start has no estimates (printed)")
     p.add_argument("input", type=Path,
                    help="log file (.BIN, .ulg, .tlog, the IMU CSV, or a recording)")
     p.add_argument("--format", default="auto",
@@ -148,6 +152,18 @@ def _finish(args: argparse.Namespace, data: object, result: object, mode: str,
     if args.out is not None:
         result.estimates.write_csv(args.out)
     _print_outcome(result, comparison)
+    imu = getattr(data, "imu", None)
+    if imu:
+        import numpy as np
+
+        from companion.replay.coverage import coverage_problem
+
+        problem = coverage_problem(np.array([s.t_s for s in imu]),
+                                   result.estimates.col("t_s"), 1.0 / args.rate_hz,
+                                   result.status)
+        if problem:
+            print(f"companion replay: INCOMPLETE: {problem}", file=sys.stderr)
+            return EXIT_INCOMPLETE
     return 0
 
 

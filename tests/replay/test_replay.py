@@ -325,3 +325,47 @@ def test_non_utf8_csv_is_a_counted_row_or_one_error_line(tmp_path: Path, capfd, 
         assert rc == 1 and "header lacks column" in err
     else:
         assert rc == 0 and re.search(rf"{target.name} line \d+: unparsable row", err)
+
+
+def _shift_after(path: Path, t0_s: float, by_s: float) -> None:
+    """Every row at or after ``t0_s`` moved ``by_s`` later: a gap in the log."""
+    head, *rows = path.read_text().splitlines()
+    out = [head]
+    for row in rows:
+        t_s, rest = row.split(",", 1)
+        out.append(f"{float(t_s) + (by_s if float(t_s) >= t0_s else 0.0):.2f},{rest}")
+    path.write_text("\n".join(out) + "\n")
+
+
+@pytest.mark.parametrize("gnss_after_gap", [False, True])
+def test_huge_imu_gap_is_reported_never_a_silent_half(tmp_path: Path, capfd,
+                                                      gnss_after_gap) -> None:
+    """A 1e6 s IMU gap at 10 s of 20: with GNSS after it the filter starts again and every
+    stretch has estimates (exit 0); without, the replay says where the estimates stop and exits
+    4, the estimates written up to there."""
+    imu, gnss = _moving_csv(tmp_path, seconds=20.0)
+    _shift_after(imu, 10.0, 1e6)
+    if gnss_after_gap:
+        _shift_after(gnss, 10.0, 1e6)
+    out = tmp_path / "e.csv"
+    rc = main(["replay", str(imu), "--format", "csv", "--gnss", str(gnss), "--out", str(out)])
+    err = capfd.readouterr().err
+    t = Estimates.read_csv(out).col("t_s")
+    if gnss_after_gap:
+        assert rc == 0 and "INCOMPLETE" not in err
+        assert t[-1] > 1e6 + 19.0
+    else:
+        assert rc == 4 and t[-1] < 10.0
+        assert re.search(r"INCOMPLETE: no estimates from t=1000011\.\d+ to t=1000019\.990 s; "
+                         r"longest IMU gap 1e\+06 s at t=9\.990 s .*did not start again", err)
+
+
+def test_coverage_holes_and_gaps() -> None:
+    from companion.replay.coverage import holes, imu_gaps
+
+    imu = np.concatenate([np.arange(0.0, 10.0, 0.01), np.arange(30.0, 40.0, 0.01)])
+    est = np.concatenate([np.arange(0.0, 5.0, 0.1), np.arange(30.5, 40.0, 0.1)])
+    assert imu_gaps(imu) == [(pytest.approx(9.99), pytest.approx(20.01))]
+    found = holes(imu, est, 1.0)
+    assert len(found) == 1 and found[0] == (pytest.approx(5.91), pytest.approx(9.99))
+    assert holes(imu, np.arange(0.0, 40.0, 0.1), 1.0) == []
