@@ -65,9 +65,16 @@ class FrameSource(Protocol):
 
 
 class OpenCVSource:
-    """cv2.VideoCapture on a device, pipeline or URL (stamped at grab) or a video file (paced)."""
+    """cv2.VideoCapture on a device, pipeline or URL (stamped at grab) or a video file (paced).
 
-    def __init__(self, spec: str, clock: Clock, camera_id: str = "cam0") -> None:
+    A file's own frame times set every wait, so a corrupt one could stall the rest for ever, as
+    a stray name could in ``dir:``: a pause longer than ``max_gap_s`` is shortened to it
+    (``gaps_shortened``), a time that is not finite or goes backwards is played at once
+    (``bad_stamps``); each logged.
+    """
+
+    def __init__(self, spec: str, clock: Clock, camera_id: str = "cam0",
+                 max_gap_s: float = MAX_FRAME_GAP_S) -> None:
         import cv2
 
         self.clock = clock
@@ -81,7 +88,11 @@ class OpenCVSource:
             self.cap = cv2.VideoCapture(spec)
         if not self.cap.isOpened():
             raise ValueError(f"camera.source: cannot open {spec!r}")
-        self.t0_s = clock.now()
+        self.offset_s = clock.now()  # clock time of the file's time 0
+        self.max_gap_s = max_gap_s
+        self.gaps_shortened = 0
+        self.bad_stamps = 0
+        self._last_t_s = -math.inf
         self.closed = threading.Event()
 
     def read(self) -> Frame | None:
@@ -91,11 +102,29 @@ class OpenCVSource:
             return None
         t_s = self.clock.now()
         if self.is_file:  # a file is replayed at its own frame times
-            t_s = self.t0_s + self.cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3
+            t_s = self._file_time(self.cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3, t_s)
             if not wait_until(self.clock, t_s, self.closed):
                 return None
         ok, image = self.cap.retrieve()
         return Frame(t_s, image, self.camera_id) if ok else None
+
+    def _file_time(self, pos_s: float, now_s: float) -> float:
+        """When the frame at file time ``pos_s`` is due on the clock, its pauses bounded."""
+        t_s = self.offset_s + pos_s
+        if not (math.isfinite(t_s) and t_s >= self._last_t_s):
+            self.bad_stamps += 1
+            event(log, "camera_bad_stamp", logging.WARNING, pos_s=pos_s)
+            t_s = max(now_s, self._last_t_s)
+            if math.isfinite(pos_s):  # backwards: later frames keep their spacing from here
+                self.offset_s = t_s - pos_s
+        elif t_s - now_s > self.max_gap_s:
+            self.gaps_shortened += 1
+            event(log, "camera_gap_shortened", logging.WARNING, pos_s=pos_s,
+                  gap_s=t_s - now_s, to_s=self.max_gap_s)
+            self.offset_s -= t_s - now_s - self.max_gap_s
+            t_s = now_s + self.max_gap_s
+        self._last_t_s = t_s
+        return t_s
 
     def close(self) -> None:
         self.closed.set()

@@ -4,6 +4,7 @@ reason, a long pause is shortened, and stop() is prompt whatever the source is w
 from __future__ import annotations
 
 import logging
+import struct
 import time
 from pathlib import Path
 
@@ -82,3 +83,39 @@ def test_stop_is_prompt_while_the_source_waits_for_a_frame(tmp_path: Path) -> No
     t0 = time.monotonic()
     capture.stop()
     assert time.monotonic() - t0 < 0.5 and capture.ended
+
+
+def _avi(path: Path, frames: int, fps_scale_rate: tuple[int, int] | None = None) -> Path:
+    """An MJPEG AVI of ``frames`` frames at 5 fps; ``fps_scale_rate`` overwrites the stream
+    header's (dwScale, dwRate): 1e-6 fps puts the frames 1e6 s apart (corrupt timing)."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (32, 24))
+    for i in range(frames):
+        writer.write(np.full((24, 32, 3), 40 * i, np.uint8))
+    writer.release()
+    if fps_scale_rate is not None:
+        raw = bytearray(path.read_bytes())
+        struct.pack_into("<II", raw, raw.index(b"strh") + 8 + 20, *fps_scale_rate)
+        path.write_bytes(bytes(raw))
+    return path
+
+
+def test_video_file_with_corrupt_frame_times_is_bounded(tmp_path: Path, caplog) -> None:
+    """Frames 1e6 s apart (a corrupt header) are played at most max_gap_s apart, not never."""
+    from companion.service.camera import OpenCVSource
+
+    video = _avi(tmp_path / "bad.avi", 4, (1_000_000, 1))
+    source = OpenCVSource(str(video), _StepClock(), max_gap_s=0.2)
+    with caplog.at_level(logging.WARNING, logger="companion.service.camera"):
+        stamps = [frame.t_s for frame in iter(source.read, None)]
+    assert len(stamps) == 4 and source.gaps_shortened == 3
+    assert all(0.2 <= gap < 0.5 for gap in np.diff(stamps))
+    assert sum(r.getMessage() == "camera_gap_shortened" for r in caplog.records) == 3
+
+
+def test_video_file_plays_at_its_own_times(tmp_path: Path) -> None:
+    from companion.service.camera import OpenCVSource
+
+    source = OpenCVSource(str(_avi(tmp_path / "ok.avi", 4)), _StepClock(), max_gap_s=0.2)
+    stamps = [frame.t_s for frame in iter(source.read, None)]
+    assert np.diff(stamps) == pytest.approx([0.2] * 3, abs=0.02)
+    assert source.gaps_shortened == 0 and source.bad_stamps == 0
