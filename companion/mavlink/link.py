@@ -105,6 +105,8 @@ class MavlinkLink:
         self._unix_minus_boot_us: int | None = None
         self._conn = None
         self._conn_failing = False
+        self._tcpin = self.options.connect.startswith("tcpin:")
+        self._tcpin_peer = False
         self._send_lock = threading.Lock()
         self._outbox_lock = threading.Lock()
         self._outbox: list[LinkItem] = []
@@ -283,8 +285,11 @@ class MavlinkLink:
 
     def _step(self) -> None:
         conn = self._conn
-        msg = conn.recv_msg()
+        with self._send_lock:  # pymavlink's connections are not thread-safe: a send racing a
+            msg = conn.recv_msg()  # receive broke tcpin at each disconnect (AttributeError)
         now = self.clock()
+        if self._tcpin:
+            self._watch_tcpin_peer(conn)
         if msg is not None:
             if self.raw_tap is not None:
                 self.raw_tap(msg.get_msgbuf(), now, True)
@@ -292,6 +297,15 @@ class MavlinkLink:
         self._housekeeping(now)
         if msg is None and self._conn is not None:
             conn.select(0.01)
+
+    def _watch_tcpin_peer(self, conn: object) -> None:
+        """One info line when a ``tcpin:`` client comes or goes (pymavlink swaps the socket in
+        and out and says nothing)."""
+        connected = getattr(conn, "port", None) is not None
+        if connected != self._tcpin_peer:
+            self._tcpin_peer = connected
+            self._event("peer_connected" if connected else "peer_disconnected",
+                        self.options.connect)
 
     def _command_long(self, command: int, p1: float = 0, p2: float = 0) -> object:
         sysid, compid = self.target()

@@ -5,8 +5,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import logging
 import os
 import socket
+import time
 import tty
 from collections.abc import AsyncIterator, Callable
 
@@ -420,3 +422,60 @@ async def test_serial_device_through_a_pseudo_terminal(encoder):
         await link.close()
         os.close(master_fd)
         os.close(slave_fd)
+
+
+def test_tcpin_disconnects_are_one_line_each_never_a_traceback(encoder, caplog):
+    """A ground station on ``tcpin:`` that keeps dropping (resets) while the service sends:
+    pymavlink's connection is not thread-safe, so a send racing the receive once crashed it
+    (AttributeError, logged with a traceback at every disconnect)."""
+    import struct
+    import threading
+
+    port = socket.socket()
+    port.bind(("127.0.0.1", 0))
+    number = port.getsockname()[1]
+    port.close()
+    heartbeat = encoder(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3))
+    stop = threading.Event()
+
+    async def main() -> MavlinkLink:
+        link = MavlinkLink(LinkOptions(connect=f"tcpin:127.0.0.1:{number}", reconnect_s=0.05))
+        await link.start()
+
+        def hammer() -> None:  # the service's output, from another thread
+            msg = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+            while not stop.is_set():
+                link.send(msg)
+                time.sleep(0.0005)
+
+        def client() -> None:
+            for _ in range(30):
+                sock = None
+                for _ in range(200):
+                    with contextlib.suppress(OSError):
+                        sock = socket.create_connection(("127.0.0.1", number), timeout=1.0)
+                        break
+                    time.sleep(0.02)
+                assert sock is not None
+                sock.sendall(heartbeat * 3)
+                time.sleep(0.05)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+                sock.close()
+                time.sleep(0.05)
+
+        sender = threading.Thread(target=hammer, daemon=True)
+        sender.start()
+        try:
+            await asyncio.to_thread(client)
+        finally:
+            stop.set()
+            sender.join()
+            await link.close()
+        return link
+
+    with caplog.at_level(logging.INFO, logger="companion.mavlink.link"):
+        link = asyncio.run(main())
+    assert not [r for r in caplog.records if r.exc_info or r.levelno >= logging.ERROR]
+    assert link.counters["io_errors"] == 0
+    gone = [r for r in caplog.records if "peer_disconnected" in r.getMessage()]
+    assert 1 <= len(gone) <= 30
