@@ -11,6 +11,7 @@ the socket. Items are ``ImuSample``, ``GnssFix``, ``AutopilotAttitude``, ``Globa
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import errno
 import logging
 import threading
@@ -108,6 +109,11 @@ class MavlinkLink:
         self._tcpin = self.options.connect.startswith("tcpin:")
         self._tcpin_peer = False
         self._send_lock = threading.Lock()
+        # pymavlink's TCP connections swap their socket out in write() (a broken pipe) and in
+        # recv(): a send racing a receive crashed tcpin at each disconnect (AttributeError), so
+        # there they take turns; UDP and serial reads and writes share no state
+        stream = self.options.connect.partition(":")[0] in ("tcp", "tcpin")
+        self._recv_lock = self._send_lock if stream else contextlib.nullcontext()
         self._outbox_lock = threading.Lock()
         self._outbox: list[LinkItem] = []
         self._flush_scheduled = False
@@ -285,8 +291,8 @@ class MavlinkLink:
 
     def _step(self) -> None:
         conn = self._conn
-        with self._send_lock:  # pymavlink's connections are not thread-safe: a send racing a
-            msg = conn.recv_msg()  # receive broke tcpin at each disconnect (AttributeError)
+        with self._recv_lock:
+            msg = conn.recv_msg()
         now = self.clock()
         if self._tcpin:
             self._watch_tcpin_peer(conn)
