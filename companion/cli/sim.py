@@ -104,6 +104,9 @@ def handler(args: argparse.Namespace) -> int:
     except FileNotFoundError as exc:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C while the flight was being prepared: nothing flown
+        print("companion sim: interrupted before the flight started", file=sys.stderr)
+        return 128 + signal.SIGINT.value
     width = max(len(label) for _, label, _ in ROWS)
     for key, label, fmt in ROWS:
         if key in OPTIONAL and key not in result:
