@@ -72,6 +72,9 @@ class LoopbackPlan:
     speed_mps: float = 20.0
     camera: bool = True
     camera_fps: float = 2.0
+    # render every frame before the flight starts: the frames then never depend on how busy the
+    # machine is (tests); off, the camera renders live and a slow one skips frames, as real ones do
+    camera_prerender: bool = False
     denied: bool = True
     spoof: bool = True
     spoof_start_s: float | None = None  # default: 62.5 % of the flight
@@ -208,12 +211,13 @@ def _put_while_parent(out: Any, item: Any, parent_pid: int) -> bool:
 
 
 def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, out: Any,
-                   parent_pid: int) -> None:
+                   prerender: bool, ready: Any, parent_pid: int) -> None:
     """Render process: one frame per pose row (t, lat, lon, agl, roll, pitch, yaw), in order.
 
-    A frame that could no longer be ready by its capture time (``t0`` + t on ``clock``) is
-    skipped: a camera slower than the sim runs delivers fewer frames, never stale ones. It ends
-    with its parent (killed, crashed or stopped), never waiting for ever on a full queue.
+    Live (``prerender`` off), a frame that could no longer be ready by its capture time (``t0`` +
+    t on ``clock``) is skipped: a camera slower than the sim runs delivers fewer frames, never
+    stale ones. Prerendered, every frame is made before ``ready`` is set and none is skipped.
+    It ends with its parent (killed, crashed or stopped), never waiting for ever on a full queue.
     """
     die_with_parent(parent_pid)
     from companion.sim.camera import Photometric, render_view
@@ -224,19 +228,31 @@ def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, ou
     source = MapStore.open(SIM_IMAGE_DIR)
     photometric = Photometric()
     rng = np.random.default_rng(seed + 1000)
+
+    def render(row: np.ndarray) -> np.ndarray:
+        return render_view(source, camera, *row[1:], photometric, rng)
+
+    if prerender:
+        images = [render(row) for row in poses]
+        ready.set()
+        for row, image in zip(poses, images, strict=True):
+            if not _put_while_parent(out, (float(row[0]), image), parent_pid):
+                return
+        _put_while_parent(out, None, parent_pid)
+        return
+    ready.set()
     render_sim_s = 0.0
     while math.isnan(t0.value):
         if not parent_alive(parent_pid):
             return
         time.sleep(0.01)
-    for t_s, lat, lon, agl, roll, pitch, yaw in poses:
+    for row in poses:
         image = None  # skipped: counted by the reader
-        if clock.now() + render_sim_s <= t0.value + t_s:
+        if clock.now() + render_sim_s <= t0.value + row[0]:
             start = time.monotonic()
-            image = render_view(source, camera, lat, lon, agl, roll, pitch, yaw, photometric,
-                                rng)
+            image = render(row)
             render_sim_s = (time.monotonic() - start) * clock.speedup
-        if not _put_while_parent(out, (float(t_s), image), parent_pid):
+        if not _put_while_parent(out, (float(row[0]), image), parent_pid):
             return
     _put_while_parent(out, None, parent_pid)
 
@@ -249,7 +265,8 @@ class SimCamera:
     time on the shared clock (``t0_s`` + flight time).
     """
 
-    def __init__(self, truth: Truth, fps: float, seed: int, clock: ScaledClock) -> None:
+    def __init__(self, truth: Truth, fps: float, seed: int, clock: ScaledClock,
+                 prerender: bool = False) -> None:
         times = np.arange(1.0, truth.end_s, 1.0 / fps)
         rows = []
         for t in times:
@@ -260,18 +277,27 @@ class SimCamera:
         ctx = multiprocessing.get_context("fork")
         self._t0 = ctx.Value("d", math.nan)
         self.queue = ctx.Queue(maxsize=8)
+        self._ready = ctx.Event()
         self.process = ctx.Process(
             target=_render_frames,
-            args=(np.array(rows), seed, clock, self._t0, self.queue, os.getpid()),
+            args=(np.array(rows), seed, clock, self._t0, self.queue, prerender, self._ready,
+                  os.getpid()),
             name="sim-camera", daemon=True)
         self.process.start()
         self.skipped = 0
+
+    def wait_ready(self, timeout_s: float = 600.0) -> None:
+        """Block until the renderer has loaded the map (and, prerendering, made every frame)."""
+        if not self._ready.wait(timeout_s):
+            raise TimeoutError(f"simulated camera not ready after {timeout_s:.0f} s")
 
     def start_at(self, t0_s: float) -> None:
         """Flight time 0 on the shared clock: rendering starts."""
         self._t0.value = t0_s
 
     def __iter__(self) -> Iterator[tuple[float, np.ndarray]]:
+        while math.isnan(self._t0.value):  # prerendered frames queue up before the flight starts
+            time.sleep(0.01)
         while True:
             try:
                 item = self.queue.get(timeout=30.0)
@@ -338,31 +364,37 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,
               camera: SimCamera | None, progress: Progress | None, mqtt: MqttConfig | None = None,
-              record_dir: str | None = None, stopped_by: list[int] | None = None
+              record_dir: str | None = None, port: int | None = None,
+              autopilot_to: int | None = None, *, stopped_by: list[int] | None = None
               ) -> tuple[Service, SimAutopilot, ServiceLog, float]:
     """Run autopilot + service until the flight ends; return them for scoring.
 
     ``mqtt`` publishes telemetry as ``companion run --mqtt`` does; ``record_dir`` records the
-    flight as ``--record`` does (the in-memory copy of the inputs is kept for scoring too).
-    With ``stopped_by`` a list, SIGINT, SIGTERM and SIGHUP end the flight early (cleanly, so the
-    part flown is scored) and their numbers are appended to it.
+    flight as ``--record`` does (the in-memory copy of the inputs is kept for scoring too);
+    ``port`` is the service's UDP port on 127.0.0.1 (a free one by default), for a third party
+    on the link such as the fuzzing bench; ``autopilot_to`` is where the autopilot sends
+    instead (a router or radio link in between that forwards to ``port``). With ``stopped_by``
+    a list, SIGINT, SIGTERM and SIGHUP end the flight early (cleanly, so the part flown is
+    scored) and their numbers are appended to it.
     """
     loop = asyncio.get_running_loop()
     if stopped_by is not None:
         for sig in STOP_SIGNALS:
             loop.add_signal_handler(sig, stopped_by.append, sig)
-    port = free_udp_port()
+    port = free_udp_port() if port is None else port
     cfg = service_config(plan, port)
     if record_dir:
         cfg = replace(cfg, recorder=replace(cfg.recorder, enabled=True, directory=record_dir))
     observed = ServiceLog()
     frames = ScheduledFrameSource(camera, clock) if camera is not None else None
+    if camera is not None:
+        camera.wait_ready()
     service = Service(cfg, clock=clock, frame_source=frames, observer=observed, record=True,
                       mqtt=mqtt)
     task = asyncio.create_task(service.run())
     await asyncio.sleep(0.2)  # the link is bound before the autopilot sends
     autopilot = SimAutopilot(FreshGnssSource(data, truth.end_s), plan.dialect,
-                             f"udpout:127.0.0.1:{port}", clock)
+                             f"udpout:127.0.0.1:{autopilot_to or port}", clock)
     t0_s = clock.now() - autopilot.time_boot_s()  # source time 0 on the shared clock
     if camera is not None:
         camera.start_at(t0_s)
@@ -557,10 +589,12 @@ def fly_loopback(plan: LoopbackPlan, progress_stream: TextIO | None = sys.stderr
     progress = Progress(progress_stream, truth.end_s) if progress_stream is not None else None
     wall0 = time.monotonic()
     clock = ScaledClock(plan.speedup)
-    camera = SimCamera(truth, plan.camera_fps, plan.seed, clock) if plan.camera else None
+    camera = (SimCamera(truth, plan.camera_fps, plan.seed, clock, plan.camera_prerender)
+              if plan.camera else None)
     stopped_by: list[int] | None = [] if handle_signals else None
     service, autopilot, observed, t0_s = asyncio.run(
-        fly(plan, data, truth, clock, camera, progress, mqtt, record_dir, stopped_by))
+        fly(plan, data, truth, clock, camera, progress, mqtt, record_dir,
+            stopped_by=stopped_by))
     flown_s = clock.now() - t0_s if stopped_by else None
     wall_s = time.monotonic() - wall0
     result = score(plan, truth, service, autopilot, observed, t0_s, wall_s,
