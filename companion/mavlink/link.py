@@ -11,6 +11,8 @@ the socket. Items are ``ImuSample``, ``GnssFix``, ``AutopilotAttitude``, ``Globa
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import errno
 import logging
 import math
 import threading
@@ -124,7 +126,14 @@ class MavlinkLink:
         self._unix_minus_boot_us: int | None = None
         self._conn = None
         self._conn_failing = False
+        self._tcpin = self.options.connect.startswith("tcpin:")
+        self._tcpin_peer = False
         self._send_lock = threading.Lock()
+        # pymavlink's TCP connections swap their socket out in write() (a broken pipe) and in
+        # recv(): a send racing a receive crashed tcpin at each disconnect (AttributeError), so
+        # there they take turns; UDP and serial reads and writes share no state
+        stream = self.options.connect.partition(":")[0] in ("tcp", "tcpin")
+        self._recv_lock = self._send_lock if stream else contextlib.nullcontext()
         self._outbox_lock = threading.Lock()
         self._outbox: list[LinkItem] = []
         self._flush_scheduled = False
@@ -253,8 +262,8 @@ class MavlinkLink:
                 self.counters["queue_drops"] += 1
             self._queue.put_nowait(item)
 
-    def _event(self, kind: str, detail: str = "") -> None:
-        log.info("mavlink %s %s", kind, detail)
+    def _event(self, kind: str, detail: str = "", level: int = logging.INFO) -> None:
+        log.log(level, "mavlink %s %s", kind, detail)
         self._emit(LinkEvent(self.clock(), kind, detail))
 
     def _open(self) -> bool:
@@ -270,7 +279,11 @@ class MavlinkLink:
         except (OSError, ValueError) as exc:
             self.counters["connection_errors"] += 1
             if not self._conn_failing:  # one event per outage, every attempt counted
-                self._event("connection_error", str(exc))
+                in_use = isinstance(exc, OSError) and exc.errno == errno.EADDRINUSE
+                self._event("connection_error",
+                            f"{self.options.connect}: address already in use (another program "
+                            f"holds it): {exc}" if in_use else str(exc),
+                            logging.ERROR if in_use else logging.INFO)
             self._conn_failing = True
             return False
         with self._send_lock:
@@ -304,13 +317,25 @@ class MavlinkLink:
 
     def _step(self) -> None:
         conn = self._conn
-        msg = conn.recv_msg()
+        with self._recv_lock:
+            msg = conn.recv_msg()
         now = self.clock()
+        if self._tcpin:
+            self._watch_tcpin_peer(conn)
         if msg is not None:
             self._handle(msg, now)
         self._housekeeping(now)
         if msg is None and self._conn is not None:
             conn.select(0.01)
+
+    def _watch_tcpin_peer(self, conn: object) -> None:
+        """One info line when a ``tcpin:`` client comes or goes (pymavlink swaps the socket in
+        and out and says nothing)."""
+        connected = getattr(conn, "port", None) is not None
+        if connected != self._tcpin_peer:
+            self._tcpin_peer = connected
+            self._event("peer_connected" if connected else "peer_disconnected",
+                        self.options.connect)
 
     def _command_long(self, command: int, p1: float = 0, p2: float = 0) -> object:
         sysid, compid = self.target()
