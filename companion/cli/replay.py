@@ -45,7 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="filter start (default: the config's init.mode; auto picks static "
                         "alignment for a log at rest throughout)")
     p.add_argument("--rate-hz", type=float, default=10.0, help="estimate output rate")
-    p.add_argument("--imu-instance", type=int, default=0, help="DataFlash IMU instance")
+    p.add_argument("--imu-instance", type=int, default=None,
+                   help="DataFlash IMU instance (default: the healthiest, said in the issues)")
     p.set_defaults(func=handler)
 
 

@@ -41,7 +41,7 @@ def detect_format(path: str | Path) -> str:
 
 
 def read_log(path: str | Path, fmt: str = "auto", gnss_csv: str | Path | None = None,
-             undulation_m: float = 0.0, imu_instance: int = 0,
+             undulation_m: float = 0.0, imu_instance: int | None = None,
              progress: Callable[[float], None] | None = None) -> LogData:
     """Read one log. ``undulation_m`` (geoid height N) turns MSL altitudes into ellipsoidal
     heights; ULog files carry both and ignore it. ``gnss_csv`` goes with the CSV format."""

@@ -16,11 +16,15 @@ import logging
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from companion.logs.dataflash_formats import damaged_formats
+from companion.logs.instances import ImuHealth, choose_gnss, choose_imu
 from companion.logs.model import (
     AttitudeSample,
     BaroSample,
@@ -28,6 +32,8 @@ from companion.logs.model import (
     LogError,
     ParseIssue,
     Reference,
+    TalliedIssues,
+    attitude_deg_at,
     finalize_imu,
     sort_by_time,
 )
@@ -38,7 +44,10 @@ from companion.types import GnssFix
 log = logging.getLogger(__name__)
 
 DATAFLASH_MAGIC = b"\xa3\x95"
-EKF_MESSAGES = ("XKF1", "NKF1")  # EKF3 first: a log with both runs EKF3 as primary by default
+EKF_MESSAGES = ("XKF1", "NKF1", "EKF1")  # EKF3 first: a log with both runs EKF3 as primary
+# the autopilot's geodetic position output, for a log without an EKF origin
+POSITION_MESSAGES = {"POS": "the autopilot's position output",
+                     "AHR2": "the autopilot's backup DCM estimate"}
 
 
 @contextlib.contextmanager
@@ -58,6 +67,50 @@ def _quiet_native_stderr():
         os.close(saved)
 
 
+def _time_s(m: object) -> float:
+    """A message's boot time (s): ``TimeUS`` (ArduPilot 3.5 and later) or ``TimeMS`` before it,
+    where GPS messages carry boot time in ``T`` (their ``TimeMS`` is the GPS time of week)."""
+    us = getattr(m, "TimeUS", None)
+    if us is not None:
+        return us * 1e-6
+    if m.get_type() in ("GPS", "GPS2"):
+        return m.T * 1e-3
+    return m.TimeMS * 1e-3
+
+
+def _instance(m: object, name: str, base: str) -> int | None:
+    """Instance of a ``base`` message (IMU, GPS...): the ``I`` field of newer logs, the digit of
+    IMU2/GPS2 in older ones; None when ``name`` is not one of them."""
+    if name == base:
+        return int(getattr(m, "I", 0))
+    if name.startswith(base) and name[len(base):] in ("2", "3"):
+        return int(name[len(base):]) - 1
+    return None
+
+
+@dataclass(slots=True)
+class _ImuStream:
+    t_s: list[float] = field(default_factory=list)
+    accel: list[tuple[float, float, float]] = field(default_factory=list)
+    gyro: list[tuple[float, float, float]] = field(default_factory=list)
+    healthy: int = 0
+    errors: list[int] = field(default_factory=list)
+
+    def add(self, m: object) -> None:
+        self.t_s.append(_time_s(m))
+        self.accel.append((m.AccX, m.AccY, m.AccZ))
+        self.gyro.append((m.GyrX, m.GyrY, m.GyrZ))
+        d = m.to_dict()
+        flags = [d[k] for k in ("GH", "AH", "GyHlt", "AcHlt") if k in d]
+        self.healthy += all(int(f) == 1 for f in flags)
+        self.errors.append(sum(int(d[k]) for k in ("EG", "EA", "ErrG", "ErrA") if k in d))
+
+    def health(self) -> ImuHealth:
+        n = len(self.t_s)
+        return ImuHealth(n, self.healthy / n if n else 0.0,
+                         max(self.errors) - self.errors[0] if self.errors else 0)
+
+
 def _gnss_fix(m: object, gpa: object | None, undulation_m: float) -> GnssFix:
     speed = float(m.Spd)
     course = math.radians(float(m.GCrs))
@@ -68,7 +121,7 @@ def _gnss_fix(m: object, gpa: object | None, undulation_m: float) -> GnssFix:
         sigma_v = float(gpa.VAcc) if float(gpa.VAcc) > 0 else math.nan
         sigma_vel = float(gpa.SAcc) if float(gpa.SAcc) > 0 else math.nan
     return GnssFix(
-        t_s=m.TimeUS * 1e-6,
+        t_s=_time_s(m),
         lat_deg=float(m.Lat),
         lon_deg=float(m.Lng),
         height_m=float(m.Alt) + undulation_m,
@@ -81,24 +134,36 @@ def _gnss_fix(m: object, gpa: object | None, undulation_m: float) -> GnssFix:
     )
 
 
-def _is_imu(m: object, name: str, instance: int) -> bool:
-    """Newer logs tag every IMU message with its instance ``I``; older ones use IMU2, IMU3."""
-    if name == "IMU":
-        return int(getattr(m, "I", 0)) == instance
-    return instance > 0 and name == f"IMU{instance + 1}"
-
-
 def _ekf_core(m: object) -> int:
-    """XKF1 carries its core in ``C``; NKF1 is always core 0 (core 1 logs as NKF6)."""
+    """XKF1 carries its core in ``C``; NKF1 and EKF1 are always core 0."""
     return int(getattr(m, "C", 0))
 
 
-def read_dataflash(path: str | Path, undulation_m: float = 0.0, imu_instance: int = 0,
-                   progress: Callable[[float], None] | None = None) -> LogData:
-    """Read a DataFlash log; damaged parts are skipped and listed in ``issues``.
+def _hidden_formats(path: Path, issues: list[ParseIssue]) -> Path | None:
+    """A temporary copy of the log with its damaged FMT records' headers cleared (so DFReader
+    skips them, and their messages, as damaged bytes), or None when every FMT is sound."""
+    blob = bytearray(path.read_bytes())
+    damaged = damaged_formats(blob)
+    if not damaged:
+        return None
+    for offset, what in damaged:
+        issues.append(ParseIssue(f"byte {offset}", f"damaged FMT record ({what}): skipped, its "
+                                                   "messages are skipped as damaged bytes"))
+        blob[offset:offset + 2] = b"\0\0"
+    fd, name = tempfile.mkstemp(suffix=".BIN", prefix="companion-df-")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(blob)
+    return Path(name)
 
-    ``imu_instance`` picks IMU (0), IMU2 (1)...; newer logs put the instance in ``I``.
-    Raises LogError when the file is not a DataFlash log at all.
+
+def read_dataflash(path: str | Path, undulation_m: float = 0.0,
+                   imu_instance: int | None = None,
+                   progress: Callable[[float], None] | None = None) -> LogData:
+    """Read a DataFlash log of any ArduPilot era; damaged parts are skipped and listed in
+    ``issues``, and so are the IMU and GNSS instances chosen and where the reference came from.
+
+    ``imu_instance`` None takes the healthiest IMU (``companion.logs.instances``); 0 is IMU,
+    1 IMU2 (or ``I`` = 1 in newer logs)... Raises LogError when the file is not a DataFlash log.
     """
     from pymavlink import DFReader
 
@@ -108,27 +173,33 @@ def read_dataflash(path: str | Path, undulation_m: float = 0.0, imu_instance: in
     if head != DATAFLASH_MAGIC:
         raise LogError(f"{path}: not a DataFlash log (first bytes {head.hex() or 'empty'})")
     data = LogData(format="dataflash", path=str(path))
+    repaired = _hidden_formats(path, data.issues)
     chatter = io.StringIO()
-    with (contextlib.redirect_stdout(chatter), contextlib.redirect_stderr(chatter),
-          _quiet_native_stderr()):
-        try:
-            reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
-        except Exception as exc:  # DFReader raises bare exceptions on broken indexes
-            raise LogError(f"{path}: DataFlash index failed: {exc}") from exc
-        _read_messages(reader, data, undulation_m, imu_instance, progress)
+    try:
+        with (contextlib.redirect_stdout(chatter), contextlib.redirect_stderr(chatter),
+              _quiet_native_stderr()):
+            try:
+                reader = DFReader.DFReader_binary(str(repaired or path), zero_time_base=False)
+            except Exception as exc:  # DFReader raises bare exceptions on broken indexes
+                raise LogError(f"{path}: DataFlash index failed: {exc}") from exc
+            _read_messages(reader, data, undulation_m, imu_instance, progress)
+    finally:
+        if repaired is not None:
+            repaired.unlink()
     for line in chatter.getvalue().splitlines()[:20]:
         log.debug("DFReader: %s", line)
     return data
 
 
-def _read_messages(reader: object, data: LogData, undulation_m: float, imu_instance: int,
-                   progress: Callable[[float], None] | None) -> None:
-    imu_name = f"IMU instance {imu_instance}"
-    imu_t, imu_a, imu_g = [], [], []
-    gnss_msgs: list[object] = []
-    gpa_by_time: dict[int, object] = {}
+def _read_messages(reader: object, data: LogData, undulation_m: float,
+                   imu_instance: int | None, progress: Callable[[float], None] | None) -> None:
+    imus: dict[int, _ImuStream] = {}
+    gnss_msgs: dict[int, list[object]] = {}
+    gpa_by_time: dict[tuple[int, float], object] = {}
     ekf: dict[str, list[object]] = {name: [] for name in EKF_MESSAGES}
+    positions: dict[str, list[object]] = {name: [] for name in POSITION_MESSAGES}
     origin: tuple[float, float, float] | None = None
+    skipped = TalliedIssues(data.issues, "damaged stretch(es) skipped")
     index = 0
     while True:
         before = reader.offset
@@ -143,51 +214,111 @@ def _read_messages(reader: object, data: LogData, undulation_m: float, imu_insta
         index += 1
         length = m.fmt.len
         if reader.offset - before > length:
-            data.issues.append(ParseIssue(
-                f"byte {before} (message {index})",
-                f"{reader.offset - before - length} damaged byte(s) skipped"))
+            skipped.add(f"byte {before} (message {index})",
+                        f"{reader.offset - before - length} damaged byte(s) skipped")
         if progress is not None and index % 5000 == 0:
             progress(reader.offset / max(reader.data_len, 1))
         name = m.get_type()
-        if _is_imu(m, name, imu_instance):
-            imu_t.append(m.TimeUS * 1e-6)
-            imu_a.append((m.AccX, m.AccY, m.AccZ))
-            imu_g.append((m.GyrX, m.GyrY, m.GyrZ))
-        elif name == "GPS" and int(getattr(m, "I", 0)) == 0:
-            gnss_msgs.append(m)
-        elif name == "GPA" and int(getattr(m, "I", 0)) == 0:
-            gpa_by_time[int(m.TimeUS)] = m
+        if (i := _instance(m, name, "IMU")) is not None:
+            imus.setdefault(i, _ImuStream()).add(m)
+        elif (i := _instance(m, name, "GPS")) is not None:
+            gnss_msgs.setdefault(i, []).append(m)
+        elif name == "GPA":
+            gpa_by_time[(int(getattr(m, "I", 0)), _time_s(m))] = m
         elif name == "BARO" and int(getattr(m, "I", 0)) == 0:
-            data.baro.append(BaroSample(m.TimeUS * 1e-6, float(m.Alt)))
+            data.baro.append(BaroSample(_time_s(m), float(m.Alt)))
         elif name == "ATT":
-            data.attitude.append(AttitudeSample(m.TimeUS * 1e-6, np.radians(
+            data.attitude.append(AttitudeSample(_time_s(m), np.radians(
                 [float(m.Roll), float(m.Pitch), float(m.Yaw)])))
         elif name in EKF_MESSAGES and _ekf_core(m) == 0:
             ekf[name].append(m)
+        elif name in POSITION_MESSAGES:
+            positions[name].append(m)
         elif name == "ORGN" and int(m.Type) == 0 and origin is None:
             origin = (math.radians(float(m.Lat)), math.radians(float(m.Lng)),
                       float(m.Alt) + undulation_m)
+    skipped.close("damage")
     data.messages = index
     tail = reader.data_len - reader.offset
     if tail > 0:
         data.issues.append(ParseIssue(f"byte {reader.offset}",
                                       f"log ends inside a message ({tail} byte(s) left): "
                                       "truncated"))
-    data.imu = finalize_imu(np.array(imu_t), np.array(imu_a), np.array(imu_g), data.issues,
-                            imu_name)
-    fixes = [_gnss_fix(m, gpa_by_time.get(int(m.TimeUS)), undulation_m) for m in gnss_msgs]
-    data.gnss = sort_by_time(fixes, data.issues, "GPS")
+    _take_imu(imus, imu_instance, data)
+    _take_gnss(gnss_msgs, gpa_by_time, undulation_m, data)
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
-    data.meta["imu"] = imu_name
+    _take_reference(ekf, positions, origin, undulation_m, data)
+
+
+def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) -> None:
+    if not imus:
+        data.issues.append(ParseIssue("IMU", "no IMU messages in the log"))
+        return
+    if wanted is None:
+        wanted, why = choose_imu({i: s.health() for i, s in imus.items()})
+    elif wanted in imus:
+        why = f"IMU instance {wanted} (as asked)"
+    else:
+        data.issues.append(ParseIssue("IMU", f"no IMU instance {wanted} in the log (it has "
+                                             f"{', '.join(map(str, sorted(imus)))})"))
+        return
+    if len(imus) > 1 or wanted != 0:
+        data.issues.append(ParseIssue("IMU", f"using {why}"))
+    s = imus[wanted]
+    data.imu = finalize_imu(np.array(s.t_s), np.array(s.accel), np.array(s.gyro), data.issues,
+                            f"IMU instance {wanted}")
+    data.meta["imu"] = why
+
+
+def _take_gnss(msgs: dict[int, list[object]], gpa_by_time: dict[tuple[int, float], object],
+               undulation_m: float, data: LogData) -> None:
+    if not msgs:
+        return
+    streams = {i: [_gnss_fix(m, gpa_by_time.get((i, _time_s(m))), undulation_m) for m in ms]
+               for i, ms in msgs.items()}
+    best, why = choose_gnss(streams)
+    if len(streams) > 1:
+        data.issues.append(ParseIssue("GPS", f"using {why}"))
+    data.gnss = sort_by_time(streams[best], data.issues, "GPS")
+    data.meta["gnss"] = why
+
+
+def _take_reference(ekf: dict[str, list[object]], positions: dict[str, list[object]],
+                    origin: tuple[float, float, float] | None, undulation_m: float,
+                    data: LogData) -> None:
+    """The EKF solution placed by its origin (ORGN); without one, the autopilot's geodetic
+    position output (POS, else AHR2), said in ``issues``; else no reference, said too."""
     source = next((name for name in EKF_MESSAGES if ekf[name]), None)
-    if source is None:
+    if source is not None and origin is not None:
+        data.reference = _reference(source, ekf[source], origin)
+        data.meta["ekf_origin_deg"] = (math.degrees(origin[0]), math.degrees(origin[1]),
+                                       origin[2])
         return
-    if origin is None:
-        data.issues.append(ParseIssue(source, "no EKF origin (ORGN) in the log: the EKF's "
-                                              "positions cannot be placed; reference dropped"))
+    fallback = next((name for name in POSITION_MESSAGES if positions[name]), None)
+    why = f"no EKF origin (ORGN) to place {source}'s positions" if source else "no EKF solution"
+    if fallback is None:
+        data.issues.append(ParseIssue("reference", f"{why} and no POS or AHR2: no reference"))
         return
-    data.reference = _reference(source, ekf[source], origin)
-    data.meta["ekf_origin_deg"] = (math.degrees(origin[0]), math.degrees(origin[1]), origin[2])
+    data.issues.append(ParseIssue("reference", f"{why}: reference from {fallback} "
+                                               f"({POSITION_MESSAGES[fallback]})"))
+    data.reference = _position_reference(fallback, positions[fallback], undulation_m,
+                                         data.attitude)
+
+
+def _position_reference(source: str, msgs: list[object], undulation_m: float,
+                        attitude: list[AttitudeSample]) -> Reference:
+    """Geodetic positions as logged (MSL + N); no velocity; attitude from ATT (AHR2 its own)."""
+    t = np.array([_time_s(m) for m in msgs])
+    if source == "AHR2":
+        euler = np.array([[m.Roll, m.Pitch, m.Yaw] for m in msgs], dtype=float)
+    else:
+        euler = attitude_deg_at(attitude, t, max_gap_s=0.2)
+    return Reference(
+        source=source, t_s=t,
+        lat_deg=np.array([m.Lat for m in msgs], dtype=float),
+        lon_deg=np.array([m.Lng for m in msgs], dtype=float),
+        height_m=np.array([m.Alt for m in msgs], dtype=float) + undulation_m,
+        vel_ned_mps=np.full((len(t), 3), np.nan), euler_deg=euler)
 
 
 def _reference(source: str, msgs: list[object], origin: tuple[float, float, float]) -> Reference:
@@ -200,7 +331,7 @@ def _reference(source: str, msgs: list[object], origin: tuple[float, float, floa
         lat[i], lon[i], h[i] = math.degrees(la), math.degrees(lo), hh
     return Reference(
         source=source,
-        t_s=np.array([m.TimeUS * 1e-6 for m in msgs]),
+        t_s=np.array([_time_s(m) for m in msgs]),
         lat_deg=lat, lon_deg=lon, height_m=h,
         vel_ned_mps=np.array([[m.VN, m.VE, m.VD] for m in msgs], dtype=float),
         euler_deg=np.array([[m.Roll, m.Pitch, m.Yaw] for m in msgs], dtype=float),

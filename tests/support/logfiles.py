@@ -105,3 +105,100 @@ def bin_path() -> Path:
 @pytest.fixture
 def ulg_path() -> Path:
     return need(ULG)
+
+
+# ----- DataFlash -------------------------------------------------------------------------------
+DF_HEAD = b"\xa3\x95"
+# name: (format, columns) of the ArduPilot 4.x messages the reader takes, plus BCN (never logged)
+DF_MESSAGES_4 = {
+    "IMU": ("QBffffffIIBB", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,GH,AH"),
+    "GPS": ("QBBIHBCLLefff", "TimeUS,I,Status,GMS,GWk,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ"),
+    "GPA": ("QBCCCC", "TimeUS,I,VDop,HAcc,VAcc,SAcc"),
+    "ATT": ("Qfff", "TimeUS,Roll,Pitch,Yaw"),
+    "XKF1": ("QBfffffffff", "TimeUS,C,Roll,Pitch,Yaw,VN,VE,VD,PN,PE,PD"),
+    "ORGN": ("QBLLe", "TimeUS,Type,Lat,Lng,Alt"),
+    "POS": ("QLLf", "TimeUS,Lat,Lng,Alt"),
+    "BCN": ("QBBfffffff", "TimeUS,Health,Cnt,D0,D1,D2,D3,PosX,PosY,PosZ"),
+}
+# ArduPilot 3.x: TimeMS, IMU2 instead of an instance field, GPS boot time in T (TimeMS is the
+# GPS time of week), EKF1 and no ORGN
+DF_MESSAGES_3 = {
+    "IMU": ("Iffffff", "TimeMS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+    "IMU2": ("Iffffff", "TimeMS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+    "GPS": ("BIHBCLLeefffI", "Status,TimeMS,Week,NSats,HDop,Lat,Lng,RelAlt,Alt,Spd,GCrs,VZ,T"),
+    "ATT": ("Ifff", "TimeMS,Roll,Pitch,Yaw"),
+    "EKF1": ("Ifffffffff", "TimeMS,Roll,Pitch,Yaw,VN,VE,VD,PN,PE,PD"),
+    "AHR2": ("IffffLL", "TimeMS,Roll,Pitch,Yaw,Alt,Lat,Lng"),
+}
+_DF_STRUCT = {"B": "B", "C": "H", "e": "i", "f": "f", "H": "H", "I": "I", "L": "i", "Q": "Q"}
+_DF_SCALE = {"C": 100.0, "e": 100.0, "L": 1e7}  # stored integer = value * scale
+
+
+class DataFlashWriter:
+    """A DataFlash log built message by message, values in the units DFReader returns."""
+
+    def __init__(self, messages: dict[str, tuple[str, str]]) -> None:
+        self.out = bytearray()
+        self.types: dict[str, tuple[int, str, list[str]]] = {}
+        self._fmt(0x80, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns", 89)
+        for i, (name, (fmt, cols)) in enumerate(messages.items()):
+            size = 3 + struct.calcsize("<" + "".join(_DF_STRUCT[c] for c in fmt))
+            self._fmt(0x81 + i, name, fmt, cols, size)
+            self.types[name] = (0x81 + i, fmt, cols.split(","))
+
+    def _fmt(self, mtype: int, name: str, fmt: str, cols: str, size: int) -> None:
+        self.out += DF_HEAD + bytes([0x80]) + struct.pack(
+            "<BB4s16s64s", mtype, size, name.encode(), fmt.encode(), cols.encode())
+
+    def put(self, name: str, **values: float) -> None:
+        mtype, fmt, cols = self.types[name]
+        packed = [round(values.get(c, 0) * _DF_SCALE.get(f, 1)) if f not in "f" else
+                  values.get(c, 0.0) for c, f in zip(cols, fmt, strict=True)]
+        self.out += DF_HEAD + bytes([mtype]) + struct.pack(
+            "<" + "".join(_DF_STRUCT[c] for c in fmt), *packed)
+
+    def write(self, path: Path) -> Path:
+        path.write_bytes(bytes(self.out))
+        return path
+
+
+def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 1,
+                    gps_instances: int = 1, orgn: bool = True, pos: bool = True,
+                    sick_imu: int | None = None, sick_gps: int | None = None) -> Path:
+    """A static quad's DataFlash log: IMU at 50 Hz per instance, GPS at 5 Hz, ATT and the EKF at
+    10 Hz. ``sick_imu`` has its health flags down and errors counting; ``sick_gps`` no fix."""
+    w = DataFlashWriter(DF_MESSAGES_4 if era >= 4 else DF_MESSAGES_3)
+    boot_s = 100.0
+    if era >= 4 and orgn:
+        w.put("ORGN", TimeUS=boot_s * 1e6, Type=0, Lat=LAT0, Lng=LON0, Alt=ALT0)
+    for k in range(int(seconds * 50)):
+        t = boot_s + k / 50.0
+        for i in range(imus):
+            sick = i == sick_imu
+            vals = dict(GyrX=0.001, AccZ=-G0, GH=0 if sick else 1, AH=0 if sick else 1,
+                        EG=k if sick else 0)
+            if era >= 4:
+                w.put("IMU", TimeUS=t * 1e6, I=i, **vals)
+            else:
+                w.put("IMU" if i == 0 else f"IMU{i + 1}", TimeMS=t * 1e3, **vals)
+        if k % 10 == 0:
+            for i in range(gps_instances):
+                fix = dict(Status=1 if i == sick_gps else 3, NSats=4 if i == sick_gps else 14,
+                           HDop=0.7, Lat=LAT0, Lng=LON0, Alt=ALT0, Spd=0.0, GCrs=0.0, VZ=0.0)
+                if era >= 4:
+                    w.put("GPS", TimeUS=t * 1e6, I=i, **fix)
+                    w.put("GPA", TimeUS=t * 1e6, I=i, HAcc=0.8, VAcc=1.2, SAcc=0.2)
+                else:  # TimeMS is the GPS time of week here, boot time is T
+                    w.put("GPS", TimeMS=3e8 + t * 1e3, Week=2200, T=t * 1e3, **fix)
+        if k % 5 == 0:
+            if era >= 4:
+                w.put("ATT", TimeUS=t * 1e6)
+                w.put("XKF1", TimeUS=t * 1e6, C=0)
+                if pos:
+                    w.put("POS", TimeUS=t * 1e6, Lat=LAT0, Lng=LON0, Alt=ALT0)
+            else:
+                w.put("ATT", TimeMS=t * 1e3)
+                w.put("EKF1", TimeMS=t * 1e3)
+                if pos:
+                    w.put("AHR2", TimeMS=t * 1e3, Alt=ALT0, Lat=LAT0, Lng=LON0)
+    return w.write(path)
