@@ -13,6 +13,7 @@ from companion.logs.model import LogData, LogError, ParseIssue, Reference
 
 FORMATS = ("dataflash", "ulog", "tlog", "csv")
 MAVLINK_STX = (0xFD, 0xFE)  # MAVLink 2 and 1 start bytes
+HEAD_BYTES = 64 * 1024  # read to tell the format: room for a damaged tlog head and 3 packets
 
 __all__ = ["FORMATS", "LogData", "LogError", "ParseIssue", "Reference", "detect_format",
            "read_log"]
@@ -21,12 +22,13 @@ __all__ = ["FORMATS", "LogData", "LogError", "ParseIssue", "Reference", "detect_
 def detect_format(path: str | Path) -> str:
     """``dataflash``, ``ulog``, ``tlog`` or ``csv`` from the content; LogError if none fits."""
     from companion.logs.dataflash import DATAFLASH_MAGIC
+    from companion.logs.tlog import looks_like_tlog
     from companion.logs.ulog import ULOG_MAGIC
 
     path = Path(path)
     try:
         with open(path, "rb") as fh:
-            head = fh.read(512)
+            head = fh.read(HEAD_BYTES)
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror}") from exc
     if head.startswith(DATAFLASH_MAGIC):
@@ -37,6 +39,8 @@ def detect_format(path: str | Path) -> str:
         return "tlog"
     if head.lstrip().startswith((b"t_s", b"#")) or b"t_s," in head.split(b"\n", 1)[0]:
         return "csv"
+    if looks_like_tlog(head):  # a tlog whose first packets are damaged
+        return "tlog"
     raise LogError(f"{path}: unknown log format (not DataFlash, ULog, tlog or the CSV pair)")
 
 

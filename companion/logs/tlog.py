@@ -53,6 +53,13 @@ _START = re.compile(b"[%c%c]" % (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MA
 Packet = tuple[int, int, object]  # (byte offset of the stamp, stamp in us, decoded message)
 
 
+def looks_like_tlog(head: bytes, wanted: int = 3) -> bool:
+    """Whether ``head`` (the first bytes of a file) holds ``wanted`` stamped MAVLink frames whose
+    CRC checks, past any damage at its start: by content, as a first byte cannot tell."""
+    packets = _Packets(head, [])
+    return sum(1 for _ in zip(range(wanted), packets, strict=False)) == wanted
+
+
 def read_tlog(path: str | Path, undulation_m: float = 0.0,
               progress: Callable[[float], None] | None = None) -> LogData:
     path = Path(path)
@@ -90,7 +97,7 @@ class _Packets:
     """The log's packets in file order; damaged stretches are skipped up to the next stamp
     followed by a known message whose CRC checks, and reported (``damaged``)."""
 
-    def __init__(self, buf: mmap.mmap, issues: list[ParseIssue]) -> None:
+    def __init__(self, buf: mmap.mmap | bytes, issues: list[ParseIssue]) -> None:
         self.buf = buf
         self.issues = issues
         self.mav = mavlink.MAVLink(None)

@@ -285,7 +285,7 @@ class NavFilter:
         acc[2] += fd
         self._acc_dt += dt
         self.t = t_s
-        if t_s - self._last_p_t >= self.params.cov_interval_s:
+        if t_s - self._last_p_t >= self.params.cov_interval_s or self._history.epoch_full:
             self._propagate_p()
             self._new_epoch()
 

@@ -6,7 +6,7 @@ the current time rewinds to the last snapshot at or before its stamp, re-runs th
 IMU samples up to the stamp, fuses it there and re-runs the rest (IMU samples and the updates
 fused meanwhile, re-gated against the new state). That is the filter the measurement would
 have had on time, to within one IMU interval of the stamp; the cost is one re-run of at most
-``max_delay_s`` of IMU data per late fix.
+``max_delay_s`` of IMU data, and at most ``HISTORY_MAX_EVENTS`` events, per late fix.
 """
 
 from __future__ import annotations
@@ -20,6 +20,14 @@ import numpy as np
 from companion.nav.augmented import AugmentedEstimate
 
 EPS_T = 1e-6  # s: stamps this close are the same instant
+# Bounds on the work one late measurement can cause (it replays the events after its epoch's
+# snapshot). A covariance epoch normally holds its cov_interval_s of IMU samples (20 at 400 Hz)
+# and a few updates; an update resets the covariance clock, so measurements at every sample
+# (a telemetry log sped up by its wall-clock stamps) kept one epoch open for ever and every
+# rewind replayed all of it. An epoch this full is closed (``epoch_full``), and the history
+# never holds more events than the total: an older stamp is then too late.
+EPOCH_MAX_EVENTS = 64
+HISTORY_MAX_EVENTS = 1024
 
 
 @dataclass(slots=True)  # not frozen: built at every covariance epoch, frozen costs 4x more
@@ -74,20 +82,30 @@ class History:
     def __init__(self, max_delay_s: float) -> None:
         self.max_delay_s = max_delay_s
         self._epochs: deque[_Epoch] = deque()
+        self._events = 0  # in all epochs
+        self.replayed = 0  # events handed back by rewinds, in all: the work late fixes cost
 
     def clear(self) -> None:
         self._epochs.clear()
+        self._events = 0
+
+    @property
+    def epoch_full(self) -> bool:
+        """Whether the open epoch holds ``EPOCH_MAX_EVENTS``: the filter opens a new one."""
+        return bool(self._epochs) and len(self._epochs[-1].events) >= EPOCH_MAX_EVENTS
 
     def open_epoch(self, snapshot: Snapshot) -> None:
         """Start an epoch; drop the oldest ones that no measurement within ``max_delay_s``
         needs (it rewinds to the last snapshot at or before its stamp)."""
         self._epochs.append(_Epoch(snapshot))
         horizon = snapshot.t_s - self.max_delay_s
-        while len(self._epochs) > 1 and self._epochs[1].snapshot.t_s < horizon:
-            self._epochs.popleft()
+        while len(self._epochs) > 1 and (self._epochs[1].snapshot.t_s < horizon
+                                         or self._events > HISTORY_MAX_EVENTS):
+            self._events -= len(self._epochs.popleft().events)
 
     def record(self, event: Event) -> None:
         self._epochs[-1].events.append(event)
+        self._events += 1
 
     def rewind(self, t_s: float) -> tuple[Snapshot, list[Event], list[Event]] | None:
         """The last snapshot at or before ``t_s`` and the events since, split into those up to
@@ -101,7 +119,8 @@ class History:
         events = [ev for epoch in list(self._epochs)[start:] for ev in epoch.events]
         snapshot = self._epochs[start].snapshot
         while len(self._epochs) > start:
-            self._epochs.pop()
+            self._events -= len(self._epochs.pop().events)
         self._epochs.append(_Epoch(snapshot))
+        self.replayed += len(events)
         split = next((i for i, ev in enumerate(events) if ev.t_s > t_s + EPS_T), len(events))
         return snapshot, events[:split], events[split:]

@@ -6,8 +6,11 @@ from __future__ import annotations
 import struct
 from pathlib import Path
 
+import numpy as np
+import pytest
 from support.logfiles import tlog_packet_offsets, write_tlog
 
+from companion.logs import LogError, detect_format, read_log
 from companion.logs.model import LogData
 from companion.logs.tlog import read_tlog
 
@@ -75,3 +78,19 @@ def test_garbage_between_packets_and_at_the_end(tmp_path: Path) -> None:
     whats = [i.what for i in d.issues]
     assert any("damaged: 1024 byte(s) skipped" in w for w in whats)
     assert any("truncated" in w for w in whats)
+
+
+def test_tlog_with_a_damaged_head_is_detected_by_content(tmp_path: Path) -> None:
+    blob = bytearray(write_tlog(tmp_path / "ok.tlog").read_bytes())
+    rng = np.random.default_rng(3)
+    head = bytes(rng.integers(0, 256, 1500, dtype=np.uint8))  # garbage before the packets
+    bad = tmp_path / "head.tlog"
+    bad.write_bytes(head.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00") + bytes(blob))
+    assert detect_format(bad) == "tlog"
+    d = read_log(bad)
+    assert len(d.imu) == len(read_log(tmp_path / "ok.tlog").imu)
+    assert any("damaged" in i.what for i in d.issues)
+    noise = tmp_path / "noise.bin"
+    noise.write_bytes(bytes(rng.integers(0, 256, 70000, dtype=np.uint8)))
+    with pytest.raises(LogError, match="unknown log format"):
+        detect_format(noise)
