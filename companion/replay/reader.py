@@ -9,6 +9,7 @@ reported too, because each of them makes a replay inexact.
 
 from __future__ import annotations
 
+import contextlib
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ from companion.recorder.format import (
 from companion.recorder.storage import SEGMENT_RE, segment_files, session_dirs
 
 MAX_ISSUES = 20
+DETECT_BYTES = 64 * 1024  # read to recognise a segment whose header is damaged
 _SYNC_BYTES = struct.pack("<H", SYNC)
 
 
@@ -42,7 +44,8 @@ class Damage:
     corrupt_records: int = 0  # failed length/CRC checks, valid records after them
     truncated_segments: int = 0  # a segment ending inside a record (crash, power cut)
     skipped_bytes: int = 0
-    bad_segments: int = 0  # unreadable header (not a segment, other version, empty)
+    bad_segments: int = 0  # unreadable (another version, or no valid record at all)
+    damaged_headers: int = 0  # a segment header damaged, the records after it read
     undecodable: int = 0  # CRC fine but the payload did not decode (or an unknown type)
     missing_segments: list[int] = field(default_factory=list)
     dropped_records: int = 0  # the recorder's queue was full (from its NOTE records)
@@ -51,7 +54,8 @@ class Damage:
     @property
     def clean(self) -> bool:
         return not (self.corrupt_records or self.truncated_segments or self.bad_segments
-                    or self.undecodable or self.missing_segments or self.dropped_records)
+                    or self.damaged_headers or self.undecodable or self.missing_segments
+                    or self.dropped_records)
 
     def note(self, text: str) -> None:
         if len(self.issues) < MAX_ISSUES:
@@ -66,6 +70,7 @@ class Damage:
             (self.corrupt_records, "corrupt record(s) skipped"),
             (self.truncated_segments, "truncated segment(s)"),
             (self.bad_segments, "unreadable segment(s)"),
+            (self.damaged_headers, "damaged segment header(s)"),
             (self.undecodable, "undecodable record(s)"),
             (len(self.missing_segments), "missing segment(s)"),
             (self.dropped_records, "record(s) dropped while recording")) if n]
@@ -81,21 +86,27 @@ class Record:
 
 
 def is_recording(path: str | Path) -> bool:
-    """Whether ``path`` is a recording folder or one segment file (for ``--format auto``)."""
+    """Whether ``path`` is a recording folder or one segment file (for ``--format auto``): a
+    segment's magic, or its name (NNNNNN.crec), so a damaged header still reads as one."""
     path = Path(path)
     if path.is_file():
-        return _has_magic(path)
+        return _looks_like_segment(path)
     if path.is_dir():
-        return any(_has_magic(p) for _, p in segment_files(path))
+        return any(_looks_like_segment(p) for _, p in segment_files(path))
     return False
 
 
-def _has_magic(path: Path) -> bool:
+def _looks_like_segment(path: Path) -> bool:
+    """A segment's magic, or a segment's name and a valid record in its first bytes."""
     try:
         with open(path, "rb") as fh:
-            return fh.read(len(MAGIC)) == MAGIC
+            head = fh.read(DETECT_BYTES)
     except OSError:
         return False
+    if head.startswith(MAGIC):
+        return True
+    return (SEGMENT_RE.match(path.name) is not None
+            and RecordingReader._resync(head, memoryview(head), 0) is not None)
 
 
 class RecordingReader:
@@ -149,8 +160,25 @@ class RecordingReader:
                 yield Record(rtype, t_rec, value, index)
 
     def meta(self) -> dict[str, Any]:
-        """The first readable segment's META record (settings, software, pipeline
-        configuration): every segment starts with one, so only its first bytes are read."""
+        """The first readable META record (settings, software, pipeline configuration): every
+        segment starts with one, so only its first bytes are read; when every first record is
+        damaged, the segments are searched past the damage (damage counted as it reads)."""
+        found = self._first_meta()
+        if found is not None:
+            return found
+        counted, self.damage = self.damage, Damage()  # reading records counts their damage
+        try:
+            for index, path in self.segments:
+                for rtype, t_rec, payload in self._segment_records(index, path):
+                    if rtype == RecordType.META:
+                        with contextlib.suppress(FormatError, ValueError, UnicodeError):
+                            return decode_payload(rtype, t_rec, payload)
+        finally:
+            self.damage = counted
+        raise FormatError(f"{self.path}: no readable META record (the recorded configuration is "
+                          "damaged in every segment)")
+
+    def _first_meta(self) -> dict[str, Any] | None:
         for _, path in self.segments:
             try:
                 with open(path, "rb") as fh:
@@ -165,7 +193,7 @@ class RecordingReader:
             if len(data) == len(head) + length + CRC.size and record_crc_ok(
                     data, HEADER.size, length):
                 return decode_payload(rtype, t_rec, data[len(head):len(head) + length])
-        raise FormatError(f"{self.path}: no readable META record")
+        return None
 
     def _note_drops(self, payload: bytes) -> None:
         import json
@@ -180,15 +208,26 @@ class RecordingReader:
     def _segment_records(self, index: int, path: Path) -> Iterator[tuple[int, float, bytes]]:
         try:
             data = path.read_bytes()
-            header_index = parse_segment_header(data)
-        except (OSError, FormatError) as exc:
+        except OSError as exc:
             self.damage.bad_segments += 1
-            self.damage.note(f"{path.name}: {exc}")
+            self.damage.note(f"{path.name}: {exc.strerror}")
             return
-        if header_index != index and SEGMENT_RE.match(path.name):
-            self.damage.note(f"{path.name}: header says segment {header_index}")
         view = memoryview(data)
         pos, n = HEADER.size, len(data)
+        try:
+            header_index = parse_segment_header(data)
+        except FormatError as exc:
+            # an intact magic with another version is not ours to guess at; damage is skipped
+            pos = None if data.startswith(MAGIC) else self._resync(data, view, 0)
+            if pos is None:
+                self.damage.bad_segments += 1
+                self.damage.note(f"{path.name}: {exc}")
+                return
+            self.damage.damaged_headers += 1
+            self.damage.note(f"{path.name}: {exc}; records read from byte {pos}")
+            header_index = index
+        if header_index != index and SEGMENT_RE.match(path.name):
+            self.damage.note(f"{path.name}: header says segment {header_index}")
         while pos < n:
             length = self._valid_at(data, view, pos)
             if length is None:
@@ -220,10 +259,11 @@ class RecordingReader:
             return None
         return length if record_crc_ok(view, pos, length) else None
 
-    def _resync(self, data: bytes, view: memoryview, pos: int) -> int | None:
+    @staticmethod
+    def _resync(data: bytes, view: memoryview, pos: int) -> int | None:
         """The next position holding a valid record, or None."""
         while (pos := data.find(_SYNC_BYTES, pos)) >= 0:
-            if self._valid_at(data, view, pos) is not None:
+            if RecordingReader._valid_at(data, view, pos) is not None:
                 return pos
             pos += 1
         return None

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.logs.model import AttitudeSample, LogData, ParseIssue
-from companion.recorder.format import RecordType
+from companion.recorder.format import FormatError, RecordType
 from companion.replay.estimates import Estimates
 from companion.replay.reader import RecordingReader
 from companion.replay.recording import PIPELINE_TYPES
@@ -41,5 +41,10 @@ def read_recording_log(path: str | Path) -> LogData:
     data.issues = [ParseIssue(str(reader.path), issue) for issue in reader.damage.issues]
     if not reader.damage.clean:
         data.issues.append(ParseIssue(str(reader.path), reader.damage.summary()))
-    data.meta.update(recording=reader.meta(), events=kinds, damage=reader.damage.summary())
+    try:
+        recorded = reader.meta()
+    except FormatError as exc:
+        recorded = None
+        data.issues.append(ParseIssue(str(reader.path), str(exc)))
+    data.meta.update(recording=recorded, events=kinds, damage=reader.damage.summary())
     return data

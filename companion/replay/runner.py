@@ -22,10 +22,11 @@ from companion.core.initializer import (
     InitConfig,
 )
 from companion.core.pipeline import Pipeline, PipelineOptions
-from companion.logs.model import LogData
+from companion.logs.model import LogData, ParseIssue
 from companion.nav.aiding.vehicle import VehicleDecision
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
+from companion.recorder.format import FormatError
 from companion.replay.estimates import Estimates
 from companion.replay.reader import RecordingReader
 from companion.replay.recording import pipeline_from_meta, replay_recording
@@ -203,8 +204,14 @@ def _speed_scale(pipe: Pipeline) -> dict[str, float]:
 def replay_recorded(path: str, data: LogData) -> ReplayResult:
     """A ``companion run`` recording (``companion.recorder``) replayed exactly: every recorded
     pipeline input (vision fixes, resets, repositions included) through a pipeline built from the
-    recorded configuration, states where the recording stored one."""
-    base = pipeline_from_meta(RecordingReader(path).meta())
+    recorded configuration, states where the recording stored one. Without a readable META
+    record the default configuration replays the readable events, said in ``data.issues``."""
+    try:
+        base = pipeline_from_meta(RecordingReader(path).meta())
+    except FormatError as exc:
+        data.issues.append(ParseIssue(path, f"{exc}: replayed with the default configuration, "
+                                            "not as recorded"))
+        base = Pipeline(NavParams(), InitConfig(), PipelineOptions())
     pipe = RecordingPipeline(base.params, base.init_cfg, base.options)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     states = replay_recording(path, pipe)

@@ -164,3 +164,46 @@ def test_meta_of_an_older_version_still_builds_a_pipeline(recording):
     pipeline = pipeline_from_meta(meta)
     assert pipeline.options.use_vision is True and not hasattr(pipeline.options,
                                                                "ground_height_m")
+
+
+def _copy(session, tmp_path, change) -> tuple:
+    """A copy of the recording with ``change(bytearray)`` applied to every segment."""
+    copy = tmp_path / session.name
+    copy.mkdir()
+    for _, seg in RecordingReader(session).segments:
+        blob = bytearray(seg.read_bytes())
+        change(blob)
+        (copy / seg.name).write_bytes(bytes(blob))
+    return copy, len(RecordingReader(session).segments)
+
+
+def test_zeroed_segment_headers_are_read_past_and_counted(recording, tmp_path):
+    from companion.recorder.format import HEADER
+
+    session, _, _ = recording
+    copy, n = _copy(session, tmp_path, lambda b: b.__setitem__(slice(0, HEADER.size),
+                                                               bytes(HEADER.size)))
+    assert is_recording(copy) and is_recording(copy / "000000.crec")
+    reader = RecordingReader(copy)
+    assert len(list(reader)) == len(list(RecordingReader(session)))
+    assert reader.damage.damaged_headers == n and reader.damage.bad_segments == 0
+    assert "damaged segment header" in reader.damage.summary()
+    check = check_replay(copy)
+    assert check.exact and check.states > 100
+
+
+def test_one_bit_in_every_meta_keeps_the_data_and_says_why(recording, tmp_path):
+    from companion.recorder.format import HEADER, RECORD_HEAD
+    from companion.replay.recording_log import read_recording_log
+    from companion.replay.runner import replay_recorded
+
+    session, _, _ = recording
+    at = HEADER.size + RECORD_HEAD.size + 10  # inside the META payload, which starts each one
+    copy, _ = _copy(session, tmp_path, lambda b: b.__setitem__(at, b[at] ^ 0x04))
+    data = read_recording_log(copy)
+    assert len(data.imu) > 3000 and len(data.gnss) > 100
+    assert any("no readable META record" in i.what for i in data.issues)
+    result = replay_recorded(str(copy), data)
+    assert len(result.estimates) > 100
+    assert any("replayed with the default configuration" in i.what for i in data.issues)
+
