@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.logs.instances import choose_gnss
 from companion.logs.model import (
     AttitudeSample,
     LogData,
@@ -31,6 +32,7 @@ from companion.logs.model import (
     finalize_imu,
     sort_by_time,
 )
+from companion.logs.ulog_topics import instances, mend, mend_definitions
 from companion.nav.earth import ned_to_geodetic
 from companion.nav.rotations import quat_to_euler
 from companion.types import GnssFix
@@ -68,11 +70,36 @@ def _field(d: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
     return next((d[n] for n in names if n in d), None)
 
 
-def _dataset(ulog: object, name: str) -> dict[str, np.ndarray] | None:
-    try:
-        return ulog.get_dataset(name, 0).data
-    except (KeyError, IndexError, ValueError):
-        return None
+def _dataset(topics: list, name: str) -> dict[str, np.ndarray] | None:
+    """The lowest instance of topic ``name`` with data, None without one."""
+    found = instances(topics, name)
+    return found[min(found)] if found else None
+
+
+def _gnss_streams(topics: list, undulation_m: float | None, fallback_undulation_m: float,
+                  issues: list[ParseIssue]) -> tuple[list[GnssFix], float | None]:
+    """The healthiest receiver's fixes (``companion.logs.instances``) and its undulation; the
+    choice is an issue when the log has several receivers."""
+    for topic in GPS_TOPICS:
+        found = instances(topics, topic)
+        if found:
+            break
+    else:
+        issues.append(ParseIssue("vehicle_gps_position", "topic missing: no GNSS"))
+        return [], None
+    streams: dict[int, tuple[list[GnssFix], float]] = {}
+    for multi_id, d in found.items():
+        try:
+            streams[multi_id] = _gnss(d, undulation_m, fallback_undulation_m)
+        except KeyError as exc:
+            issues.append(ParseIssue(f"topic {topic} instance {multi_id}",
+                                     f"field {exc} missing: instance skipped"))
+    if not streams:
+        return [], None
+    best, why = choose_gnss({i: f for i, (f, _) in streams.items()})
+    if len(found) > 1:
+        issues.append(ParseIssue(topic, f"using {why}"))
+    return streams[best]
 
 
 def _gnss(d: dict[str, np.ndarray], undulation_m: float | None,
@@ -135,16 +162,16 @@ def _local_reference(lp: dict[str, np.ndarray], undulation_m: float,
     return Reference("vehicle_local_position", t, lat, lon, h, vel, euler_at(t))
 
 
-def _reference(ulog: object, undulation_m: float,
+def _reference(topics: list, undulation_m: float,
                attitude: list[AttitudeSample]) -> Reference | None:
     """vehicle_local_position (valid rows, placed by its reference point), else global."""
     def euler_at(t: np.ndarray) -> np.ndarray:
         return attitude_deg_at(attitude, t, max_gap_s=0.1)
 
-    lp = _dataset(ulog, "vehicle_local_position")
+    lp = _dataset(topics, "vehicle_local_position")
     if lp is not None and len(lp["timestamp"]):
         return _local_reference(lp, undulation_m, euler_at)
-    gp = _dataset(ulog, "vehicle_global_position")
+    gp = _dataset(topics, "vehicle_global_position")
     if gp is not None and len(gp["timestamp"]):
         t = gp["timestamp"].astype(float) * 1e-6
         return Reference("vehicle_global_position", t, gp["lat"].astype(float),
@@ -168,7 +195,8 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
     chatter = io.StringIO()
     with contextlib.redirect_stdout(chatter), contextlib.redirect_stderr(chatter):
         try:
-            ulog = ULog(str(path), disable_str_exceptions=True)
+            mended, wanted = mend_definitions(blob, ULOG_HEADER_LEN, data.issues)
+            ulog = ULog(io.BytesIO(mended), wanted, disable_str_exceptions=True)
         except (ULogException, struct.error, ValueError, IndexError) as exc:
             raise LogError(f"{path}: ULog header unreadable: {exc}") from exc
     if progress is not None:
@@ -179,8 +207,9 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
     for dropout in ulog.dropouts:
         data.issues.append(ParseIssue(f"t {dropout.timestamp * 1e-6:.3f} s",
                                       f"logger dropout of {dropout.duration} ms"))
-    data.messages = sum(len(d.data["timestamp"]) for d in ulog.data_list)
-    sc = _dataset(ulog, "sensor_combined")
+    topics = mend(ulog.data_list, data.issues)
+    data.messages = sum(len(d.data["timestamp"]) for d in topics)
+    sc = _dataset(topics, "sensor_combined")  # the autopilot's selected IMU, one instance
     if sc is not None and len(sc["timestamp"]):
         t = sc["timestamp"].astype(float) * 1e-6
         accel = np.column_stack([sc[f"accelerometer_m_s2[{i}]"] for i in range(3)])
@@ -188,20 +217,17 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
         data.imu = finalize_imu(t, accel, gyro, data.issues, "sensor_combined")
     else:
         data.issues.append(ParseIssue("sensor_combined", "topic missing: no IMU"))
-    gps = next((g for g in (_dataset(ulog, name) for name in GPS_TOPICS) if g is not None), None)
-    used_n = fallback_undulation_m if undulation_m is None else undulation_m
-    if gps is not None and len(gps["timestamp"]):
-        fixes, used_n = _gnss(gps, undulation_m, fallback_undulation_m)
-        data.gnss = sort_by_time(fixes, data.issues, "gps")
-    else:
-        data.issues.append(ParseIssue("vehicle_gps_position", "topic missing: no GNSS"))
-    va = _dataset(ulog, "vehicle_attitude")
+    fixes, used_n = _gnss_streams(topics, undulation_m, fallback_undulation_m, data.issues)
+    if used_n is None:
+        used_n = fallback_undulation_m if undulation_m is None else undulation_m
+    data.gnss = sort_by_time(fixes, data.issues, "gps")
+    va = _dataset(topics, "vehicle_attitude")
     if va is not None:
         t = va["timestamp"].astype(float) * 1e-6
         q = _quaternions(va)
         data.attitude = [AttitudeSample(float(t[i]), quat_to_euler(q[i]))
                          for i in range(len(t)) if np.all(np.isfinite(q[i]))]
-    data.reference = _reference(ulog, used_n, data.attitude)
+    data.reference = _reference(topics, used_n, data.attitude)
     data.meta.update(undulation_m=used_n, corrupt=bool(ulog.file_corruption),
-                     topics=sorted({d.name for d in ulog.data_list}))
+                     topics=sorted({d.name for d in topics}))
     return data

@@ -202,3 +202,52 @@ def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 
                 if pos:
                     w.put("AHR2", TimeMS=t * 1e3, Alt=ALT0, Lat=LAT0, Lng=LON0)
     return w.write(path)
+
+
+# ----- ULog ------------------------------------------------------------------------------------
+_ULOG_TYPES = {"uint64_t": "Q", "int32_t": "i", "float": "f", "uint8_t": "B"}
+ULOG_TOPICS = {
+    "sensor_combined": "uint64_t timestamp;float[3] gyro_rad;float[3] accelerometer_m_s2",
+    "vehicle_gps_position": ("uint64_t timestamp;int32_t lat;int32_t lon;int32_t alt;"
+                             "int32_t alt_ellipsoid;float eph;float epv;float vel_n_m_s;"
+                             "float vel_e_m_s;float vel_d_m_s;uint8_t fix_type;"
+                             "uint8_t satellites_used"),
+}
+
+
+def _ulog_struct(fields: str) -> str:
+    out = "<"
+    for f in fields.split(";"):
+        kind, _ = f.split(" ")
+        base, _, n = kind.partition("[")
+        out += (n.rstrip("]") or "") + _ULOG_TYPES[base]
+    return out
+
+
+def write_ulog(path: Path, seconds: float = 4.0, gps_instances: int = 1,
+               sick_gps: int | None = None) -> Path:
+    """A static PX4 ULog: sensor_combined at 50 Hz, GNSS at 5 Hz per receiver instance
+    (``sick_gps`` has no fix); the ULog file format as documented (header, F, A and D)."""
+    out = bytearray(b"ULog\x01\x12\x35\x01" + struct.pack("<Q", 0))
+
+    def msg(kind: str, body: bytes) -> None:
+        out.extend(struct.pack("<HB", len(body), ord(kind)) + body)
+
+    msg("B", bytes(40))
+    for name, fields in ULOG_TOPICS.items():
+        msg("F", f"{name}:{fields}".encode())
+    msg("A", struct.pack("<BH", 0, 0) + b"sensor_combined")
+    for i in range(gps_instances):
+        msg("A", struct.pack("<BH", i, 1 + i) + b"vehicle_gps_position")
+    sc, gps = (_ulog_struct(ULOG_TOPICS[n]) for n in ULOG_TOPICS)
+    for k in range(int(seconds * 50)):
+        t_us = 10_000_000 + k * 20_000
+        msg("D", struct.pack("<H", 0) + struct.pack(sc, t_us, 0.001, 0, 0, 0, 0, -G0))
+        if k % 10 == 0:
+            for i in range(gps_instances):
+                fix, sats = (0, 3) if i == sick_gps else (3, 15)
+                msg("D", struct.pack("<H", 1 + i) + struct.pack(
+                    gps, t_us, round(LAT0 * 1e7), round(LON0 * 1e7), round(ALT0 * 1e3),
+                    round((ALT0 + 48.0) * 1e3), 0.8, 1.2, 0.0, 0.0, 0.0, fix, sats))
+    path.write_bytes(bytes(out))
+    return path
