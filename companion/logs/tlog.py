@@ -48,6 +48,12 @@ STAMP_LEN = 8
 # stamps are in arrival order, so a real clock step moves the neighbours with it.
 STAMP_NEIGHBOURS = 2
 MAX_STAMP_DISORDER_US = 1_000_000
+# The autopilot's boot clock against the arrival stamps, over baselines of this many seconds: a
+# simulator run faster than real time stamps arrivals by the wall clock, which the link's time
+# mapping (never after arrival) then squeezes the flight into. Beyond RATE_TOLERANCE the
+# arrival stamps are scaled by the measured rate.
+RATE_BASELINE_S = 0.5
+RATE_TOLERANCE = 1.5
 _START = re.compile(b"[%c%c]" % (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1))
 
 Packet = tuple[int, int, object]  # (byte offset of the stamp, stamp in us, decoded message)
@@ -70,9 +76,19 @@ def read_tlog(path: str | Path, undulation_m: float = 0.0,
     data = LogData(format="tlog", path=str(path))
     ref_rows: list[tuple[float, ...]] = []
     with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+        rate = boot_clock_rate(buf)
+        if not 1.0 / RATE_TOLERANCE < rate < RATE_TOLERANCE:
+            data.issues.append(ParseIssue(path.name, f"the autopilot's clock runs {rate:.2f} times "
+                                                     "the arrival stamps' (a simulator not in real "
+                                                     "time?): arrival times scaled by it"))
+        else:
+            rate = 1.0
         packets = _Packets(buf, data.issues)
         stamps = TalliedIssues(data.issues, "arrival stamp(s) out of line replaced")
+        t0_s = None
         for arrival_s, msg in _arrivals(packets, stamps):
+            t0_s = arrival_s if t0_s is None else t0_s
+            arrival_s = t0_s + (arrival_s - t0_s) * rate
             data.messages += 1
             link.receive(msg, arrival_s)
             if msg.get_type() == "GLOBAL_POSITION_INT" and link.connected:
@@ -91,6 +107,23 @@ def read_tlog(path: str | Path, undulation_m: float = 0.0,
     data.meta.update(imu_source=link.imu_source, autopilot=link.autopilot_kind(),
                      link_counters=dict(link.counters))
     return data
+
+
+def boot_clock_rate(buf: mmap.mmap | bytes) -> float:
+    """Median rate of the autopilot's ``time_boot_ms`` against the arrival stamps over
+    ``RATE_BASELINE_S`` baselines (1.0 without enough of them); a reboot's step back is skipped."""
+    rates: list[float] = []
+    start: tuple[float, float] | None = None
+    for arrival_s, msg in _arrivals(_Packets(buf, []), TalliedIssues([], "")):
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is None:
+            continue
+        if start is None or boot_ms * 1e-3 < start[1]:
+            start = (arrival_s, boot_ms * 1e-3)
+        elif arrival_s - start[0] >= RATE_BASELINE_S:
+            rates.append((boot_ms * 1e-3 - start[1]) / (arrival_s - start[0]))
+            start = (arrival_s, boot_ms * 1e-3)
+    return float(np.median(rates)) if rates else 1.0
 
 
 class _Packets:

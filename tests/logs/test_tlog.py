@@ -94,3 +94,18 @@ def test_tlog_with_a_damaged_head_is_detected_by_content(tmp_path: Path) -> None
     noise.write_bytes(bytes(rng.integers(0, 256, 70000, dtype=np.uint8)))
     with pytest.raises(LogError, match="unknown log format"):
         detect_format(noise)
+
+
+def test_simulator_faster_than_real_time_keeps_the_autopilots_time_axis(tmp_path: Path) -> None:
+    """A SITL at 10x stamps arrivals by the wall clock: the flight must not be squeezed."""
+
+    def speed_up(blob: bytearray, offsets: list[int]) -> None:
+        t0 = struct.unpack_from(">Q", blob, 0)[0]
+        for at in offsets:
+            _stamp(blob, at, t0 + (struct.unpack_from(">Q", blob, at)[0] - t0) // 10)
+
+    clean, fast = _damaged(tmp_path, speed_up)
+    assert len(fast.imu) == len(clean.imu)
+    assert abs(fast.duration_s - clean.duration_s) < 0.1 and clean.duration_s > 19.0
+    assert any("clock runs 10.00 times" in i.what for i in fast.issues)
+    assert not any("clock runs" in i.what for i in clean.issues)
