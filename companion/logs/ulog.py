@@ -32,14 +32,13 @@ from companion.logs.model import (
     finalize_imu,
     sort_by_time,
 )
-from companion.logs.ulog_topics import instances, mend, mend_definitions
+from companion.logs.ulog_topics import MESSAGE_TYPES, instances, mend, mend_definitions
 from companion.nav.earth import ned_to_geodetic
 from companion.nav.rotations import quat_to_euler
 from companion.types import GnssFix
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 ULOG_HEADER_LEN = 16
-MESSAGE_TYPES = frozenset(b"BFIMPQARDLCSO")  # every type of the ULog file format
 GPS_TOPICS = ("vehicle_gps_position", "sensor_gps")
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from companion.logs.model import ParseIssue
 
+MESSAGE_TYPES = frozenset(b"BFIMPQARDLCSO")  # every type of the ULog file format
 NEAR_MISS = 0.85  # difflib ratio: one or two characters off in a name of ten or more
 TYPE_NEAR_MISS = 0.7  # one character off in a type name of the same length (flobt: float)
 # fields each topic is read by (companion.logs.ulog), for mending damaged names
@@ -53,7 +54,8 @@ def mend_definitions(blob: bytes, header_len: int, issues: list[ParseIssue]
     logged: set[bytes] = set()
     pos = header_len
     while pos + 3 <= len(out):
-        size, kind = struct.unpack_from("<HB", out, pos)
+        size = _mend_size(out, pos, issues)
+        kind = out[pos + 2]
         body = pos + 3
         if kind == ord("F"):
             formats[bytes(out[body:body + size]).split(b":", 1)[0]] = body
@@ -96,6 +98,44 @@ def mend_definitions(blob: bytes, header_len: int, issues: list[ParseIssue]
     if not untimed:
         return bytes(out), None
     return bytes(out), [n.decode("latin-1") for n in formats if n.decode("latin-1") not in untimed]
+
+
+def _chain(out: bytearray, pos: int, most: int = 8) -> int:
+    """How many message headers follow one another from ``pos`` (up to ``most``; the end of the
+    file counts as the rest)."""
+    for n in range(most):
+        if pos == len(out):
+            return most
+        if pos + 3 > len(out) or out[pos + 2] not in MESSAGE_TYPES:
+            return n
+        pos += 3 + struct.unpack_from("<H", out, pos)[0]
+    return most if pos <= len(out) else most - 1
+
+
+def _best_flip(out: bytearray, pos: int) -> tuple[int, int]:
+    """(chain, size) of the best one-bit change of the size at ``pos``: the longest chain."""
+    size = struct.unpack_from("<H", out, pos)[0]
+    chained, mended = max((_chain(out, pos + 3 + (size ^ (1 << bit))), -(size ^ (1 << bit)))
+                          for bit in range(16))
+    return chained, -mended
+
+
+def _mend_size(out: bytearray, pos: int, issues: list[ParseIssue]) -> int:
+    """The size of the message at ``pos``. One with a flipped bit (two headers do not follow it,
+    unless the next message's own size is the damaged one; three or more follow the size with
+    one bit back, the longest chain winning) is mended in place and said."""
+    size = struct.unpack_from("<H", out, pos)[0]
+    after = _chain(out, pos + 3 + size, 2)
+    if after == 2 or out[pos + 2] not in MESSAGE_TYPES or (
+            after == 1 and _best_flip(out, pos + 3 + size)[0] >= 3):
+        return size
+    chained, mended = _best_flip(out, pos)
+    if chained < 3:
+        return size
+    struct.pack_into("<H", out, pos, mended)
+    issues.append(ParseIssue(f"byte {pos}", f"message size {size} read as {mended} (one damaged "
+                                            "bit; the next messages follow it)"))
+    return mended
 
 
 def _mend_timestamp(out: bytearray, name: bytes, start: int, end: int,

@@ -68,3 +68,16 @@ def test_a_bit_in_any_definition_of_the_fixture_never_raises(tmp_path: Path,
             d = read_ulog(bad)
             worst = min(worst, len(d.imu))
     assert worst > 0
+
+
+@pytest.mark.parametrize("bit", [0x0001, 0x0004, 0x2000])
+def test_one_bit_in_a_definitions_message_size_is_mended(tmp_path: Path, bit: int) -> None:
+    blob = bytearray(write_ulog(tmp_path / "ok.ulg").read_bytes())
+    at = blob.index(b"sensor_combined:") - 3  # the header of its definition
+    size = struct.unpack_from("<H", blob, at)[0]
+    struct.pack_into("<H", blob, at, size ^ bit)
+    bad = tmp_path / "size.ulg"
+    bad.write_bytes(bytes(blob))
+    d = read_ulog(bad)
+    assert len(d.imu) == 200 and len(d.gnss) == 20
+    assert any(f"message size {size ^ bit} read as {size}" in str(i) for i in d.issues)
