@@ -46,7 +46,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "alignment for a log at rest throughout)")
     p.add_argument("--rate-hz", type=float, default=10.0, help="estimate output rate")
     p.add_argument("--imu-instance", type=int, default=0, help="DataFlash IMU instance")
+    p.add_argument("--gnss-outage", type=_outages, action="extend", default=[],
+                   metavar="START,END",
+                   help="withhold the log's GNSS over START <= t < END (seconds of log time; "
+                        "repeatable, or a list START,END,START,END): the report gives the error "
+                        "against the withheld fix at the end of each cut and the stated sigma")
     p.set_defaults(func=handler)
+
+
+def _outages(text: str) -> list:
+    from companion.replay.outage import parse_outages
+
+    try:
+        return parse_outages(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def handler(args: argparse.Namespace) -> int:
@@ -55,6 +69,7 @@ def handler(args: argparse.Namespace) -> int:
     from companion.config import ConfigError
     from companion.logs import LogError, read_log
     from companion.replay.estimates import Estimates
+    from companion.replay.outage import check_disjoint, cut_gnss
     from companion.replay.progress import ProgressBar
     from companion.replay.report import write_report
     from companion.replay.runner import choose_init, run_replay, start_problem
@@ -62,6 +77,11 @@ def handler(args: argparse.Namespace) -> int:
 
     if args.rate_hz <= 0:
         print("companion replay: --rate-hz must be > 0", file=sys.stderr)
+        return 2
+    try:
+        check_disjoint(args.gnss_outage)
+    except ValueError as exc:
+        print(f"companion replay: --gnss-outage: {exc}", file=sys.stderr)
         return 2
     if args.gnss is not None and args.format not in ("auto", "csv"):
         print("companion replay: --gnss goes with the CSV format", file=sys.stderr)
@@ -86,6 +106,10 @@ def handler(args: argparse.Namespace) -> int:
     recording = args.format == "recording" or (args.format == "auto" and
                                                is_recording(args.input))
     if recording:
+        if args.gnss_outage:
+            print("companion replay: --gnss-outage does not apply to a recording (it replays "
+                  "exactly what was recorded)", file=sys.stderr)
+            return 2
         return _replay_recording(args)
     bar = ProgressBar(f"reading {args.input.name}")
     try:
@@ -113,6 +137,7 @@ def handler(args: argparse.Namespace) -> int:
             print(f"companion replay: reference: {exc}", file=sys.stderr)
             return 2
     print(f"companion replay: {data.summary()}", file=sys.stderr)
+    data.gnss, withheld = cut_gnss(data.gnss, args.gnss_outage)
     if not data.imu:
         print("companion replay: nothing usable: no IMU samples", file=sys.stderr)
         return 1
@@ -129,6 +154,12 @@ def handler(args: argparse.Namespace) -> int:
     result = run_replay(data, cfg.nav, init_cfg, every_s=1.0 / args.rate_hz,
                         realtime=args.realtime, progress=bar)
     bar.close()
+    if args.gnss_outage:
+        from companion.replay.outage import outage_results
+
+        result.outages = outage_results(result.estimates, args.gnss_outage, withheld)
+        for outage in result.outages:
+            print(f"companion replay: {outage.line()}", file=sys.stderr)
     return _finish(args, data, result, init_cfg.mode, "the filter never started")
 
 

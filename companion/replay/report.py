@@ -45,6 +45,7 @@ def build_summary(data: LogData, result: ReplayResult, comparison: Comparison | 
         "wheel_speed_scale": result.speed_scale,
         "wheel_speed_scale_sigma": result.speed_scale_sigma,
         "reference": None,
+        "gnss_outages": [o.as_dict() for o in result.outages],
     }
     if comparison is not None and data.reference is not None:
         summary["reference"] = {"source": data.reference.source, **summarize(comparison)}
@@ -76,6 +77,13 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines += [f"| {k} | {_fmt(v)} |" for k, v in ref.items() if k != "source"]
     else:
         lines += ["", "No reference solution in this log."]
+    if summary["gnss_outages"]:
+        lines += ["", "## GNSS outages (estimate minus the withheld fix at the end of each cut)",
+                  "", "| cut s | fixes withheld | t s | horizontal error m | stated 1-sigma m "
+                  "| within 3 sigma |", "|---|---|---|---|---|---|"]
+        lines += [f"| {o['start_s']:g}-{o['end_s']:g} | {o['fixes_removed']} | {_fmt(o['t_s'])} "
+                  f"| {_fmt(o['error_h_m'])} | {_fmt(o['sigma_h_m'])} | {o['within_3sigma']} |"
+                  for o in summary["gnss_outages"]]
     lines += ["", "## Issues while reading", ""]
     lines += [f"- {i}" for i in summary["issues"]] or ["- none"]
     lines += ["", "## Counters", ""]

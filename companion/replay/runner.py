@@ -27,6 +27,7 @@ from companion.nav.aiding.vehicle import VehicleDecision
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
 from companion.replay.estimates import Estimates
+from companion.replay.outage import OutageResult
 from companion.replay.reader import RecordingReader
 from companion.replay.recording import pipeline_from_meta, replay_recording
 from companion.types import Event, GnssFix, NavState
@@ -87,6 +88,7 @@ class ReplayResult:
     # what an odometer calibration wants to know
     speed_scale: float = math.nan
     speed_scale_sigma: float = math.nan
+    outages: list[OutageResult] = field(default_factory=list)  # --gnss-outage cuts
 
     @property
     def speed_x_realtime(self) -> float:

@@ -20,6 +20,8 @@ ULG = LOGS / "px4_sample_log_small.ulg"
 G0 = 9.80665
 LAT0, LON0, ALT0 = 47.397742, 8.545594, 488.0  # a field near Zurich
 
+MOVING_LAT0, MOVING_LON0, MOVING_H0 = 47.0, 8.0, 500.0  # write_moving_csv's track
+
 
 def need(path: Path) -> Path:
     if not path.exists():
@@ -105,3 +107,24 @@ def bin_path() -> Path:
 @pytest.fixture
 def ulg_path() -> Path:
     return need(ULG)
+
+
+def write_moving_csv(tmp_path: Path, seconds: float = 20.0, speed_mps: float = 5.0
+                     ) -> tuple[Path, Path]:
+    """Level flight north at constant speed: the IMU senses only gravity (earth rate and
+    transport rate, < 1e-4 rad/s, are left out: a few cm over the run)."""
+    rng = np.random.default_rng(7)
+    imu = ["t_s,ax,ay,az,gx,gy,gz"]
+    for k in range(int(seconds * 100)):
+        a = np.array([0.0, 0.0, -G0]) + rng.normal(0, 0.02, 3)
+        g = rng.normal(0, 1e-4, 3)
+        imu.append(f"{k * 0.01:.2f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f},{g[0]:.6f},{g[1]:.6f},"
+                   f"{g[2]:.6f}")
+    gnss = ["t_s,lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps,sigma_h_m,sigma_v_m"]
+    for k in range(int(seconds * 5)):
+        t = k * 0.2
+        lat = MOVING_LAT0 + math.degrees(speed_mps * t / 6_367_000.0)
+        gnss.append(f"{t:.1f},{lat:.9f},{MOVING_LON0},{MOVING_H0},{speed_mps},0,0,0.5,1.0")
+    (tmp_path / "imu.csv").write_text("\n".join(imu) + "\n")
+    (tmp_path / "gnss.csv").write_text("\n".join(gnss) + "\n")
+    return tmp_path / "imu.csv", tmp_path / "gnss.csv"
