@@ -23,6 +23,7 @@ from companion.nav import earth
 from companion.nav.aiding.vehicle import ConstraintScheduler, VehicleDecision
 from companion.nav.earth import offset_ne_m
 from companion.nav.filter import NavFilter
+from companion.nav.imunoise import ImuNoiseMonitor
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
 from companion.types import Event, GnssFix, ImuSample, NavState, SpeedSample, VisionFix
@@ -31,6 +32,7 @@ GNSS_HOLD_MAX_S = 1.0  # a fix further than this ahead of the IMU is fused at on
 GNSS_UNBLOCK_FIXES = 10  # consecutive fixes consistent with the solution before GNSS is trusted
 GNSS_AGREE_D2 = float(chi2.ppf(0.999, 2))
 REPOSITION_VEL_VAR_M2PS2 = 1.0  # velocity variance added on a reposition (the INS drifted)
+ATTITUDE_REJECTS_TO_INFLATE = 3  # consecutive refusals of the autopilot's attitude: the INS is off
 
 
 # the methods whose calls are recorded as events (and so may be replayed)
@@ -64,6 +66,9 @@ class Pipeline:
         self._pending_gnss: deque[GnssFix] = deque()
         self._last_imu_t_s = -math.inf
         self._last_fix_t_s = -math.inf
+        self._last_attitude_t_s = -math.inf
+        self._attitude_rejects = 0
+        self._noise = ImuNoiseMonitor(self.params)
         self.started_how = ""
         self.reset_reason = ""  # why the filter was dropped, until it starts again
         self.gnss_blocked = ""  # why GNSS is not fused (vision disagreed), empty when trusted
@@ -89,9 +94,15 @@ class Pipeline:
         """Propagate with one IMU sample; False if not navigating yet or the filter rejected it."""
         self._record("imu", sample)
         self._last_imu_t_s = max(self._last_imu_t_s, sample.t_s)
+        level = self._noise.push(sample.t_s, tuple(sample.accel_mps2), tuple(sample.gyro_radps))
         if self.filter is None:
             self.initializer.imu(sample)
             return False
+        if level is not None:
+            if self._rate_problem():
+                self.reset("imu_rate_low")
+                return False
+            self._apply_noise()
         ok = self.filter.predict(sample)
         if not ok:
             self.counters["imu_rejected"] += 1
@@ -116,9 +127,33 @@ class Pipeline:
         """Hook called after each applied constraint epoch (a replay keeps them)."""
 
     def attitude(self, t_s: float, euler_rad: np.ndarray) -> None:
-        """The autopilot's ATTITUDE: used only to start the filter."""
+        """The autopilot's own attitude (roll, pitch, yaw): starts the filter, and once it
+        runs is fused as a measurement (``nav.attitude_aiding``) every
+        ``nav.attitude_interval_s`` at most; each fusion counted ``attitude_accepted`` or
+        ``attitude_rejected_<reason>``."""
         self._record("attitude", (t_s, euler_rad))
         self.initializer.attitude(t_s, euler_rad)
+        p = self.params
+        if (self.filter is None or p.attitude_aiding == "off"
+                or 0.0 <= t_s - self._last_attitude_t_s < p.attitude_interval_s):
+            return
+        result = self.filter.update_attitude(t_s, euler_rad)
+        self._last_attitude_t_s = t_s
+        self._attitude_rejects = 0 if result.accepted else self._attitude_rejects + 1
+        if result.reason == "attitude_gate" and \
+                self._attitude_rejects >= ATTITUDE_REJECTS_TO_INFLATE:
+            # the autopilot integrates its full-rate IMU: the decimated INS is the one that is
+            # off; its attitude variance grows by the disagreement and the sample is fused
+            self.filter.inflate_attitude(float(np.max(np.square(result.innovation))))
+            self.counters["attitude_inflated"] += 1
+            result = self.filter.update_attitude(t_s, euler_rad)
+            self._attitude_rejects = 0 if result.accepted else self._attitude_rejects
+        self.counters["attitude_accepted" if result.accepted else
+                      f"attitude_rejected_{result.reason}"] += 1
+        self.on_attitude(t_s, result)
+
+    def on_attitude(self, t_s: float, result: UpdateResult) -> None:
+        """Hook called after each fused (or refused) autopilot attitude (a replay keeps NIS)."""
 
     def gnss(self, fix: GnssFix) -> None:
         """A GNSS fix: starts the filter, or is fused once the IMU has reached its time."""
@@ -273,12 +308,31 @@ class Pipeline:
             return None
         return nav
 
+    def _rate_problem(self) -> str:
+        """Why the IMU is too slow to integrate (``nav.strapdown_min_rate_hz``), or empty."""
+        rate, floor = self._noise.rate_hz, self.params.strapdown_min_rate_hz
+        if 0.0 < rate < floor:
+            return (f"IMU at {rate:.1f} Hz is below nav.strapdown_min_rate_hz = {floor:g} Hz: "
+                    "strapdown not attempted")
+        return ""
+
+    def _apply_noise(self) -> None:
+        """The IMU noise measured from the data, into the filter (``nav.imu_noise_from_data``)."""
+        if self.params.imu_noise_from_data:
+            level = self._noise.level
+            self.filter.set_imu_noise(level.accel_psd, level.gyro_psd)
+
     def _start(self, fix: GnssFix) -> None:
+        problem = self._rate_problem()
+        if problem:
+            self.initializer.status = f"waiting: {problem}"
+            return
         nav = NavFilter(self.params)
         how = self.initializer.try_start(nav, fix)
         if how is None:
             return
         self.filter = nav
+        self._apply_noise()
         self.started_how = how
         self.reset_reason = ""
         if self._constraints is not None:

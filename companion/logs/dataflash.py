@@ -121,6 +121,10 @@ def read_dataflash(path: str | Path, undulation_m: float = 0.0, imu_instance: in
     return data
 
 
+# the autopilot's attitude (ATT) is of the IMU frame rotated by this roll, pitch, yaw (rad)
+AHRS_TRIM_PARAMS = ("AHRS_TRIM_X", "AHRS_TRIM_Y", "AHRS_TRIM_Z")
+
+
 def _read_messages(reader: object, data: LogData, undulation_m: float, imu_instance: int,
                    progress: Callable[[float], None] | None) -> None:
     imu_name = f"IMU instance {imu_instance}"
@@ -129,6 +133,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float, imu_insta
     gpa_by_time: dict[int, object] = {}
     ekf: dict[str, list[object]] = {name: [] for name in EKF_MESSAGES}
     origin: tuple[float, float, float] | None = None
+    trim = [0.0, 0.0, 0.0]
     index = 0
     while True:
         before = reader.offset
@@ -164,6 +169,8 @@ def _read_messages(reader: object, data: LogData, undulation_m: float, imu_insta
                 [float(m.Roll), float(m.Pitch), float(m.Yaw)])))
         elif name in EKF_MESSAGES and _ekf_core(m) == 0:
             ekf[name].append(m)
+        elif name == "PARM" and m.Name in AHRS_TRIM_PARAMS:
+            trim[AHRS_TRIM_PARAMS.index(m.Name)] = float(m.Value)
         elif name == "ORGN" and int(m.Type) == 0 and origin is None:
             origin = (math.radians(float(m.Lat)), math.radians(float(m.Lng)),
                       float(m.Alt) + undulation_m)
@@ -179,6 +186,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float, imu_insta
     data.gnss = sort_by_time(fixes, data.issues, "GPS")
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
     data.meta["imu"] = imu_name
+    data.meta["ahrs_trim_rad"] = tuple(trim)
     source = next((name for name in EKF_MESSAGES if ekf[name]), None)
     if source is None:
         return

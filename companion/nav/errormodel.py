@@ -32,15 +32,17 @@ N_NOISE = 12
 POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 
 
-def noise_psd(params: NavParams) -> np.ndarray:
+def noise_psd(params: NavParams, accel_psd: float | None = None,
+              gyro_psd: float | None = None) -> np.ndarray:
     """Diagonal continuous noise PSD matrix Qc (12x12), paper eq. 9 without its dt.
 
     A first-order Gauss-Markov process of variance D and correlation time tau is driven by
-    white noise of PSD 2 D / tau (Brown & Hwang 2012, Table 2.1 / section 2.9).
+    white noise of PSD 2 D / tau (Brown & Hwang 2012, Table 2.1 / section 2.9). ``accel_psd``,
+    ``gyro_psd``: white-noise PSDs measured from the data, in place of the configured ones.
     """
     q = np.empty(N_NOISE)
-    q[0:3] = params.accel_noise_psd
-    q[3:6] = params.gyro_noise_psd
+    q[0:3] = params.accel_noise_psd if accel_psd is None else accel_psd
+    q[3:6] = params.gyro_noise_psd if gyro_psd is None else gyro_psd
     q[6:9] = 2.0 * params.accel_bias_var_m2ps4 / params.accel_bias_tau_s
     q[9:12] = 2.0 * params.gyro_bias_var_rad2ps2 / params.gyro_bias_tau_s
     return np.diag(q)
@@ -157,8 +159,9 @@ def discretize_q(
     raise ValueError(f"discretization: {method!r} is not one of euler, taylor2, vanloan")
 
 
-def state_noise_psd(params: NavParams) -> np.ndarray:
+def state_noise_psd(params: NavParams, accel_psd: float | None = None,
+                    gyro_psd: float | None = None) -> np.ndarray:
     """Q = G Qc G^T (15x15). Constant: each noise block of Qc is isotropic and C_nb is
     orthonormal, so C (q I) C^T = q I whatever the attitude."""
     _, g = continuous_model(0.0, 0.0, np.zeros(3), np.eye(3), np.zeros(3), params)
-    return g @ noise_psd(params) @ g.T
+    return g @ noise_psd(params, accel_psd, gyro_psd) @ g.T

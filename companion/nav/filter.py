@@ -29,7 +29,17 @@ from typing import Any
 import numpy as np
 
 from companion.nav import earth
-from companion.nav.aiding import Measurement, Model, Nominal, Rejected, baro, gnss, optical, vehicle
+from companion.nav.aiding import (
+    Measurement,
+    Model,
+    Nominal,
+    Rejected,
+    attitude,
+    baro,
+    gnss,
+    optical,
+    vehicle,
+)
 from companion.nav.augmented import AugmentedStates
 from companion.nav.errormodel import (
     ATT,
@@ -69,6 +79,7 @@ class Source(Enum):
     BARO = "baro"
     VEHICLE = "vehicle"
     SPEED = "speed"
+    ATTITUDE = "attitude"
 
 
 # sources fused as one model's measurement; GNSS (position and velocity parts, the integrity
@@ -78,6 +89,7 @@ _MODELS: dict[Source, Model] = {
     Source.HEADING: optical.heading_model,
     Source.BARO: baro.height_model,
     Source.SPEED: vehicle.speed_model,
+    Source.ATTITUDE: attitude.attitude_model,
 }
 
 
@@ -185,6 +197,15 @@ class NavFilter:
             log.debug("%s at t=%.4f %s", key, self.t, detail)
 
     # ------------------------------------------------------------------ prediction
+    def set_imu_noise(self, accel_psd: float, gyro_psd: float) -> None:
+        """White-noise PSDs of the IMU from now on ((m/s^2)^2/Hz, rad^2/s), e.g. measured from
+        the data (``companion.nav.imunoise``); the bias and drift models are unchanged."""
+        if not (accel_psd > 0.0 and gyro_psd > 0.0 and math.isfinite(accel_psd + gyro_psd)):
+            raise ValueError(f"set_imu_noise: PSDs must be finite and > 0 ({accel_psd!r}, "
+                             f"{gyro_psd!r})")
+        self._propagate_p()  # the interval so far with the noise it had
+        self._q = state_noise_psd(self.params, accel_psd, gyro_psd)
+
     def predict(self, imu: ImuSample) -> bool:
         """Propagate with one IMU sample (rates over the interval since the last sample).
 
@@ -374,6 +395,24 @@ class NavFilter:
         """Fuse a barometric height, already referenced to the ellipsoid."""
         return self._fuse(Source.BARO, baro.HeightSample(t_s, height_m, var_m2))
 
+    def update_attitude(self, t_s: float, euler_rad: np.ndarray) -> UpdateResult:
+        """Fuse the autopilot's roll, pitch (and yaw) at ``t_s`` (``attitude.attitude_model``;
+        ``params.attitude_aiding`` says which). Counted ``attitude_accepted`` / ``_gate``."""
+        return self._fuse(Source.ATTITUDE, attitude.AttitudeFix(
+            t_s, tuple(float(v) for v in np.asarray(euler_rad, dtype=float).ravel())))
+
+    def inflate_attitude(self, var_rad2: float) -> None:
+        """Add ``var_rad2`` to the variance of each attitude error axis: the INS attitude is
+        known to be further off than P says (the autopilot's attitude, from its full-rate IMU,
+        disagreed beyond the gate several times running); the next attitude update then pulls
+        it back instead of being refused."""
+        if not (self.initialized and math.isfinite(var_rad2) and var_rad2 > 0.0):
+            raise ValueError(f"inflate_attitude: needs a running filter and a variance > 0, "
+                             f"got {var_rad2!r}")
+        self._propagate_p()
+        self.p[ATT, ATT] += np.eye(3) * var_rad2
+        self._count("attitude_inflated")
+
     def update_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
         """Apply the enabled ground-vehicle constraints for one epoch
         (``vehicle.constraint_models``). Each constraint is gated and counted on its own
@@ -502,18 +541,20 @@ class NavFilter:
         up to one IMU interval off: at 20 m/s and 100 Hz that is 0.2 m of along-track bias,
         so the innovation takes the INS position at t_m, p + v (t_m - t), velocity
         v + a (t_m - t), a = f + g from the last covariance interval (a wheel speed through its
-        H's velocity columns), and for vision also the attitude turned by the body rate over
-        t_m - t (first order). Other kinds (heading, height) are fused at the IMU sample.
+        H's velocity columns), and for vision and the autopilot's attitude also the attitude
+        turned by the body rate over t_m - t (first order). Other kinds (heading, height) are
+        fused at the IMU sample.
         """
         lead = t_m - self.t
         if lead == 0.0 or abs(lead) > self.params.max_imu_gap_s:
             return
         v = np.array(self.ins.v)
         for m in parts:
-            if m.kind == "vision":
+            if m.kind in ("vision", "attitude"):
                 # the INS at the stamp: moved by v lead and turned by the body rate (NED) times
                 # lead; h(x at t_m) ~ h(x) + H_pos v lead + H_att w lead, so the ground point's
-                # attitude columns (agl x rate: 2 m at 750 m, 0.3 rad/s, 10 ms) are included
+                # attitude columns (agl x rate: 2 m at 750 m, 0.3 rad/s, 10 ms) are included,
+                # and an attitude sample is compared with the INS turned to its stamp
                 w_ned = self.ins.c_nb() @ np.asarray(self.ins.w_body, dtype=float)
                 m.innovation = m.innovation - (m.h[:, POS] @ v + m.h[:, ATT] @ w_ned) * lead
             elif m.kind in ("gnss_vel", "speed"):

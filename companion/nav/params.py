@@ -22,6 +22,7 @@ from companion.nav.earth import G0_MPS2
 
 DEG_PER_H_TO_RADPS = math.pi / 180.0 / 3600.0
 DISCRETIZATIONS = ("euler", "taylor2", "vanloan")
+ATTITUDE_AIDING = ("off", "roll_pitch", "roll_pitch_yaw")
 _GROUND_ONLY = "ground vehicles only (handling, drive tests), never in flight: "
 
 
@@ -57,6 +58,15 @@ class NavParams:
                                           "VRW", gt=0)
     gyro_noise_psd: float = option(6e-8, "gyro white noise PSD (rad^2/s; Table 1 q_eta): 0.84 "
                                          "deg/sqrt(h) ARW", gt=0)
+    # the IMU noise measured from the data (companion.nav.imunoise, docs/filter.md)
+    imu_noise_from_data: bool = option(True, "raise the accel and gyro PSDs above to the white "
+                                             "noise level measured from the IMU samples "
+                                             "themselves (vibration, and the change between "
+                                             "point samples), never below the configured PSDs")
+    imu_noise_window_s: float = option(2.0, "window of that measurement (s)", gt=0)
+    strapdown_min_rate_hz: float = option(20.0, "an IMU slower than this is not integrated: "
+                                                "the filter does not start and says why (Hz)",
+                                          min=0)
     # Gauss-Markov bias / drift (Table 1)
     accel_bias_var_m2ps4: float = option(1e-4, "accelerometer bias steady-state variance "
                                                "((m/s^2)^2; Table 1), first-order Gauss-Markov",
@@ -139,6 +149,27 @@ class NavParams:
     gnss_error_sigma_ned_m: tuple[float, float, float] = option(
         (2.0, 2.0, 4.0), "steady-state 1-sigma of those GNSS error states north, east, down (m)",
         gt=0)
+    # the autopilot's attitude as a measurement (companion.nav.aiding.attitude, docs/filter.md)
+    attitude_aiding: str = option("roll_pitch", "fuse the autopilot's own attitude (MAVLink "
+                                                "ATTITUDE; DataFlash ATT, ULog vehicle_attitude, "
+                                                "tlog ATTITUDE in replay): its roll and pitch, "
+                                                "also its yaw, or off", choices=ATTITUDE_AIDING)
+    attitude_sigma_rad: float = option(math.radians(0.3), "1-sigma of the autopilot's roll and "
+                                                          "pitch error (rad), correlated over "
+                                                          "attitude_error_tau_s", gt=0)
+    attitude_yaw_sigma_rad: float = option(math.radians(5.0), "1-sigma of the autopilot's yaw "
+                                                              "error (rad; compass-based)", gt=0)
+    attitude_error_tau_s: float = option(2.0, "correlation time of the autopilot's attitude "
+                                              "error (s): each fused sample gets the white "
+                                              "variance of that correlated error's "
+                                              "low-frequency power", gt=0)
+    attitude_trim_rad: tuple[float, float, float] = option(
+        (0.0, 0.0, 0.0), "the autopilot's attitude is of its vehicle frame: the IMU frame turned "
+                         "by this roll, pitch, yaw trim (rad, ZYX; ArduPilot AHRS_TRIM_X, _Y, _Z; "
+                         "a replay of a DataFlash log takes the log's own when this is zero)",
+        finite=True)
+    attitude_interval_s: float = option(0.2, "the autopilot's attitude is fused at most this "
+                                             "often (s)", gt=0)
     # ground-vehicle constraints (companion.nav.aiding.vehicle, docs/filter.md); all off
     vehicle_nhc: bool = option(False, _GROUND_ONLY + "zero lateral and vertical velocity of the "
                                                      "constrained point (non-holonomic)")

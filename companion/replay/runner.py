@@ -139,13 +139,22 @@ def events_from_log(data: LogData) -> list[Event]:
     return [k[2] for k in keyed]
 
 
+def log_params(params: NavParams, data: LogData) -> NavParams:
+    """``params`` with what the log says of the autopilot's own set-up where they leave it
+    open: the AHRS trim between its attitude and the IMU frame (``attitude_trim_rad``)."""
+    trim = data.meta.get("ahrs_trim_rad")
+    if trim is not None and not any(params.attitude_trim_rad):
+        return replace(params, attitude_trim_rad=tuple(float(v) for v in trim))
+    return params
+
+
 def run_replay(data: LogData, params: NavParams | None = None,
                init_cfg: InitConfig | None = None, every_s: float = 0.1,
                realtime: bool = False, progress: Callable[[float], None] | None = None,
                events: list[Event] | None = None) -> ReplayResult:
     """Replay ``data`` (or prepared ``events``) through a fresh pipeline; estimates every
     ``every_s`` of IMU time (0 = every IMU sample)."""
-    params = params if params is not None else NavParams()
+    params = log_params(params if params is not None else NavParams(), data)
     init_cfg = init_cfg if init_cfg is not None else InitConfig()
     events = events if events is not None else events_from_log(data)
     pipe = RecordingPipeline(params, init_cfg, PipelineOptions())
