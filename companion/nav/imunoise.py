@@ -8,9 +8,9 @@ white sequence of variance s^2, E[(x_k - x_(k-1))^2] = 2 s^2, while a motion tha
 the sample rate contributes (w' dt)^2, which is the rectangle-rule integration error's own
 scale (it grows as the rate falls). So the per-sample variance is taken as half the mean
 squared first difference over a window, the PSD as that times the sample interval (the inverse
-of docs/filter.md's "per-sample variance psd / dt"), the largest axis (Q's blocks are
-isotropic), and never below the configured PSD: the filter's process noise then follows the
-data it is given, and stays Table 1 on an IMU that is as good as Table 1 says.
+of docs/filter.md's "per-sample variance psd / dt"), the mean over the three axes (Q's
+blocks are isotropic), and never below the configured PSD: the filter's process noise then
+follows the data it is given, and stays Table 1 on an IMU that is as good as Table 1 says.
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ class NoiseLevel:
     rate_hz: float
 
 
+RATE_MAX_DT_S = 1.0  # a longer interval is an outage, not the sample rate
+
+
 class ImuNoiseMonitor:
     """Feed every IMU sample; ``push`` returns a new ``NoiseLevel`` at the end of each window.
 
@@ -45,14 +48,20 @@ class ImuNoiseMonitor:
 
     @property
     def rate_hz(self) -> float:
-        """The sample rate of the window so far (of the last window before 10 samples; 0 before
-        any): what the strapdown-rate floor is checked against."""
-        if self._n >= 10:
-            return self._n / self._dt_sum
-        return self.level.rate_hz
+        """The sample rate of the window so far (before 10 intervals: of the last window, else
+        of the last interval; 0 before any): what the strapdown-rate floor is checked against.
+        Intervals up to ``RATE_MAX_DT_S`` count, so a slow IMU is measured although each of its
+        intervals is a gap to the filter."""
+        if self._rate_n >= 10:
+            return self._rate_n / self._rate_dt
+        if self.level.rate_hz > 0.0:
+            return self.level.rate_hz
+        return self._rate_n / self._rate_dt if self._rate_n else 0.0
 
     def _reset_window(self, t_s: float | None) -> None:
         self._t0 = t_s
+        self._rate_n = 0
+        self._rate_dt = 0.0
         self._n = 0
         self._dt_sum = 0.0
         self._sq_a = [0.0, 0.0, 0.0]
@@ -65,8 +74,11 @@ class ImuNoiseMonitor:
             self._reset_window(t_s)
             return None
         dt = t_s - last[0]
+        if 0.0 < dt <= RATE_MAX_DT_S:
+            self._rate_n += 1
+            self._rate_dt += dt
         if not 0.0 < dt <= self.params.max_imu_gap_s:  # a gap or a repeat: no difference
-            return None
+            return self._slow_window(t_s)
         for i in range(3):
             self._sq_a[i] += (accel_mps2[i] - last[1][i]) ** 2
             self._sq_g[i] += (gyro_radps[i] - last[2][i]) ** 2
@@ -75,11 +87,20 @@ class ImuNoiseMonitor:
         if t_s - self._t0 < self.params.imu_noise_window_s or self._n < 10:
             return None
         mean_dt = self._dt_sum / self._n
+        rate_hz = self.rate_hz
         est = (0.5 * sum(self._sq_a) / 3.0 / self._n * mean_dt,
                0.5 * sum(self._sq_g) / 3.0 / self._n * mean_dt)
         p = self.params
         self.level = NoiseLevel(max(p.accel_noise_psd, est[0], self._prev[0]),
-                                max(p.gyro_noise_psd, est[1], self._prev[1]), 1.0 / mean_dt)
+                                max(p.gyro_noise_psd, est[1], self._prev[1]), rate_hz)
         self._prev = est
+        self._reset_window(t_s)
+        return self.level
+
+    def _slow_window(self, t_s: float) -> NoiseLevel | None:
+        """A window of intervals too long to difference: its rate alone, the noise unchanged."""
+        if t_s - self._t0 < self.params.imu_noise_window_s or self._rate_n < 10:
+            return None
+        self.level = NoiseLevel(self.level.accel_psd, self.level.gyro_psd, self.rate_hz)
         self._reset_window(t_s)
         return self.level

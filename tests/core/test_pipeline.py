@@ -12,6 +12,7 @@ from companion.core.initializer import InitConfig
 from companion.core.pipeline import Pipeline, PipelineOptions, replay
 from companion.loopback.scoring import Truth
 from companion.nav.params import NavParams
+from companion.nav.rotations import quat_mult, rotvec_to_quat
 from companion.sim import sensors
 from companion.sim.run import Scenario, epochs, simulate
 from companion.sim.trajectory import Flight, Straight, generate, turn_flight
@@ -214,3 +215,65 @@ def test_a_diverged_filter_is_reported_until_it_restarts(flight_data):
     feed(p, data)
     assert p.status == "navigating" and p.reset_reason == ""
     assert verdict().filter == "ok"
+
+
+def test_autopilot_attitude_is_fused_at_its_interval(flight_data):
+    """feed() gives ATTITUDE at 10 Hz; nav.attitude_interval_s = 0.2 fuses every second one."""
+    params, data = flight_data
+    pipe = Pipeline(params, InitConfig())
+    feed(pipe, data)
+    n = pipe.counters["attitude_accepted"]
+    assert n == pipe.filter.counters["attitude_accepted"]
+    assert 0.4 * data.traj.t_s[-1] / params.attitude_interval_s < n
+    assert n <= data.traj.t_s[-1] / params.attitude_interval_s + 1
+    off = Pipeline(replace(params, attitude_aiding="off"), InitConfig())
+    feed(off, data)
+    assert "attitude_accepted" not in off.counters and off.status == "navigating"
+
+
+def test_a_wandering_ins_attitude_is_pulled_back_not_refused(flight_data):
+    """The INS tilt knocked 10 deg off (a decimated IMU that lost the attitude): the autopilot's
+    attitude is refused by the gate a few times, then the INS attitude variance is opened and it
+    is fused, so the tilt comes back instead of staying wrong (refused for good, it stays
+    several degrees off after 5 s)."""
+    params, data = flight_data
+    pipe = Pipeline(params, InitConfig())
+    k_knock = None
+    for k, (imu, items) in enumerate(epochs(data)):
+        pipe.attitude(imu.t_s, data.traj.euler_rad[k])
+        pipe.imu(imu)
+        for item in items:
+            if isinstance(item, GnssFix):
+                pipe.gnss(item)
+        if k_knock is None and pipe.filter is not None and imu.t_s > 20.0:
+            ins = pipe.filter.ins
+            ins.q = [float(v) for v in quat_mult(rotvec_to_quat(np.array([0.17, 0.0, 0.0])),
+                                                 np.array(ins.q))]
+            k_knock = k
+        if k_knock is not None and k == k_knock + 500:  # 5 s later
+            break
+    assert pipe.counters["attitude_inflated"] >= 1
+    roll_err = pipe.filter.state().euler_rad[0] - data.traj.euler_rad[k][0]
+    assert abs(roll_err) < math.radians(2.0)
+
+
+def test_imu_below_the_strapdown_rate_is_not_integrated():
+    """An 8 Hz IMU (the auterion fmuv3 ULog) with good GNSS: no start, and the status says why."""
+    params = NavParams()
+    pipe = Pipeline(params, InitConfig(mode="gnss"))
+    for k in range(80):
+        t = k / 8.0
+        pipe.imu(ImuSample(t, np.array([0.0, 0.0, -9.81]), np.zeros(3), 0.125))
+        pipe.attitude(t, np.zeros(3))
+        if k % 2 == 0:
+            pipe.gnss(GnssFix(t, 47.0, 8.0, 500.0, np.zeros(3), 1.0, 2.0, 0.2))
+    assert pipe.filter is None
+    assert "IMU at 8.0 Hz is below nav.strapdown_min_rate_hz = 20 Hz" in pipe.status
+    ok = Pipeline(replace(params, strapdown_min_rate_hz=5.0), InitConfig(mode="gnss"))
+    for k in range(80):
+        t = k / 8.0
+        ok.imu(ImuSample(t, np.array([0.0, 0.0, -9.81]), np.zeros(3), 0.125))
+        ok.attitude(t, np.zeros(3))
+        if k % 2 == 0:
+            ok.gnss(GnssFix(t, 47.0, 8.0, 500.0, np.zeros(3), 1.0, 2.0, 0.2))
+    assert ok.filter is not None
