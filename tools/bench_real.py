@@ -235,6 +235,9 @@ def nav_params(calib: dict, degradation: Degradation, noise_at: str = "sample",
     return NavParams(
         accel_noise_psd=calib[f"accel_noise{suffix}_mps2_rthz"] ** 2,
         gyro_noise_psd=math.radians(calib[f"gyro_noise{suffix}_dps_rthz"]) ** 2,
+        # the white noise is measured above (Allan deviation at rest, the same for pyins): the
+        # filter's own measurement from the driving data would add the road's motion to it
+        imu_noise_from_data=False,
         accel_bias_var_m2ps4=accel_var,
         accel_bias_tau_s=2.0 * accel_var / accel_walk**2,
         gyro_bias_var_rad2ps2=gyro_var,

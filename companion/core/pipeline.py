@@ -103,6 +103,8 @@ class Pipeline:
                 self.reset("imu_rate_low")
                 return False
             self._apply_noise()
+        elif self._noise.level.rate_hz == 0.0:  # the first window: what it has measured so far
+            self._apply_noise()
         ok = self.filter.predict(sample)
         if not ok:
             self.counters["imu_rejected"] += 1
@@ -319,7 +321,7 @@ class Pipeline:
     def _apply_noise(self) -> None:
         """The IMU noise measured from the data, into the filter (``nav.imu_noise_from_data``)."""
         if self.params.imu_noise_from_data:
-            level = self._noise.level
+            level = self._noise.current()
             self.filter.set_imu_noise(level.accel_psd, level.gyro_psd)
 
     def _start(self, fix: GnssFix) -> None:
@@ -330,6 +332,9 @@ class Pipeline:
         nav = NavFilter(self.params)
         how = self.initializer.try_start(nav, fix)
         if how is None:
+            return
+        if self.params.imu_noise_from_data and not self._noise.measured:
+            self.initializer.status = "waiting: measuring the IMU noise"
             return
         self.filter = nav
         self._apply_noise()

@@ -86,16 +86,34 @@ class ImuNoiseMonitor:
         self._dt_sum += dt
         if t_s - self._t0 < self.params.imu_noise_window_s or self._n < 10:
             return None
-        mean_dt = self._dt_sum / self._n
-        rate_hz = self.rate_hz
-        est = (0.5 * sum(self._sq_a) / 3.0 / self._n * mean_dt,
-               0.5 * sum(self._sq_g) / 3.0 / self._n * mean_dt)
+        est = self._estimate()
         p = self.params
         self.level = NoiseLevel(max(p.accel_noise_psd, est[0], self._prev[0]),
-                                max(p.gyro_noise_psd, est[1], self._prev[1]), rate_hz)
+                                max(p.gyro_noise_psd, est[1], self._prev[1]), self.rate_hz)
         self._prev = est
         self._reset_window(t_s)
         return self.level
+
+    def _estimate(self) -> tuple[float, float]:
+        """(accel, gyro) PSD of the window so far: half the mean squared difference times dt."""
+        mean_dt = self._dt_sum / self._n
+        return (0.5 * sum(self._sq_a) / 3.0 / self._n * mean_dt,
+                0.5 * sum(self._sq_g) / 3.0 / self._n * mean_dt)
+
+    @property
+    def measured(self) -> bool:
+        """At least one window, or 10 differences of the first: ``current`` is from the data."""
+        return self.level.rate_hz > 0.0 or self._n >= 10
+
+    def current(self) -> NoiseLevel:
+        """The level to start a filter with: the last window's, or before the first window
+        ends, the window so far (from 10 differences), so a filter started early does not
+        take a vibrating IMU for a Table 1 one."""
+        if self.level.rate_hz > 0.0 or self._n < 10:
+            return self.level
+        est, p = self._estimate(), self.params
+        return NoiseLevel(max(p.accel_noise_psd, est[0]), max(p.gyro_noise_psd, est[1]),
+                          self.rate_hz)
 
     def _slow_window(self, t_s: float) -> NoiseLevel | None:
         """A window of intervals too long to difference: its rate alone, the noise unchanged."""
