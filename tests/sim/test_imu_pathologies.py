@@ -78,7 +78,7 @@ def test_no_spoofing_claimed_on_healthy_gnss_with_a_vibrating_imu(traj) -> None:
         j, next_att = 0, 0.0
         for s in samples:
             if s.t_s >= next_att:  # the autopilot's ATTITUDE at 10 Hz, 0.2 deg of error
-                k = int(round((s.t_s - traj.t_s[0]) / traj.dt_s))
+                k = round((s.t_s - traj.t_s[0]) / traj.dt_s)
                 pipe.attitude(s.t_s, traj.euler_rad[k] + rng.normal(0.0, math.radians(0.2), 3))
                 next_att = s.t_s + 0.1
             pipe.imu(s)
