@@ -191,6 +191,10 @@ def read_dataflash(path: str | Path, undulation_m: float = 0.0,
     return data
 
 
+# the autopilot's attitude (ATT) is of the IMU frame rotated by this roll, pitch, yaw (rad)
+AHRS_TRIM_PARAMS = ("AHRS_TRIM_X", "AHRS_TRIM_Y", "AHRS_TRIM_Z")
+
+
 def _read_messages(reader: object, data: LogData, undulation_m: float,
                    imu_instance: int | None, progress: Callable[[float], None] | None) -> None:
     imus: dict[int, _ImuStream] = {}
@@ -200,6 +204,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     positions: dict[str, list[object]] = {name: [] for name in POSITION_MESSAGES}
     origin: tuple[float, float, float] | None = None
     skipped = TalliedIssues(data.issues, "damaged stretch(es) skipped")
+    trim = [0.0, 0.0, 0.0]
     index = 0
     while True:
         before = reader.offset
@@ -234,6 +239,8 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
             ekf[name].append(m)
         elif name in POSITION_MESSAGES:
             positions[name].append(m)
+        elif name == "PARM" and m.Name in AHRS_TRIM_PARAMS:
+            trim[AHRS_TRIM_PARAMS.index(m.Name)] = float(m.Value)
         elif name == "ORGN" and int(m.Type) == 0 and origin is None:
             origin = (math.radians(float(m.Lat)), math.radians(float(m.Lng)),
                       float(m.Alt) + undulation_m)
@@ -247,6 +254,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     _take_imu(imus, imu_instance, data)
     _take_gnss(gnss_msgs, gpa_by_time, undulation_m, data)
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
+    data.meta["ahrs_trim_rad"] = tuple(trim)
     _take_reference(ekf, positions, origin, undulation_m, data)
 
 
