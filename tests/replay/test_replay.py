@@ -25,7 +25,7 @@ from companion.replay.runner import choose_init, run_replay
 
 def test_csv_replay_cli_writes_estimates_and_report(tmp_path: Path,
                                                     capsys: pytest.CaptureFixture) -> None:
-    imu, gnss = writewrite_moving_csv(tmp_path)
+    imu, gnss = write_moving_csv(tmp_path)
     out, rep = tmp_path / "est.csv", tmp_path / "rep"
     rc = main(["replay", str(imu), "--gnss", str(gnss), "--out", str(out), "--report", str(rep)])
     assert rc == 0, capsys.readouterr().err
@@ -45,7 +45,7 @@ def test_csv_replay_cli_writes_estimates_and_report(tmp_path: Path,
 
 
 def test_replay_is_deterministic(tmp_path: Path) -> None:
-    imu, gnss = writewrite_moving_csv(tmp_path, seconds=8.0)
+    imu, gnss = write_moving_csv(tmp_path, seconds=8.0)
     data = read_log(imu, gnss_csv=gnss)
     a = run_replay(data, every_s=0.1).estimates.table
     b = run_replay(read_log(imu, gnss_csv=gnss), every_s=0.1).estimates.table
@@ -145,7 +145,7 @@ def test_euler_sigma_of_a_pure_heading_error() -> None:
 
 
 def test_realtime_pacing_gives_the_same_estimates(tmp_path: Path) -> None:
-    imu, gnss = writewrite_moving_csv(tmp_path, seconds=1.5)
+    imu, gnss = write_moving_csv(tmp_path, seconds=1.5)
     fast = run_replay(read_log(imu, gnss_csv=gnss), every_s=0.1).estimates.table
     paced = run_replay(read_log(imu, gnss_csv=gnss), every_s=0.1, realtime=True)
     assert np.array_equal(fast, paced.estimates.table)
@@ -176,7 +176,7 @@ def test_recording_replays_exactly_through_the_cli(tmp_path: Path,
     from companion.recorder.meta import pipeline_meta
     from companion.recorder.recorder import Recorder
 
-    imu, gnss = writewrite_moving_csv(tmp_path, seconds=6.0)
+    imu, gnss = write_moving_csv(tmp_path, seconds=6.0)
     data = read_log(imu, gnss_csv=gnss)
     recorder = Recorder(RecorderConfig(directory=str(tmp_path / "rec"), segment_mb=1.0,
                                        budget_mb=16.0, min_free_mb=0.0, state_rate_hz=10.0))
@@ -208,7 +208,7 @@ def test_vehicle_constraints_from_the_config_reach_the_replay(
     pipeline at 10 Hz. This drive is so smooth (constant velocity, white IMU noise) that the
     rest detector cannot tell it from rest: the ZUPT's gate refuses those epochs (counted), and
     the solution still follows the 5 m/s track."""
-    imu, gnss = writewrite_moving_csv(tmp_path, seconds=10.0)
+    imu, gnss = write_moving_csv(tmp_path, seconds=10.0)
     cfg = tmp_path / "car.toml"
     cfg.write_text("[nav]\nvehicle_nhc = true\nvehicle_zupt = true\n")
     out, rep = tmp_path / "est.csv", tmp_path / "rep"
@@ -227,7 +227,7 @@ def test_vehicle_constraints_from_the_config_reach_the_replay(
 def test_replay_with_constraints_is_deterministic(tmp_path: Path) -> None:
     from companion.nav.params import NavParams
 
-    imu, gnss = writewrite_moving_csv(tmp_path, seconds=8.0)
+    imu, gnss = write_moving_csv(tmp_path, seconds=8.0)
     params = NavParams(vehicle_nhc=True, vehicle_zupt=True, vehicle_zaru=True)
     runs = [run_replay(read_log(imu, gnss_csv=gnss), params, every_s=0.1) for _ in range(2)]
     assert np.array_equal(runs[0].estimates.table, runs[1].estimates.table)
@@ -237,7 +237,7 @@ def test_replay_with_constraints_is_deterministic(tmp_path: Path) -> None:
 def test_csv_replay_with_wheel_speed(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """--speed adds a wheel-speed file to any log: fused at its own times, an out-of-range
     value a counted rejection, an unparsable row a reported issue."""
-    imu, gnss = writewrite_moving_csv(tmp_path)
+    imu, gnss = write_moving_csv(tmp_path)
     rows = ["t_s,speed_mps,sigma_mps"] + [f"{0.1 * k:.1f},5.0,0.05" for k in range(1, 200)]
     rows[50] = "5.0,500.0,0.05"  # a broken sensor: refused by the filter
     rows[60] = "6.0,fast,0.05"  # not a number: skipped by the reader
@@ -260,7 +260,7 @@ def test_csv_replay_with_wheel_speed(tmp_path: Path, capsys: pytest.CaptureFixtu
 
 def test_missing_wheel_speed_file_is_an_error(tmp_path: Path,
                                               capsys: pytest.CaptureFixture) -> None:
-    imu, gnss = writewrite_moving_csv(tmp_path, seconds=2.0)
+    imu, gnss = write_moving_csv(tmp_path, seconds=2.0)
     rc = main(["replay", str(imu), "--gnss", str(gnss), "--speed", str(tmp_path / "none.csv")])
     assert rc == 1 and "cannot read" in capsys.readouterr().err
 
@@ -272,7 +272,7 @@ def test_replay_reports_the_wheel_speed_scale(tmp_path: Path) -> None:
     from companion.nav.params import NavParams
     from companion.replay.report import build_summary, summary_markdown
 
-    imu, gnss = writewrite_moving_csv(tmp_path)
+    imu, gnss = write_moving_csv(tmp_path)
     speed = tmp_path / "speed.csv"
     speed.write_text("t_s,speed_mps,sigma_mps\n"
                      + "".join(f"{0.1 * k:.1f},{1.02 * 5.0:.3f},0.02\n" for k in range(1, 200)))
