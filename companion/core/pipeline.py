@@ -288,7 +288,7 @@ class Pipeline:
     def _fuse_gnss(self, fix: GnssFix) -> None:
         assert self.filter is not None
         integrity = self.filter.integrity
-        flags, followed = integrity.flags, integrity.inconsistencies
+        flags, followed, back = integrity.flags, integrity.inconsistencies, integrity.readmissions
         result = self.filter.update_gnss(fix)
         self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
         # kept here as well: a reset drops the filter and its own counts
@@ -296,6 +296,8 @@ class Pipeline:
             self.counters["gnss_spoof_suspected"] += 1
         if integrity.inconsistencies > followed:
             self.counters["gnss_followed_inconsistent"] += 1
+        if integrity.readmissions > back:
+            self.counters["gnss_readmitted"] += 1
         self.on_gnss(fix, result)
 
     def on_gnss(self, fix: GnssFix, result: UpdateResult) -> None:

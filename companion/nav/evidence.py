@@ -1,7 +1,8 @@
 """Evidence for the integrity monitor's verdict: is GNSS the odd one out, or the INS?
 
 An inconsistency between GNSS and the INS says that one of them is wrong, not which. Before the
-monitor calls a disagreement spoofing (and coasts on the INS) it asks two questions here:
+monitor calls a disagreement spoofing (and coasts on the INS) it asks two questions here, and a
+third before it ends a suspicion:
 
 * ``GnssSelfCheck``: does GNSS contradict *itself*? Consecutive positions must move by the
   receiver's own mean velocity times the interval (trapezoid rule): with white position noise
@@ -20,6 +21,16 @@ monitor calls a disagreement spoofing (and coasts on the INS) it asks two questi
   ``integrity_credible_vibration_mps2``, when a sample reached the clipping level
   ``integrity_clip_accel_mps2`` in the last ``integrity_evidence_s``, or when it has coasted
   for ``integrity_credible_coast_s`` without an accepted GNSS or vision fix.
+* ``SpoofedTrack``: is GNSS still where the spoofer put it? The latest fix that failed its
+  gate *and* contradicted the receiver's previous fix (a glitch, a spoofer's step, a forged fix
+  interleaved with real ones) marks the spoofed track, as its innovation against the INS (b,
+  position and velocity). A spoofer that holds or ramps its offset keeps later innovations on
+  b_pos + b_vel dt (constant-velocity extrapolation); GNSS back on the INS's own track leaves
+  it. The test is the chi-square of the difference of the two innovations with covariance
+  S_now + S_b (the two epochs taken as independent: the INS error that grew in between is in
+  S_now), plus dt^2 S_b,vel on the extrapolated position rows, at ``gate_probability``: "on the
+  track" passes it, so the verdict errs towards a continuing spoof when the INS covariance
+  has grown to cover both.
 
 Pure bookkeeping, a few float operations per IMU sample (the filter's hot path).
 """
@@ -27,6 +38,9 @@ Pure bookkeeping, a few float operations per IMU sample (the filter's hot path).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+
+import numpy as np
 
 from companion.nav.earth import offset_ne_m
 from companion.nav.kalman import chi2_threshold
@@ -107,11 +121,13 @@ class GnssSelfCheck:
         self._prev: GnssFix | None = None
         self._last_doubt_t = -math.inf
         self.last_doubt = ""
+        self.contradicted = False  # the last fix pushed contradicted its predecessor
         self._gate = {n: chi2_threshold(1.0 - params.integrity_false_alarm, n) for n in (2, 3)}
 
     def push(self, fix: GnssFix) -> None:
         """The next fix (finite position) in arrival order."""
         prev, self._prev = self._prev, fix
+        self.contradicted = False
         if prev is None:
             return
         dt = fix.t_s - prev.t_s
@@ -122,6 +138,7 @@ class GnssSelfCheck:
         if doubt:
             self._last_doubt_t = fix.t_s
             self.last_doubt = doubt
+            self.contradicted = True
 
     def _contradiction(self, prev: GnssFix, fix: GnssFix, dt: float,
                        d_ne_m: tuple[float, float]) -> str:
@@ -162,3 +179,53 @@ class GnssSelfCheck:
 
 def _var(sigma: float, default_var: float) -> float:
     return sigma * sigma if math.isfinite(sigma) and sigma > 0.0 else default_var
+
+
+@dataclass(frozen=True, slots=True)
+class GnssEpoch:
+    """One fix against the INS before fusing: position innovation (NED m) and its S = H P H' + R,
+    velocity innovation (N, E[, D] m/s) and its S (None without a usable velocity), and whether
+    the fix contradicted the receiver's previous one (``GnssSelfCheck.contradicted``)."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    pos_s: np.ndarray
+    vel_ned_mps: np.ndarray | None = None
+    vel_s: np.ndarray | None = None
+    contradicted: bool = False
+
+
+class SpoofedTrack:
+    """Where a spoofer put GNSS, as seen from the INS (see the module docstring)."""
+
+    def __init__(self, params: NavParams) -> None:
+        self._gate_p = params.gate_probability
+        self._mark: GnssEpoch | None = None
+
+    def clear(self) -> None:
+        self._mark = None
+
+    def note(self, epoch: GnssEpoch, rejected: bool) -> None:
+        """A fix that failed its gate and contradicted its predecessor marks the track."""
+        if rejected and epoch.contradicted:
+            self._mark = epoch
+
+    def continues(self, epoch: GnssEpoch) -> bool | None:
+        """Does ``epoch`` lie on the marked track? None when nothing marked it."""
+        b = self._mark
+        if b is None:
+            return None
+        dt = epoch.t_s - b.t_s
+        ref, cov = b.pos_ned_m.copy(), epoch.pos_s + b.pos_s
+        if b.vel_ned_mps is not None and b.vel_s is not None:
+            n = len(b.vel_ned_mps)
+            ref[:n] += b.vel_ned_mps * dt
+            cov[:n, :n] += b.vel_s * (dt * dt)
+        d = epoch.pos_ned_m - ref
+        stat, dof = float(d @ np.linalg.solve(cov, d)), len(d)
+        if (epoch.vel_ned_mps is not None and epoch.vel_s is not None and b.vel_s is not None
+                and b.vel_ned_mps is not None and len(epoch.vel_ned_mps) == len(b.vel_ned_mps)):
+            dv = epoch.vel_ned_mps - b.vel_ned_mps
+            stat += float(dv @ np.linalg.solve(epoch.vel_s + b.vel_s, dv))
+            dof += len(dv)
+        return stat <= chi2_threshold(self._gate_p, dof)

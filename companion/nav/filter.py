@@ -40,7 +40,7 @@ from companion.nav.errormodel import (
     discretize_q,
     state_noise_psd,
 )
-from companion.nav.evidence import GnssSelfCheck, InsCredibility
+from companion.nav.evidence import GnssEpoch, GnssSelfCheck, InsCredibility
 from companion.nav.history import EPS_T, Event, History, ImuGap, ImuStep, Snapshot
 from companion.nav.integrity import GnssIntegrity
 from companion.nav.kalman import (
@@ -478,7 +478,8 @@ class NavFilter:
             allowed = self.integrity.assess(
                 fix.t_s, [_nis(s, m) for s, m in zip(stats, parts, strict=True)],
                 fix.sigma_h_m, nis_d, self.credibility.doubts(fix.t_s),
-                self.gnss_check.doubts(fix.t_s))
+                self.gnss_check.doubts(fix.t_s),
+                _epoch(fix.t_s, parts, stats, self.gnss_check.contradicted))
             admission = Admission(allowed, self.integrity.inflation
                                   if self.integrity.readmitted else 0.0,
                                   self.integrity.realign)
@@ -706,6 +707,17 @@ def _floats3(v: Any) -> list[float]:
 def _nis(stats: tuple | None, m: Measurement) -> tuple[float, int]:
     """(NIS, dof) of a part for the integrity monitor; NaN when S is not positive definite."""
     return (stats[2] if stats is not None else math.nan, len(m.innovation))
+
+
+def _epoch(t_s: float, parts: list[Measurement], stats: list, contradicted: bool
+           ) -> GnssEpoch | None:
+    """The fix's innovations and their S for the integrity monitor's spoofed-track test."""
+    got = {m.kind: (m.innovation, st[0]) for m, st in zip(parts, stats, strict=True)
+           if st is not None}
+    if "gnss_pos" not in got:
+        return None
+    vel, vel_s = got.get("gnss_vel", (None, None))
+    return GnssEpoch(t_s, *got["gnss_pos"], vel, vel_s, contradicted)
 
 
 def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:

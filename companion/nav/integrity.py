@@ -43,6 +43,17 @@ memory exists because a coasting INS covariance can grow to hide a continuing sp
 without the INS cannot be hidden that way. Without it GNSS would stay out for tens of minutes
 after a long spoof had ended (the clipped NIS of every spoofed epoch must first be diluted).
 
+**Return** (``evidence.SpoofedTrack``): the step memory cannot tell a spoof that ended from one
+hidden under the coasting covariance, so a transient burst of forged fixes interleaved with real
+ones (``tools/fuzz.py``) kept GNSS out for good: the clipped NIS of every forged epoch must be
+diluted first. When the episode's evidence was the receiver contradicting itself (a rejected
+fix that also failed ``GnssSelfCheck``: it marks the spoofed track), GNSS is re-admitted
+(``returns``) once ``integrity_recover_epochs`` consecutive epochs pass their gates *and* lie
+off that track (the receiver is back on the INS's track), with its last self-contradiction
+older than ``integrity_evidence_s`` (the burst is over). A spoofer that keeps its offset, held
+or ramped, stays on its track and out; when the grown covariance covers both tracks, the test
+says "on the track" and the step rule holds.
+
 A spoofer that drifts away slower than D0 allows is, by construction, indistinguishable from
 INS drift without an independent source; docs/filter.md states the trade-off.
 
@@ -67,6 +78,7 @@ import logging
 import math
 from collections import deque
 
+from companion.nav.evidence import GnssEpoch, SpoofedTrack
 from companion.nav.kalman import chi2_threshold
 from companion.nav.params import NavParams
 
@@ -102,6 +114,9 @@ class GnssIntegrity:
         self.inconsistencies = 0  # undecided disagreements: GNSS followed, INS re-aligned
         self.realign = False  # the last assess() followed GNSS: the caller re-aligns the INS
         self._gnss_odd = False  # evidence against GNSS itself at the last epoch
+        self._track = SpoofedTrack(params)  # where the self-contradicting rejected fixes went
+        self._returned_run = 0  # consecutive epochs in their gates and off the spoofed track
+        self.returns = 0  # re-admissions because GNSS came back to the INS's track
 
     def set_time(self, t_s: float) -> None:
         self._now = t_s
@@ -162,13 +177,14 @@ class GnssIntegrity:
 
     def assess(self, t_s: float, parts: Parts, sigma_h_m: float,
                parts_disturbed: Parts | None = None, ins_doubts: list[str] | None = None,
-               gnss_doubts: list[str] | None = None) -> bool:
+               gnss_doubts: list[str] | None = None, epoch: GnssEpoch | None = None) -> bool:
         """Record one epoch's (NIS, dof) per part against P and (``parts_disturbed``) against
         P + D0; True if this fix may be fused. When this call ends a suspicion, ``readmitted``
         is True and the caller scales P by ``inflation`` before fusing; when it follows GNSS
         after an undecided inconsistency, ``realign`` is True. ``ins_doubts``: why the INS
         cannot be believed now; ``gnss_doubts``: where GNSS contradicts itself (module
-        docstring, "Verdict"; None = none known)."""
+        docstring, "Verdict"; None = none known); ``epoch``: the innovations themselves, for
+        the spoofed-track test (module docstring, "Return"; None = no such test)."""
         self._update_correlation(t_s)
         self._now = max(self._now, t_s)
         self._last_fix_t = t_s
@@ -188,6 +204,10 @@ class GnssIntegrity:
             if ins_doubts and not self._gnss_odd:
                 self._suspected = False
                 return self._follow(t_s, "suspicion with no evidence against GNSS left", ins_doubts)
+            on_track = self._track.continues(epoch) if epoch is not None else None
+            self._returned_run = self._returned_run + 1 if (
+                not rejected and on_track is False) else 0
+            self._note(epoch, rejected)
             self._epochs_suspected += 1
             self._since_flag[0] += clipped
             self._since_flag[1] += dof
@@ -201,14 +221,20 @@ class GnssIntegrity:
                     and self._epochs_suspected >= self.params.integrity_recover_epochs
                     and scale <= self.params.integrity_max_inflation):
                 return self._readmit(t_s, scale)
+            if self._returned_run >= self.params.integrity_recover_epochs and not gnss_doubts:
+                self.returns += 1
+                return self._readmit(t_s, 1.0, "back on the INS's track, off the spoofed one")
             return False
 
         if rejected and not self._episode:  # onset of a run: could the INS have done it?
             _, _, step = self._clip(parts_disturbed if parts_disturbed is not None else parts)
             self._episode = "step" if step else "drift"
             self._independent_support = False
+            self._track.clear()
         elif not rejected and self._consistent_run >= self.params.integrity_window:
             self._episode = ""  # the run ended long ago without a verdict
+            self._track.clear()
+        self._note(epoch, rejected)
 
         reason = ""
         if self._consecutive_rejects >= self.params.integrity_reject_limit:
@@ -229,6 +255,7 @@ class GnssIntegrity:
                         "the INS is credible")
             self._suspected = True
             self._consistent_run = 0
+            self._returned_run = 0
             self._epochs_suspected = 0
             self._since_flag = [sum(c for c, _, _ in self._window),
                                 sum(n for _, n, _ in self._window)]
@@ -237,12 +264,17 @@ class GnssIntegrity:
             return False
         return True
 
+    def _note(self, epoch: GnssEpoch | None, rejected: bool) -> None:
+        if epoch is not None and self._episode:
+            self._track.note(epoch, rejected)
+
     def _follow(self, t_s: float, reason: str, ins_doubts: list[str]) -> bool:
         """Inconsistent, nothing decides: follow GNSS, the caller re-aligns the INS to it."""
         log.warning("GNSS and INS inconsistent at t=%.2f (%s) with nothing against GNSS and "
                     "the INS not credible (%s): GNSS followed, INS re-aligned", t_s, reason,
                     ", ".join(ins_doubts))
         self._episode = ""
+        self._track.clear()
         self._window.clear()
         self._consecutive_rejects = 0
         self._consistent_run = 0
@@ -250,11 +282,12 @@ class GnssIntegrity:
         self.realign = True
         return True
 
-    def _readmit(self, t_s: float, scale: float) -> bool:
-        log.warning("GNSS re-admitted at t=%.2f after a %s suspicion (P x %.1f)", t_s,
-                    self._episode, scale)
+    def _readmit(self, t_s: float, scale: float, why: str = "consistent again") -> bool:
+        log.warning("GNSS re-admitted at t=%.2f after a %s suspicion (%s; P x %.1f)", t_s,
+                    self._episode, why, scale)
         self._suspected = False
         self._episode = ""
+        self._track.clear()
         self._window.clear()
         self._consecutive_rejects = 0
         self.readmissions += 1
