@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from companion.nav.earth import geodetic_offset_ned_m, offset_geodetic
+from companion.nav.evidence import GnssEpoch, SpoofedTrack
 from companion.nav.filter import NavFilter
 from companion.nav.integrity import SPOOF
 from companion.nav.params import NavParams
@@ -128,3 +129,23 @@ def test_a_held_step_spoof_is_not_readmitted_when_the_ins_covariance_covers_it()
     assert held.filt.integrity.readmissions == 0 and held.filt.integrity.inconsistencies == 0
     assert not held.pos_fused[held.t_s >= 40.0].any()
     assert held.sigma_h_m[-1] > 30.0  # by the end 3 sigma covers the 60 m: gates pass
+
+
+def _epoch(t_s: float, north_m: float, vn_mps: float, sigma_m: float = 5.0,
+           contradicted: bool = True) -> GnssEpoch:
+    return GnssEpoch(t_s, np.array([north_m, 0.0, 0.0]), np.eye(3) * sigma_m**2,
+                     np.array([vn_mps, 0.0]), np.eye(2) * 0.05**2, contradicted)
+
+
+def test_spoofed_track_follows_a_ramp_and_is_left_by_a_return() -> None:
+    """A fix 60 m off with a 1 m/s velocity offset marks the track: 20 s later the spoofer is
+    expected 80 m off with the same velocity (on the track); a receiver back at zero is off it;
+    with a covariance that covers both, the verdict is "on the track" (GNSS kept out)."""
+    track = SpoofedTrack(NavParams())
+    assert track.continues(_epoch(0.0, 0.0, 0.0)) is None
+    track.note(_epoch(0.0, 60.0, 1.0, contradicted=False), rejected=True)
+    assert track.continues(_epoch(1.0, 0.0, 0.0)) is None  # no self-contradiction: no track
+    track.note(_epoch(0.0, 60.0, 1.0), rejected=True)
+    assert track.continues(_epoch(20.0, 80.0, 1.0, sigma_m=8.0)) is True
+    assert track.continues(_epoch(20.0, 1.0, 0.0, sigma_m=8.0)) is False
+    assert track.continues(_epoch(20.0, 1.0, 1.0, sigma_m=40.0)) is True
