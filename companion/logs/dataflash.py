@@ -67,6 +67,42 @@ def _quiet_native_stderr():
         os.close(saved)
 
 
+# the numeric columns each handler reads (besides the time): a damaged FMT that renamed or retyped
+# one makes its messages unusable (skipped and counted), never an AttributeError later on
+TAKEN = {
+    "IMU": ("AccX", "AccY", "AccZ", "GyrX", "GyrY", "GyrZ"),
+    "GPS": ("Status", "NSats", "Lat", "Lng", "Alt", "Spd", "GCrs", "VZ"),
+    "GPA": ("HAcc", "VAcc", "SAcc"),
+    "BARO": ("Alt",),
+    "ATT": ("Roll", "Pitch", "Yaw"),
+    "XKF1": ("Roll", "Pitch", "Yaw", "VN", "VE", "VD", "PN", "PE", "PD"),
+    "NKF1": ("Roll", "Pitch", "Yaw", "VN", "VE", "VD", "PN", "PE", "PD"),
+    "EKF1": ("Roll", "Pitch", "Yaw", "VN", "VE", "VD", "PN", "PE", "PD"),
+    "POS": ("Lat", "Lng", "Alt"),
+    "AHR2": ("Roll", "Pitch", "Yaw", "Lat", "Lng", "Alt"),
+    "ORGN": ("Type", "Lat", "Lng", "Alt"),
+    "PARM": ("Value",),
+}
+
+
+def _unusable(m: object, name: str) -> str:
+    """What makes a message of a type the reader takes unusable ("" when nothing does)."""
+    base = name[:-1] if name[-1:] in "23" and name[:-1] in ("IMU", "GPS") else name
+    taken = TAKEN.get(base)
+    if taken is None:
+        return ""
+    fields = set(getattr(m, "_fieldnames", ()))
+    time_fields = ("TimeUS", "T") if base == "GPS" else ("TimeUS", "TimeMS")
+    if base not in ("ORGN", "PARM") and not fields.intersection(time_fields):
+        return f"no time column ({' or '.join(time_fields)})"
+    for column in (*taken, *(c for c in ("I", "C") if c in fields)):  # instance, EKF core
+        if column not in fields:
+            return f"no {column} column"
+        if not isinstance(getattr(m, column), int | float):
+            return f"{column} is not a number"
+    return ""
+
+
 def _time_s(m: object) -> float:
     """A message's boot time (s): ``TimeUS`` (ArduPilot 3.5 and later) or ``TimeMS`` before it,
     where GPS messages carry boot time in ``T`` (their ``TimeMS`` is the GPS time of week)."""
@@ -204,6 +240,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     positions: dict[str, list[object]] = {name: [] for name in POSITION_MESSAGES}
     origin: tuple[float, float, float] | None = None
     skipped = TalliedIssues(data.issues, "damaged stretch(es) skipped")
+    unusable = TalliedIssues(data.issues, "message(s) of a damaged format skipped")
     trim = [0.0, 0.0, 0.0]
     index = 0
     while True:
@@ -224,6 +261,9 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
         if progress is not None and index % 5000 == 0:
             progress(reader.offset / max(reader.data_len, 1))
         name = m.get_type()
+        if why := _unusable(m, name):
+            unusable.add(f"byte {before} (message {index})", f"{name}: {why}: skipped")
+            continue
         if (i := _instance(m, name, "IMU")) is not None:
             imus.setdefault(i, _ImuStream()).add(m)
         elif (i := _instance(m, name, "GPS")) is not None:
@@ -245,6 +285,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
             origin = (math.radians(float(m.Lat)), math.radians(float(m.Lng)),
                       float(m.Alt) + undulation_m)
     skipped.close("damage")
+    unusable.close("damaged formats")
     data.messages = index
     tail = reader.data_len - reader.offset
     if tail > 0:

@@ -43,6 +43,29 @@ def test_damaged_fmt_of_a_used_message_skips_its_messages_counted(tmp_path: Path
     assert any("damaged stretch(es) skipped" in i.what for i in d.issues), _issues(d)
 
 
+@pytest.mark.parametrize("damage", [(b"GPS\0", b"Lat,", b"Lbt,"),    # a renamed column
+                                    (b"ATT\0", b"Qfff", b"Qnff"),     # a number made text
+                                    (b"IMU\0", b"TimeUS", b"TimeVS")])  # no time column
+def test_a_used_fmt_that_names_or_types_a_column_wrong_skips_its_messages(
+        tmp_path: Path, damage: tuple[bytes, bytes, bytes]) -> None:
+    """A bit flip that leaves a sound-looking FMT (the fuzzing bench found ten): the messages
+    it defines lack what the reader takes; they are skipped and counted, never AttributeError."""
+    name, old, new = damage
+    blob = bytearray(write_dataflash(tmp_path / "ok.BIN").read_bytes())
+    at = blob.index(name)
+    end = blob.index(old, at) + len(old)
+    blob[end - len(old):end] = new
+    bad = tmp_path / "renamed.BIN"
+    bad.write_bytes(bytes(blob))
+    d = read_dataflash(bad)
+    kind = name.rstrip(b"\0").decode()
+    skipped = [i for i in d.issues if i.what.startswith(f"{kind}: ")]
+    assert skipped and all(i.what.endswith(": skipped") for i in skipped), _issues(d)
+    assert any("message(s) of a damaged format skipped in all" in i.what for i in d.issues)
+    assert (len(d.gnss), len(d.imu)) == ((0, 200) if kind == "GPS" else
+                                        (20, 0) if kind == "IMU" else (20, 200))
+
+
 def test_arducopter_3x_time_ms_and_gps_boot_time(tmp_path: Path) -> None:
     d = read_log(write_dataflash(tmp_path / "old.BIN", era=3))
     assert len(d.imu) == 200 and d.imu[0].t_s == pytest.approx(100.0)

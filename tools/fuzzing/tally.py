@@ -7,7 +7,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
-EXAMPLES = 5  # escapes and hangs described in full; the rest only counted
+EXAMPLES = 20  # escapes and hangs described in full; the rest only counted
 
 
 @dataclass
