@@ -16,7 +16,7 @@ import io
 import math
 import re
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +65,16 @@ def scan_framing(blob: bytes) -> list[ParseIssue]:
     return issues
 
 
+@contextlib.contextmanager
+def _fields_of(topic: str, without: str, issues: list[ParseIssue]) -> Iterator[None]:
+    """A topic whose (damaged) definition lacks a field the reader takes is left out, said:
+    one flipped bit in a field name must cost that topic, not the file."""
+    try:
+        yield
+    except KeyError as exc:
+        issues.append(ParseIssue(f"topic {topic}", f"field {exc} missing: {without}"))
+
+
 def _field(d: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
     return next((d[n] for n in names if n in d), None)
 
@@ -88,11 +98,8 @@ def _gnss_streams(topics: list, undulation_m: float | None, fallback_undulation_
         return [], None
     streams: dict[int, tuple[list[GnssFix], float]] = {}
     for multi_id, d in found.items():
-        try:
+        with _fields_of(f"{topic} instance {multi_id}", "instance skipped", issues):
             streams[multi_id] = _gnss(d, undulation_m, fallback_undulation_m)
-        except KeyError as exc:
-            issues.append(ParseIssue(f"topic {topic} instance {multi_id}",
-                                     f"field {exc} missing: instance skipped"))
     if not streams:
         return [], None
     best, why = choose_gnss({i: f for i, (f, _) in streams.items()})
@@ -210,10 +217,11 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
     data.messages = sum(len(d.data["timestamp"]) for d in topics)
     sc = _dataset(topics, "sensor_combined")  # the autopilot's selected IMU, one instance
     if sc is not None and len(sc["timestamp"]):
-        t = sc["timestamp"].astype(float) * 1e-6
-        accel = np.column_stack([sc[f"accelerometer_m_s2[{i}]"] for i in range(3)])
-        gyro = np.column_stack([sc[f"gyro_rad[{i}]"] for i in range(3)])
-        data.imu = finalize_imu(t, accel, gyro, data.issues, "sensor_combined")
+        with _fields_of("sensor_combined", "no IMU", data.issues):
+            t = sc["timestamp"].astype(float) * 1e-6
+            accel = np.column_stack([sc[f"accelerometer_m_s2[{i}]"] for i in range(3)])
+            gyro = np.column_stack([sc[f"gyro_rad[{i}]"] for i in range(3)])
+            data.imu = finalize_imu(t, accel, gyro, data.issues, "sensor_combined")
     else:
         data.issues.append(ParseIssue("sensor_combined", "topic missing: no IMU"))
     fixes, used_n = _gnss_streams(topics, undulation_m, fallback_undulation_m, data.issues)
@@ -222,11 +230,14 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
     data.gnss = sort_by_time(fixes, data.issues, "gps")
     va = _dataset(topics, "vehicle_attitude")
     if va is not None:
-        t = va["timestamp"].astype(float) * 1e-6
-        q = _quaternions(va)
-        data.attitude = [AttitudeSample(float(t[i]), quat_to_euler(q[i]))
-                         for i in range(len(t)) if np.all(np.isfinite(q[i]))]
-    data.reference = _reference(topics, used_n, data.attitude)
+        with _fields_of("vehicle_attitude", "no attitude", data.issues):
+            t = va["timestamp"].astype(float) * 1e-6
+            q = _quaternions(va)
+            data.attitude = [AttitudeSample(float(t[i]), quat_to_euler(q[i]))
+                             for i in range(len(t)) if np.all(np.isfinite(q[i]))]
+    with _fields_of("vehicle_local_position / vehicle_global_position", "no reference",
+                    data.issues):
+        data.reference = _reference(topics, used_n, data.attitude)
     data.meta.update(undulation_m=used_n, corrupt=bool(ulog.file_corruption),
                      topics=sorted({d.name for d in topics}))
     return data

@@ -31,7 +31,9 @@ NEEDED = {
     "sensor_gps": ("timestamp", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s", "eph", "epv",
                    "fix_type"),
     "vehicle_attitude": ("timestamp", *(f"q[{i}]" for i in range(4))),
-    "vehicle_local_position": ("timestamp", "x", "y", "z", "vx", "vy", "vz"),
+    "vehicle_local_position": ("timestamp", "x", "y", "z", "vx", "vy", "vz", "xy_valid",
+                               "z_valid", "v_xy_valid", "v_z_valid", "ref_lat", "ref_lon",
+                               "ref_alt"),
     "vehicle_global_position": ("timestamp", "lat", "lon", "alt"),
 }
 

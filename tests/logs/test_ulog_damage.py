@@ -32,6 +32,18 @@ def test_one_damaged_name_in_a_definition_keeps_the_topic(tmp_path: Path, old: b
     assert any(said in str(i) for i in d.issues), [str(i) for i in d.issues]
 
 
+def test_a_field_name_past_mending_costs_its_topic_not_the_file(tmp_path: Path) -> None:
+    """A name too damaged to mend (the fuzzing bench met one in vehicle_local_position): the
+    topic is left out and said, where a KeyError used to escape."""
+    blob = write_ulog(tmp_path / "ok.ulg").read_bytes()
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(blob.replace(b"accelerometer_m_s2", b"qwertyuiopasdfghjk", 1))
+    d = read_ulog(bad)
+    assert not d.imu and len(d.gnss) == 20
+    assert any("topic sensor_combined" in str(i) and "missing: no IMU" in str(i)
+               for i in d.issues), [str(i) for i in d.issues]
+
+
 def test_definition_without_a_timestamp_is_skipped_said(tmp_path: Path) -> None:
     blob = write_ulog(tmp_path / "ok.ulg").read_bytes()
     bad = tmp_path / "bad.ulg"
