@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -40,6 +41,19 @@ ROWS = (
 )
 
 OPTIONAL = ("telemetry_published", "recording")  # rows shown only with --mqtt / --record
+# a real autopilot SITL flying (--autopilot ardupilot:PATH): its own estimate against truth
+SITL_ROWS = (
+    ("autopilot", "autopilot", "{}"),
+    ("mission_path_m", "mission path (m)", "{:.0f}"),
+    ("agl_m", "height above ground (m)", "{:.0f}"),
+    ("autopilot_pos_rms_m", "autopilot position RMS (m)", "{:.2f}"),
+    ("autopilot_pos_max_m", "autopilot position max (m)", "{:.2f}"),
+    ("autopilot_denied_pos_rms_m", "  GNSS denied: RMS (m)", "{:.2f}"),
+    ("autopilot_denied_pos_max_m", "  GNSS denied: max (m)", "{:.2f}"),
+    ("autopilot_spoof_pos_max_m", "  GNSS spoofed: max (m)", "{:.2f}"),
+    ("landing_error_m", "landing from the planned point (m)", "{:.2f}"),
+    ("ekf_source_switches", "EKF source set switches", "{}"),
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -47,12 +61,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "sim", help="SITL loopback: simulated autopilot + camera, the service, scored vs truth")
     p.add_argument("--duration", type=float, default=240.0, metavar="S",
                    help="flight length in sim seconds (default 240)")
-    p.add_argument("--speedup", type=float, default=4.0, metavar="K",
-                   help="sim seconds per wall second (default 4)")
+    p.add_argument("--speedup", type=float, default=None, metavar="K",
+                   help="sim seconds per wall second (default 4; a real --autopilot: 1 only)")
     p.add_argument("--dialect", choices=("ardupilot", "px4"), default="ardupilot")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--imu-rate", type=float, default=200.0, metavar="HZ")
     p.add_argument("--no-camera", action="store_true", help="fly without the simulated camera")
+    p.add_argument("--autopilot", default="builtin", metavar="SPEC",
+                   help="builtin (the simulated autopilot), or a real SITL flying the jammed "
+                   "and spoofed mission: ardupilot:PATH-TO-arducopter (PATH empty: "
+                   "$COMPANION_ARDUCOPTER or ../shared/sitl); real time, see docs/sitl.md")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     add_telemetry_options(p)
     p.set_defaults(func=handler)
@@ -67,10 +85,12 @@ def _fmt(value: object, fmt: str) -> str:
 def handler(args: argparse.Namespace) -> int:
     from companion.config import ConfigError
     from companion.loopback.flight import LoopbackPlan, run_loopback
+    from companion.loopback.sitl_flight import AutopilotSpec
     from companion.service.config import LoggingConfig, ServiceConfig, mqtt_config
     from companion.service.logsetup import configure_logging
 
-    if not (args.duration > 0 and args.speedup > 0 and args.imu_rate > 0):
+    speedup = 4.0 if args.speedup is None else args.speedup
+    if not (args.duration > 0 and speedup > 0 and args.imu_rate > 0):
         print("companion sim: --duration, --speedup and --imu-rate must be > 0", file=sys.stderr)
         return 2
     problem = output_problem(Path(args.json)) if args.json else None
@@ -82,22 +102,59 @@ def handler(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
+    try:
+        autopilot = AutopilotSpec.parse(args.autopilot)
+    except ValueError as exc:
+        print(f"companion sim: {exc}", file=sys.stderr)
+        return 2
     configure_logging(LoggingConfig(level="warning"), args.verbose)
-    plan = LoopbackPlan(duration_s=args.duration, speedup=args.speedup, dialect=args.dialect,
+    if autopilot.kind != "builtin":
+        return _real_autopilot(args, autopilot)
+    plan = LoopbackPlan(duration_s=args.duration, speedup=speedup, dialect=args.dialect,
                         seed=args.seed, imu_rate_hz=args.imu_rate, camera=not args.no_camera)
     try:
         result = run_loopback(plan, sys.stderr, mqtt=mqtt, record_dir=args.record)
     except FileNotFoundError as exc:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
-    width = max(len(label) for _, label, _ in ROWS)
-    for key, label, fmt in ROWS:
+    _report(result, ROWS, args.json)
+    return 0
+
+
+def _real_autopilot(args: argparse.Namespace, autopilot: object) -> int:
+    """The mission on a real SITL (``companion.loopback.sitl_flight``)."""
+    from companion.loopback.gcs import SitlTimeout
+    from companion.loopback.sitl import SitlUnavailable
+    from companion.loopback.sitl_flight import SitlPlan, run_sitl_flight
+
+    if args.speedup not in (None, 1.0) or args.mqtt or args.record:
+        print("companion sim: --autopilot flies in real time without --speedup, --mqtt or "
+              "--record", file=sys.stderr)
+        return 2
+    plan = SitlPlan(autopilot, camera=not args.no_camera, seed=args.seed)
+    # SIGTERM unwinds like Ctrl-C, so the SITL's process group and the renderer are stopped
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    try:
+        result = run_sitl_flight(plan, sys.stderr)
+    except SitlUnavailable as exc:
+        print(f"companion sim: {exc}", file=sys.stderr)
+        return 2
+    except SitlTimeout as exc:
+        print(f"companion sim: the flight failed: {exc}", file=sys.stderr)
+        return 1
+    _report(result, SITL_ROWS + ROWS, args.json)
+    return 0
+
+
+def _report(result: dict, rows: tuple, json_path: str | None) -> None:
+    """The summary table on stdout and, with ``json_path``, as JSON."""
+    width = max(len(label) for _, label, _ in rows)
+    for key, label, fmt in rows:
         if key in OPTIONAL and key not in result:
             continue
         print(f"{label:<{width}}  {_fmt(result.get(key), fmt)}")
-    if args.json:
+    if json_path:
         clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                  for k, v in result.items()}
-        with open(args.json, "w") as fh:
+        with open(json_path, "w") as fh:
             json.dump(clean, fh, indent=2)
-    return 0

@@ -8,7 +8,6 @@ the origin and gives velocity), so the autopilot's position following truth is c
 
 from __future__ import annotations
 
-import socket
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -17,11 +16,13 @@ from pathlib import Path
 import pytest
 
 from companion.loopback.autopilot import free_udp_port
+from companion.loopback.gcs import Gcs, error_m, fly_beside
+from companion.loopback.sitl import binary, free_ardupilot_instance, started
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
-from sitl.gcs import Gcs, error_m, fly_beside, fly_leg
-from sitl.stacks import binary, started
+from sitl.legs import fly_leg
+from sitl.stacks import or_skip
 
 pytestmark = pytest.mark.timeout(180)
 HOME = "-35.363261,149.165230,584,0"  # ArduPilot's own test site (CMAC)
@@ -34,18 +35,6 @@ SOURCE_SET_PARAMS = {"VISO_TYPE": 1, "VISO_DELAY_MS": 10, "EK3_SRC1_POSXY": 3,
                      "EK3_SRC2_YAW": 1}
 LEG_NE_M = (30.0, 20.0)
 COPTER_GUIDED = 4
-
-
-def free_instance() -> int:
-    """An ArduPilot instance ``-I i`` whose SERIAL0 TCP port (5760 + 10 i) is free."""
-    for i in range(1, 10):
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", 5760 + 10 * i))
-            except OSError:
-                continue
-            return i
-    pytest.skip("no free ArduPilot SITL instance ports")
 
 
 def test_arducopter_flies_on_companion(tmp_path):
@@ -65,12 +54,12 @@ def run_copter(tmp_path: Path, params: dict[str, float], cfg: ServiceConfig,
                fly: Callable[[Service, Gcs], None]) -> None:
     """ArduCopter SITL (its parameters plus ``params``) with the service on SERIAL1 and a
     ground station on SERIAL0, ``fly(service, gcs)``."""
-    copter = binary("COMPANION_ARDUCOPTER", "ardupilot/arducopter")
+    copter = or_skip(binary, "COMPANION_ARDUCOPTER", "ardupilot/arducopter")
     parms = copter.parent / "copter.parm"
     extra = tmp_path / "companion.parm"
     extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
     defaults = f"{parms},{extra}" if parms.is_file() else str(extra)
-    instance, port = free_instance(), free_udp_port()
+    instance, port = or_skip(free_ardupilot_instance), free_udp_port()
     argv = [str(copter), "--model", "+", "--speedup", "1", "--defaults", defaults,
             "-I", str(instance), "--home", HOME, "--serial1", f"udpclient:127.0.0.1:{port}"]
     cfg = replace(cfg, link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}"),
@@ -103,13 +92,13 @@ def jam(service: Service, gcs: Gcs) -> None:
     _sending(service, gcs)
     gcs.wait("GNSS judged good", lambda: service.health.current.gnss == "good", 30.0)
     assert service.health.source_set == 1
-    assert not any("is using external nav" in t for t in gcs.texts)
+    assert gcs.said("is using external nav") is None
     gcs.set_param("SIM_GPS1_ENABLE", 0)
     t_jam_s = time.monotonic()
     gcs.wait("GNSS judged lost", lambda: service.health.current.gnss == "lost", 30.0)
     t_verdict_s = time.monotonic()
-    gcs.wait("EKF3 on external nav", lambda: any("is using external nav" in t
-                                                  for t in gcs.texts), 20.0)
+    gcs.wait("EKF3 on external nav", lambda: gcs.said("is using external nav") is not None,
+             20.0)
     switch_s = time.monotonic() - t_verdict_s
     assert service.health.source_set == 2
     gcs.set_param("SIM_GPS1_ENABLE", 1)
@@ -123,8 +112,8 @@ def jam(service: Service, gcs: Gcs) -> None:
 
 def fly(service: Service, gcs: Gcs) -> None:
     _sending(service, gcs)
-    gcs.wait("EKF3 using external nav", lambda: any(
-        "is using external nav" in t for t in gcs.texts), 60.0)
+    gcs.wait("EKF3 using external nav", lambda: gcs.said("is using external nav") is not None,
+             60.0)
     gcs.wait("EKF3 settled on the vision position", lambda: error_m(gcs) < 1.5, 30.0)
     assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                        COPTER_GUIDED) == mavlink.MAV_RESULT_ACCEPTED

@@ -9,18 +9,19 @@ Issue 11: the service used to wait for ATTITUDE forever on this stack.
 from __future__ import annotations
 
 import math
-import socket
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from companion.loopback.gcs import Gcs, error_m, fly_beside
+from companion.loopback.sitl import binary, free_px4_instance, px4_tree, started
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import load_config
 from companion.service.service import Service
-from sitl.gcs import Gcs, error_m, fly_beside, fly_leg
-from sitl.stacks import binary, px4_tree, started
+from sitl.legs import fly_leg
+from sitl.stacks import or_skip
 
 pytestmark = pytest.mark.timeout(180)
 REPO = Path(__file__).resolve().parents[2]
@@ -28,23 +29,9 @@ PARAMS = {"EKF2_GPS_CTRL": 0, "EKF2_EV_CTRL": 3, "EKF2_EV_DELAY": 0, "COM_RC_IN_
 LEG_NE_M = (25.0, 15.0)
 
 
-def free_instance() -> int:
-    """A PX4 instance whose onboard port (14540 + i) and GCS port (18570 + i) are free."""
-    for i in range(1, 10):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
-                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
-            try:
-                a.bind(("127.0.0.1", 14540 + i))
-                b.bind(("127.0.0.1", 18570 + i))
-            except OSError:
-                continue
-            return i
-    pytest.skip("no free PX4 SITL instance ports")
-
-
 def test_px4_sih_quad_flies_on_companion(tmp_path):
-    px4, etc = px4_tree(binary("COMPANION_PX4", "px4/bin/px4"), tmp_path)
-    instance = free_instance()
+    px4, etc = or_skip(px4_tree, or_skip(binary, "COMPANION_PX4", "px4/bin/px4"), tmp_path)
+    instance = or_skip(free_px4_instance)
     env = {"PX4_SIM_MODEL": "sihsim_quadx", "PX4_SIMULATOR": "sihsim",
            "PATH": f"{px4.parent}:/usr/bin:/bin",
            **{f"PX4_PARAM_{k}": str(v) for k, v in PARAMS.items()}}

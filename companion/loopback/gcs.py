@@ -1,0 +1,298 @@
+"""A small ground station beside a real autopilot SITL: commands with acknowledgement,
+parameters, and the autopilot's estimate against the simulator's truth; and companion's
+``Service`` run on its own event loop beside it, as ``companion run`` runs it.
+
+Truth: ArduPilot's SIMSTATE (lat/lng degE7) and SIM_STATE (attitude, altitude: the camera's
+pose), PX4 SIH's HIL_STATE_QUATERNION (its ground-truth topics). The autopilot's estimate:
+GLOBAL_POSITION_INT. Errors are horizontal, in metres, on the monotonic clock the service uses.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from companion.mavlink._pymavlink import MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, mavlink, mavutil
+from companion.nav.earth import offset_ne_m
+from companion.service.service import Service
+
+TRUTH = {"SIMSTATE": ("lat", "lng"), "HIL_STATE_QUATERNION": ("lat", "lon")}
+
+
+class SitlTimeout(RuntimeError):
+    """What was awaited from the autopilot did not come (its last texts in the message)."""
+
+
+def horizontal_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
+    return float(np.hypot(*offset_ne_m(lat2_deg, lon2_deg, lat1_deg, lon1_deg, 0.0)))
+
+
+@dataclass(frozen=True)
+class Pose:
+    """The simulator's true pose at ``t_s`` (monotonic): what a camera on the vehicle sees."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+
+
+def truth_pose(msg: Any, t_s: float) -> Pose | None:
+    """The pose in SIM_STATE (ArduPilot) or HIL_STATE_QUATERNION (PX4 SIH); None otherwise."""
+    name = msg.get_type()
+    if name == "SIM_STATE":
+        lat = msg.lat_int * 1e-7 if msg.lat_int else msg.lat
+        lon = msg.lon_int * 1e-7 if msg.lon_int else msg.lon
+        return Pose(t_s, lat, lon, msg.alt, msg.roll, msg.pitch, msg.yaw)
+    if name == "HIL_STATE_QUATERNION":
+        w, x, y, z = msg.attitude_quaternion
+        roll, pitch, yaw = Rotation.from_quat([x, y, z, w]).as_euler("xyz")
+        # scipy's extrinsic xyz equals the intrinsic z-y-x (yaw, pitch, roll) aerospace order
+        return Pose(t_s, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, roll, pitch, yaw)
+    return None
+
+
+@dataclass
+class Track:
+    """Autopilot estimate minus truth, one sample per GLOBAL_POSITION_INT after truth came
+    while recording; and every truth position with its arrival time."""
+
+    errors_m: list[float] = field(default_factory=list)
+    times_s: list[float] = field(default_factory=list)
+    truth: tuple[float, float] | None = None
+    estimate: tuple[float, float, float] | None = None  # lat, lon deg, relative alt m
+    truth_t_s: list[float] = field(default_factory=list)
+    truth_latlon_deg: list[tuple[float, float]] = field(default_factory=list)
+
+    def rms_m(self) -> float:
+        return math.sqrt(sum(e * e for e in self.errors_m) / len(self.errors_m))
+
+    def truth_at(self, t_s: float) -> tuple[float, float] | None:
+        """Truth (lat, lon deg) linearly interpolated at monotonic ``t_s``; None outside."""
+        i = int(np.searchsorted(self.truth_t_s, t_s))
+        if i == 0 or i >= len(self.truth_t_s):
+            return None
+        t0, t1 = self.truth_t_s[i - 1], self.truth_t_s[i]
+        w = (t_s - t0) / (t1 - t0) if t1 > t0 else 0.0
+        (a0, o0), (a1, o1) = self.truth_latlon_deg[i - 1], self.truth_latlon_deg[i]
+        return a0 + w * (a1 - a0), o0 + w * (o1 - o0)
+
+
+class Gcs:
+    """A pymavlink ground station on its own reader thread (system 255, component 190).
+
+    ``on_pose`` is called on the reader thread with every true pose (the simulated camera).
+    """
+
+    def __init__(self, connect: str, on_pose: Callable[[Pose], None] | None = None) -> None:
+        self.conn = mavutil.mavlink_connection(connect, source_system=255, source_component=190)
+        self.track = Track()
+        self.latest: dict[str, Any] = {}
+        self.texts: list[tuple[float, str]] = []
+        self.acks: list[tuple[int, int]] = []
+        self.recording = False
+        self.on_pose = on_pose
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sitl-gcs", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.conn.close()
+
+    def _run(self) -> None:
+        next_hb_s = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_hb_s:
+                next_hb_s = time.monotonic() + 1.0
+                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                             0, 0, 0)
+            msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            if msg is None or msg.get_srcComponent() != 1:
+                continue
+            self._on(msg, time.monotonic())
+
+    def _on(self, msg: Any, t_s: float) -> None:
+        name = msg.get_type()
+        with self._lock:
+            self.latest[name] = msg
+            if name == "STATUSTEXT":
+                self.texts.append((t_s, msg.text))
+            elif name == "COMMAND_ACK":
+                self.acks.append((msg.command, msg.result))
+            elif name == "GLOBAL_POSITION_INT":
+                est = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt * 1e-3)
+                self.track.estimate = est
+                if self.recording and self.track.truth is not None:
+                    self.track.errors_m.append(horizontal_m(*self.track.truth, *est[:2]))
+                    self.track.times_s.append(t_s)
+            if name in TRUTH:
+                lat_key, lon_key = TRUTH[name]
+                truth = (getattr(msg, lat_key) * 1e-7, getattr(msg, lon_key) * 1e-7)
+                self.track.truth = truth
+                self.track.truth_t_s.append(t_s)
+                self.track.truth_latlon_deg.append(truth)
+        if self.on_pose is not None and (pose := truth_pose(msg, t_s)) is not None:
+            self.on_pose(pose)
+
+    def get(self, name: str) -> Any | None:
+        with self._lock:
+            return self.latest.get(name)
+
+    def said(self, fragment: str, after_s: float = -math.inf) -> float | None:
+        """When the autopilot first said a text holding ``fragment`` after ``after_s``."""
+        with self._lock:
+            return next((t for t, text in self.texts if t > after_s and fragment in text), None)
+
+    def last_texts(self, n: int = 12) -> list[str]:
+        with self._lock:
+            return [text for _, text in self.texts[-n:]]
+
+    @property
+    def target(self) -> int:
+        hb = self.get("HEARTBEAT")
+        return hb.get_srcSystem() if hb is not None else 1
+
+    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+        """Wait until ``predicate()``; raise SitlTimeout naming what and the autopilot's texts."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return
+            time.sleep(0.1)
+        raise SitlTimeout(f"timed out waiting for {what}; autopilot said {self.last_texts()}")
+
+    def _ack(self, command: int, after: int, timeout_s: float) -> int | None:
+        """The result of the first COMMAND_ACK for ``command`` past ``after`` acks, or None."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                for cmd, result in self.acks[after:]:
+                    if cmd == command:
+                        return result
+            time.sleep(0.05)
+        return None
+
+    def command(self, command: int, *params: float, timeout_s: float = 5.0,
+                retries: int = 3) -> int:
+        """COMMAND_LONG until acknowledged; returns the MAV_RESULT."""
+        p = [*params, *[0.0] * (7 - len(params))]
+        for _ in range(retries):
+            n = len(self.acks)
+            self.conn.mav.command_long_send(self.target, 1, command, 0, *p)
+            result = self._ack(command, n, timeout_s)
+            if result is not None:
+                return result
+        raise SitlTimeout(f"no COMMAND_ACK for {command}; autopilot said {self.last_texts()}")
+
+    def command_int(self, command: int, p1: float, p2: float, p3: float, p4: float,
+                    lat_deg: float, lon_deg: float, alt_amsl_m: float) -> int:
+        """COMMAND_INT in MAV_FRAME_GLOBAL (AMSL), once; the MAV_RESULT."""
+        n = len(self.acks)
+        self.conn.mav.command_int_send(self.target, 1, mavlink.MAV_FRAME_GLOBAL, command, 0, 0,
+                                       p1, p2, p3, p4, round(lat_deg * 1e7), round(lon_deg * 1e7),
+                                       alt_amsl_m)
+        result = self._ack(command, n, 5.0)
+        if result is None:
+            raise SitlTimeout(f"no COMMAND_ACK for {command}; said {self.last_texts()}")
+        return result
+
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET as a float (ArduPilot stores every parameter as one); not awaited."""
+        self.conn.mav.param_set_send(self.target, 1, name.encode(), value,
+                                     mavlink.MAV_PARAM_TYPE_REAL32)
+
+    def arm(self, timeout_s: float = 60.0) -> None:
+        """Arm, retrying while the autopilot's pre-arm checks refuse."""
+        deadline = time.monotonic() + timeout_s
+        while self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != mavlink.MAV_RESULT_ACCEPTED:
+            if time.monotonic() > deadline:
+                raise SitlTimeout(f"the autopilot refused to arm: {self.last_texts(8)}")
+            time.sleep(1.0)
+
+    def goto(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
+        """MAV_CMD_DO_REPOSITION there at the default speed (ArduPilot takes it as COMMAND_INT,
+        PX4 answers that with result 9 and takes it as COMMAND_LONG)."""
+        reposition = (mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan)
+        result = self.command_int(*reposition, lat_deg, lon_deg, alt_amsl_m)
+        if result == MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME:
+            result = self.command(*reposition, lat_deg, lon_deg, alt_amsl_m)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise SitlTimeout(f"DO_REPOSITION refused ({result}): {self.last_texts(5)}")
+
+    def land(self) -> None:
+        """MAV_CMD_NAV_LAND where the vehicle is."""
+        nan = math.nan
+        result = self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, nan, nan, nan, nan)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise SitlTimeout(f"NAV_LAND refused ({result}): {self.last_texts(5)}")
+
+    def stream(self, msg_id: int, rate_hz: float) -> None:
+        result = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise SitlTimeout(f"message {msg_id} at {rate_hz:g} Hz refused ({result})")
+
+
+def error_m(gcs: Gcs) -> float:
+    """Autopilot estimate vs truth now (inf before both arrived)."""
+    t, e = gcs.track.truth, gcs.track.estimate
+    return math.inf if t is None or e is None else horizontal_m(*t, *e[:2])
+
+
+def fly_beside(service: Service, gcs: Callable[[], Gcs],
+               fly: Callable[[Service, Gcs], None]) -> None:
+    """``fly(service, gcs)`` with the service running on its own loop; both stopped after."""
+    runner = ServiceThread(service)
+    station = None
+    try:
+        station = gcs()
+        fly(service, station)
+    finally:
+        if station is not None:
+            station.close()
+        runner.stop()
+
+
+class ServiceThread:
+    """``Service`` on its own event loop in a thread, as ``companion run`` runs it."""
+
+    def __init__(self, service: Service) -> None:
+        self.service = service
+        self.error: BaseException | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._main, name="service", daemon=True)
+        self._thread.start()
+        self._ready.wait(10.0)
+
+    def _main(self) -> None:
+        async def run() -> None:
+            self._loop = asyncio.get_running_loop()
+            self._ready.set()
+            await self.service.run()
+
+        try:
+            asyncio.run(run())
+        except BaseException as exc:  # reported by stop()
+            self.error = exc
+
+    def stop(self) -> None:
+        """Stop the service; re-raise what ended its loop, if anything did."""
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self.service.request_stop)
+        self._thread.join(15.0)
+        if self.error is not None:
+            raise self.error

@@ -1,0 +1,189 @@
+"""The jammed-and-spoofed mission a real autopilot SITL flies on companion.
+
+Takeoff over home to ``agl_m``, a closed rectangle of legs (DO_REPOSITION, GUIDED), hover until
+the GNSS attack is over, land on the planned point. The attack runs on the time since the
+first leg began: GNSS jammed (``SIM_GPS1_ENABLE`` 0; ArduPilot 4.7's name for the old
+``SIM_GPS_DISABLE``), then spoofed with a slow ramp (``SIM_GPS1_GLTCH_X/Y``, degrees of latitude
+and longitude, stepped once a second), cleared when the landing begins.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from companion.loopback.gcs import Gcs, SitlTimeout, error_m, horizontal_m
+from companion.mavlink._pymavlink import mavlink
+from companion.nav.earth import offset_geodetic
+from companion.service.service import Service
+
+COPTER_GUIDED = 4
+ARRIVED_M = 5.0  # a leg ends when the autopilot thinks it is this close to its end point
+TICK_S = 0.2
+# the centre of the shipped map (maps/naip2020), its ground about 520 m above mean sea level
+HOME_LAT_DEG, HOME_LON_DEG, HOME_AMSL_M = 47.0204, -99.1548, 520.0
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """Where and how the vehicle flies and when GNSS is attacked (seconds after the first leg)."""
+
+    home_lat_deg: float = HOME_LAT_DEG
+    home_lon_deg: float = HOME_LON_DEG
+    agl_m: float = 300.0
+    legs_ne_m: tuple[tuple[float, float], ...] = ((300.0, 0.0), (300.0, 500.0), (0.0, 500.0),
+                                                  (0.0, 0.0))
+    jam_s: tuple[float, float] = (5.0, 65.0)
+    spoof_s: tuple[float, float] = (95.0, 155.0)
+    spoof_rate_ne_mps: tuple[float, float] = (0.35, 0.35)  # 0.5 m/s to the north-east
+
+    def point(self, ne_m: tuple[float, float]) -> tuple[float, float]:
+        lat, lon, _ = offset_geodetic(math.radians(self.home_lat_deg),
+                                      math.radians(self.home_lon_deg), 0.0, (*ne_m, 0.0))
+        return math.degrees(lat), math.degrees(lon)
+
+    def path_m(self) -> float:
+        corners = [(0.0, 0.0), *self.legs_ne_m]
+        return sum(math.dist(a, b) for a, b in itertools.pairwise(corners))
+
+
+@dataclass
+class MissionLog:
+    """What happened when (monotonic seconds, the service's clock)."""
+
+    armed_s: float = math.nan
+    first_leg_s: float = math.nan
+    land_s: float = math.nan
+    landed_s: float = math.nan
+    jam_s: list[float] = field(default_factory=list)  # on, off
+    spoof_s: list[float] = field(default_factory=list)  # first step, cleared
+    source_sets: list[tuple[float, int]] = field(default_factory=list)  # the service's commands
+    landing_point: tuple[float, float] | None = None  # truth at touchdown
+
+
+class GnssAttack:
+    """Sets the SITL's GNSS parameters for the attack at each tick."""
+
+    def __init__(self, gcs: Gcs, plan: MissionPlan, log: MissionLog) -> None:
+        self.gcs, self.plan, self.log = gcs, plan, log
+        self._jammed = False
+        self._step = -1
+
+    def tick(self, t_s: float, now_s: float) -> None:
+        """``t_s``: seconds since the first leg; ``now_s``: monotonic time."""
+        jam = self.plan.jam_s[0] <= t_s < self.plan.jam_s[1]
+        if jam != self._jammed:
+            self._jammed = jam
+            self.gcs.set_param("SIM_GPS1_ENABLE", 0 if jam else 1)
+            self.log.jam_s.append(now_s)
+        start, end = self.plan.spoof_s
+        if t_s >= start:
+            step = int(min(t_s, end) - start)
+            if step != self._step:
+                self._step = step
+                self._glitch(step + 1.0)
+                if not self.log.spoof_s:
+                    self.log.spoof_s.append(now_s)
+
+    def _glitch(self, ramp_s: float) -> None:
+        """Offset the simulated receiver by the ramp after ``ramp_s`` seconds."""
+        north_m, east_m = (r * ramp_s for r in self.plan.spoof_rate_ne_mps)
+        lat, lon = self.plan.point((north_m, east_m))
+        self.gcs.set_param("SIM_GPS1_GLTCH_X", lat - self.plan.home_lat_deg)
+        self.gcs.set_param("SIM_GPS1_GLTCH_Y", lon - self.plan.home_lon_deg)
+
+    def done(self, t_s: float) -> bool:
+        return t_s >= max(self.plan.jam_s[1], self.plan.spoof_s[1])
+
+    def clear(self, now_s: float) -> None:
+        self.gcs.set_param("SIM_GPS1_GLTCH_X", 0.0)
+        self.gcs.set_param("SIM_GPS1_GLTCH_Y", 0.0)
+        self.gcs.set_param("SIM_GPS1_ENABLE", 1)
+        if self.log.spoof_s:
+            self.log.spoof_s.append(now_s)
+
+
+def status_line(gcs: Gcs, service: Service) -> str:
+    """One progress line: the vehicle, the autopilot's error, the service's verdicts."""
+    h = service.health.current
+    est = gcs.track.estimate
+    summary = service.summary()
+    return (f"alt={est[2] if est else math.nan:5.0f} m  autopilot err={error_m(gcs):6.1f} m  "
+            f"gnss={h.gnss:<15} vision={h.vision:<5} fixes={summary['vision_accepted']} "
+            f"(refused {summary['vision_rejected']}, none {summary['vision_nofix']})  "
+            f"set={service.health.source_set}")
+
+
+def fly_copter_mission(gcs: Gcs, service: Service, plan: MissionPlan,
+                       progress: Callable[[str], None] | None = None,
+                       progress_every_s: float = 10.0) -> MissionLog:
+    """GUIDED: arm, take off, the legs under attack, hover until it ends, land; the service's
+    EKF source set commands are logged on the way, ``progress`` told how it goes. The ground
+    station records the autopilot's error against truth from arming to touchdown."""
+    log = MissionLog()
+    next_progress_s = -math.inf
+    attack = GnssAttack(gcs, plan, log)
+    if gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                   COPTER_GUIDED) != mavlink.MAV_RESULT_ACCEPTED:
+        raise SitlTimeout(f"GUIDED refused: {gcs.last_texts(5)}")
+    gcs.recording = True
+    gcs.arm()
+    log.armed_s = time.monotonic()
+    home_amsl_m = gcs.get("GLOBAL_POSITION_INT").alt * 1e-3
+    if gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0,
+                   plan.agl_m) != mavlink.MAV_RESULT_ACCEPTED:
+        raise SitlTimeout(f"takeoff refused: {gcs.last_texts(5)}")
+    climb_s = plan.agl_m / 2.0 + 60.0
+    gcs.wait(f"{plan.agl_m:g} m up", lambda: gcs.track.estimate[2] > plan.agl_m - 3.0, climb_s)
+    log.first_leg_s = time.monotonic()
+
+    def tick() -> float:
+        nonlocal next_progress_s
+        now_s = time.monotonic()
+        if progress is not None and now_s >= next_progress_s:
+            next_progress_s = now_s + progress_every_s
+            progress(f"t={now_s - log.first_leg_s:6.1f} s  {status_line(gcs, service)}")
+        attack.tick(now_s - log.first_leg_s, now_s)
+        source_set = service.health.source_set
+        if not log.source_sets or log.source_sets[-1][1] != source_set:
+            log.source_sets.append((now_s, source_set))
+        time.sleep(TICK_S)
+        return now_s - log.first_leg_s
+
+    for ne_m in plan.legs_ne_m:
+        target = plan.point(ne_m)
+        gcs.goto(*target, home_amsl_m + plan.agl_m)
+        leg_s = time.monotonic()
+        while horizontal_m(*gcs.track.estimate[:2], *target) > ARRIVED_M:
+            tick()
+            if time.monotonic() - leg_s > 300.0:
+                raise SitlTimeout(f"leg to {ne_m} not flown in 300 s: {gcs.last_texts(5)}")
+    while not attack.done(tick()):
+        pass
+    attack.clear(time.monotonic())
+    gcs.land()
+    log.land_s = time.monotonic()
+    while _armed(gcs):
+        tick()
+        if time.monotonic() - log.land_s > plan.agl_m / 1.0 + 60.0:
+            raise SitlTimeout(f"no touchdown: {gcs.last_texts(5)}")
+    log.landed_s = time.monotonic()
+    gcs.recording = False
+    log.landing_point = gcs.track.truth
+    return log
+
+
+def _armed(gcs: Gcs) -> bool:
+    hb = gcs.get("HEARTBEAT")
+    return hb is not None and bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def landing_error_m(plan: MissionPlan, log: MissionLog) -> float:
+    """Truth at touchdown from the planned landing point (the last leg's end)."""
+    if log.landing_point is None:
+        return math.nan
+    lat, lon = plan.point(plan.legs_ne_m[-1])
+    return horizontal_m(*log.landing_point, lat, lon)
