@@ -5,6 +5,13 @@ parameters, and the autopilot's estimate against the simulator's truth; and comp
 Truth: ArduPilot's SIMSTATE (lat/lng degE7) and SIM_STATE (attitude, altitude: the camera's
 pose), PX4 SIH's HIL_STATE_QUATERNION (its ground-truth topics). The autopilot's estimate:
 GLOBAL_POSITION_INT. Errors are horizontal, in metres, on the monotonic clock the service uses.
+
+Truth carries no time of its own (SIMSTATE, SIM_STATE), and this station shares its interpreter
+with the service and the matcher: on a loaded machine it may read a message a good part of a
+second after it came. So truth is stamped with the autopilot's boot time of the message read
+just before it, mapped to the monotonic clock by the least delayed of the last
+``BOOT_WINDOW`` arrivals (``ArrivalSync``, as the service's link does before TIMESYNC; a short
+window follows an autopilot clock that runs slower than the wall under load).
 """
 
 from __future__ import annotations
@@ -21,10 +28,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from companion.mavlink._pymavlink import MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, mavlink, mavutil
+from companion.mavlink.timesync import ArrivalSync
 from companion.nav.earth import offset_ne_m
 from companion.service.service import Service
 
 TRUTH = {"SIMSTATE": ("lat", "lng"), "HIL_STATE_QUATERNION": ("lat", "lon")}
+BOOT_WINDOW = 250  # messages with a boot time: a few seconds of the streams asked for
 
 
 class SitlTimeout(RuntimeError):
@@ -103,6 +112,8 @@ class Gcs:
         self.acks: list[tuple[int, int]] = []
         self.recording = False
         self.on_pose = on_pose
+        self.boot = ArrivalSync(BOOT_WINDOW)
+        self._boot_s = math.nan  # the latest boot time read
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sitl-gcs", daemon=True)
@@ -125,8 +136,14 @@ class Gcs:
                 continue
             self._on(msg, time.monotonic())
 
-    def _on(self, msg: Any, t_s: float) -> None:
+    def _on(self, msg: Any, arrival_s: float) -> None:
         name = msg.get_type()
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None:
+            self._boot_s = boot_ms * 1e-3
+            self.boot.add(self._boot_s, arrival_s)
+        offset_s = self.boot.offset_s()
+        t_s = arrival_s if offset_s is None else min(self._boot_s - offset_s, arrival_s)
         with self._lock:
             self.latest[name] = msg
             if name == "STATUSTEXT":

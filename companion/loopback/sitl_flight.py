@@ -12,6 +12,7 @@ attack are ``companion.loopback.sitl_mission``'s, the scoring ``companion.loopba
 from __future__ import annotations
 
 import contextlib
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field, replace
@@ -20,7 +21,7 @@ from typing import Any, TextIO
 
 from companion.loopback.autopilot import free_udp_port
 from companion.loopback.flight import MAP_DIR, SIM_CALIBRATION, SIM_IMAGE_DIR, ServiceLog
-from companion.loopback.gcs import Gcs, ServiceThread, SitlTimeout, error_m
+from companion.loopback.gcs import Gcs, ServiceThread, error_m
 from companion.loopback.sitl import SitlUnavailable, binary, free_ardupilot_instance, started
 from companion.loopback.sitl_camera import TruthCamera
 from companion.loopback.sitl_mission import HOME_AMSL_M, MissionPlan, fly_copter_mission
@@ -120,7 +121,7 @@ def _fly_arducopter(plan: SitlPlan, copter: Path, work: Path, camera: TruthCamer
         runner = ServiceThread(service)
         gcs = None
         try:
-            gcs = _connect(f"tcp:127.0.0.1:{5760 + 10 * instance}", camera)
+            gcs = _connect(5760 + 10 * instance, camera)
             _ready(service, gcs, progress)
             _say(progress, "flying the mission")
             log = fly_copter_mission(gcs, service, plan.mission,
@@ -139,15 +140,18 @@ def _say(progress: TextIO | None, text: str) -> None:
         progress.flush()
 
 
-def _connect(url: str, camera: TruthCamera | None) -> Gcs:
-    """SITL listens on SERIAL0 only once it has started: retry the TCP connection."""
+def _connect(port: int, camera: TruthCamera | None) -> Gcs:
+    """SITL listens on SERIAL0 only once it has started: retry the TCP connection (pymavlink
+    prints its retries: to stderr, so stdout keeps only the summary)."""
     deadline = time.monotonic() + 20.0
     while True:
         try:
-            return Gcs(url, on_pose=camera.on_pose if camera is not None else None)
+            with contextlib.redirect_stdout(sys.stderr):
+                return Gcs(f"tcp:127.0.0.1:{port}",
+                           on_pose=camera.on_pose if camera is not None else None)
         except OSError:
             if time.monotonic() > deadline:
-                raise
+                raise SitlUnavailable(f"ArduPilot SITL never listened on TCP {port}") from None
             time.sleep(0.5)
 
 
@@ -161,7 +165,5 @@ def _ready(service: Service, gcs: Gcs, progress: TextIO | None) -> None:
     gcs.wait("the service to see ArduPilot", lambda: service.link.connected, 30.0)
     gcs.wait("the service sending", lambda: service.output.sent > 0, 90.0)
     gcs.wait("GNSS judged good", lambda: service.health.current.gnss == "good", 60.0)
+    gcs.wait("EKF3 using GPS", lambda: gcs.said("is using GPS") is not None, 60.0)
     gcs.wait("EKF3 settled", lambda: error_m(gcs) < 2.0, 60.0)
-    with contextlib.suppress(SitlTimeout):  # GPS-based arming checks take a while longer
-        gcs.wait("3D fix", lambda: (gps := gcs.get("GPS_RAW_INT")) is not None
-                 and gps.fix_type >= 3, 30.0)

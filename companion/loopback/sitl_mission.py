@@ -111,7 +111,11 @@ def status_line(gcs: Gcs, service: Service) -> str:
     h = service.health.current
     est = gcs.track.estimate
     summary = service.summary()
+    state = service.last_state
+    truth = gcs.track.truth_at(state.t_s) if state is not None else None
+    ours_m = horizontal_m(*truth, state.lat_deg, state.lon_deg) if truth else math.nan
     return (f"alt={est[2] if est else math.nan:5.0f} m  autopilot err={error_m(gcs):6.1f} m  "
+            f"companion err={ours_m:6.1f} m  "
             f"gnss={h.gnss:<15} vision={h.vision:<5} fixes={summary['vision_accepted']} "
             f"(refused {summary['vision_rejected']}, none {summary['vision_nofix']})  "
             f"set={service.health.source_set}")
