@@ -139,10 +139,13 @@ def _real_autopilot(args: argparse.Namespace, autopilot: object) -> int:
     except SitlUnavailable as exc:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
-    except SitlTimeout as exc:
+    except SitlTimeout as exc:  # before the mission began
         print(f"companion sim: the flight failed: {exc}", file=sys.stderr)
         return 1
     _report(result, SITL_ROWS + ROWS, args.json)
+    if result["mission_failure"]:
+        print(f"companion sim: the mission failed: {result['mission_failure']}", file=sys.stderr)
+        return 1
     return 0
 
 

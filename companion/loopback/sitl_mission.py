@@ -23,6 +23,7 @@ from companion.service.service import Service
 COPTER_GUIDED = 4
 ARRIVED_M = 5.0  # a leg ends when the autopilot thinks it is this close to its end point
 TICK_S = 0.2
+TOUCHDOWN_M = 0.5  # the autopilot's height above home at touchdown
 # the centre of the shipped map (maps/naip2020), its ground about 520 m above mean sea level
 HOME_LAT_DEG, HOME_LON_DEG, HOME_AMSL_M = 47.0204, -99.1548, 520.0
 
@@ -62,6 +63,7 @@ class MissionLog:
     spoof_s: list[float] = field(default_factory=list)  # first step, cleared
     source_sets: list[tuple[float, int]] = field(default_factory=list)  # the service's commands
     landing_point: tuple[float, float] | None = None  # truth at touchdown
+    failure: str = ""  # why the mission did not end on the ground, if it did not
 
 
 class GnssAttack:
@@ -124,10 +126,25 @@ def status_line(gcs: Gcs, service: Service) -> str:
 def fly_copter_mission(gcs: Gcs, service: Service, plan: MissionPlan,
                        progress: Callable[[str], None] | None = None,
                        progress_every_s: float = 10.0) -> MissionLog:
+    """The mission (``_fly``) and its log; one that could not be flown to the end is logged up
+    to there, with ``failure`` saying why."""
+    log = MissionLog()
+    try:
+        _fly(gcs, service, plan, log, progress, progress_every_s)
+    except SitlTimeout as exc:
+        log.failure = str(exc)
+    now_s = time.monotonic()
+    log.landed_s = now_s if math.isnan(log.landed_s) else log.landed_s
+    log.first_leg_s = now_s if math.isnan(log.first_leg_s) else log.first_leg_s
+    gcs.recording = False
+    return log
+
+
+def _fly(gcs: Gcs, service: Service, plan: MissionPlan, log: MissionLog,
+         progress: Callable[[str], None] | None, progress_every_s: float) -> None:
     """GUIDED: arm, take off, the legs under attack, hover until it ends, land; the service's
     EKF source set commands are logged on the way, ``progress`` told how it goes. The ground
     station records the autopilot's error against truth from arming to touchdown."""
-    log = MissionLog()
     next_progress_s = -math.inf
     attack = GnssAttack(gcs, plan, log)
     if gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -170,14 +187,14 @@ def fly_copter_mission(gcs: Gcs, service: Service, plan: MissionPlan,
     attack.clear(time.monotonic())
     gcs.land()
     log.land_s = time.monotonic()
-    while _armed(gcs):
+    while _armed(gcs) and gcs.track.estimate[2] > TOUCHDOWN_M:
         tick()
         if time.monotonic() - log.land_s > plan.agl_m / 1.0 + 60.0:
             raise SitlTimeout(f"no touchdown: {gcs.last_texts(5)}")
     log.landed_s = time.monotonic()
-    gcs.recording = False
     log.landing_point = gcs.track.truth
-    return log
+    if _armed(gcs):  # ArduCopter disarms a few seconds after it lands; no need to wait
+        gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
 
 
 def _armed(gcs: Gcs) -> bool:

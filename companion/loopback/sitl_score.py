@@ -90,6 +90,7 @@ def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track,
 
     return {
         "autopilot": autopilot,
+        "mission_failure": log.failure or None,
         "dialect": autopilot.split(":", 1)[0],
         "imu_message": summary["imu_source"],
         "duration_s": round(duration_s, 1),

@@ -1,0 +1,97 @@
+"""``companion sim --autopilot``: the spec, its refusals, and the GNSS attack's schedule (the
+real-SITL flight itself is too long for CI: docs/sitl.md has the command and its figures)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.cli import main
+from companion.loopback.gcs import Track, horizontal_m
+from companion.loopback.sitl_flight import AutopilotSpec
+from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
+
+
+def test_autopilot_spec_parses_the_three_kinds():
+    assert AutopilotSpec.parse("builtin") == AutopilotSpec("builtin")
+    assert AutopilotSpec.parse("ardupilot:/opt/arducopter") == AutopilotSpec(
+        "ardupilot", "/opt/arducopter")
+    assert AutopilotSpec.parse("px4:") == AutopilotSpec("px4", "")
+    assert str(AutopilotSpec.parse("ardupilot:/a:b")) == "ardupilot:/a:b"
+
+
+@pytest.mark.parametrize("spec", ["", "betaflight:/x", "builtin:/x", "ArduPilot"])
+def test_autopilot_spec_refuses_the_unknown(spec):
+    with pytest.raises(ValueError, match="builtin, ardupilot:PATH or px4:PATH"):
+        AutopilotSpec.parse(spec)
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["--autopilot", "inav:/x"], "expected builtin"),
+    (["--autopilot", "ardupilot:/nonexistent/arducopter"], "absent or not executable"),
+    (["--autopilot", "ardupilot:", "--speedup", "4"], "real time"),
+    (["--autopilot", "px4:/nonexistent/px4"], "only ardupilot"),
+])
+def test_sim_autopilot_refusals_exit_2_with_a_reason(argv, says, capsys):
+    assert main(["sim", *argv]) == 2
+    assert says in capsys.readouterr().err
+
+
+class Params:
+    """What the attack sets, as the SITL would hold it."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, float] = {}
+
+    def set_param(self, name: str, value: float) -> None:
+        self.values[name] = value
+
+
+def test_gnss_attack_jams_then_ramps_the_glitch_at_the_planned_rate():
+    plan = MissionPlan(jam_s=(5.0, 65.0), spoof_s=(95.0, 155.0),
+                       spoof_rate_ne_mps=(0.3, 0.4))
+    sitl, log = Params(), MissionLog()
+    attack = GnssAttack(sitl, plan, log)
+    seen = {}
+    for k in range(0, 1700):
+        t_s = 0.1 * k
+        attack.tick(t_s, 1000.0 + t_s)
+        seen[round(t_s, 1)] = dict(sitl.values)
+    assert seen[4.9].get("SIM_GPS1_ENABLE", 1) == 1
+    assert seen[5.0]["SIM_GPS1_ENABLE"] == 0 and seen[64.9]["SIM_GPS1_ENABLE"] == 0
+    assert seen[65.0]["SIM_GPS1_ENABLE"] == 1
+    assert "SIM_GPS1_GLTCH_X" not in seen[94.9]
+    assert log.jam_s == [1005.0, 1065.0] and log.spoof_s == [1095.0]
+
+    def offset_m(t_s: float) -> float:  # the glitch (degrees) as metres on the ground
+        v = seen[t_s]
+        return horizontal_m(plan.home_lat_deg, plan.home_lon_deg,
+                            plan.home_lat_deg + v["SIM_GPS1_GLTCH_X"],
+                            plan.home_lon_deg + v["SIM_GPS1_GLTCH_Y"])
+
+    assert offset_m(95.0) == pytest.approx(0.5, rel=0.01)  # one second's step at once
+    assert offset_m(124.5) == pytest.approx(0.5 * 30, rel=0.01)  # stepped once a second
+    assert offset_m(169.9) == pytest.approx(0.5 * 61, rel=0.01)  # held after the ramp
+    assert attack.done(155.0) and not attack.done(154.9)
+    attack.clear(1200.0)
+    assert sitl.values["SIM_GPS1_GLTCH_X"] == 0 and sitl.values["SIM_GPS1_ENABLE"] == 1
+
+
+def test_mission_is_at_least_a_kilometre_inside_the_map():
+    plan = MissionPlan()
+    assert plan.path_m() >= 1000.0 and plan.agl_m >= 100.0
+    # the shipped map (maps/naip2020) spans 47.0041-47.0366 N, 99.1856-99.1241 W; the camera's
+    # footprint reaches ~175 m to either side at 300 m
+    for ne_m in ((0.0, 0.0), *plan.legs_ne_m):
+        lat, lon = plan.point(ne_m)
+        assert 47.0041 + 0.002 < lat < 47.0366 - 0.002
+        assert -99.1856 + 0.003 < lon < -99.1241 - 0.003
+
+
+def test_track_truth_is_interpolated_in_time_and_none_outside():
+    track = Track(truth_t_s=[10.0, 11.0], truth_latlon_deg=[(47.0, -99.0), (47.001, -99.002)])
+    lat, lon = track.truth_at(10.25)
+    assert lat == pytest.approx(47.00025) and lon == pytest.approx(-99.0005)
+    assert track.truth_at(9.9) is None and track.truth_at(11.5) is None
+    assert math.isfinite(horizontal_m(47.0, -99.0, lat, lon))
