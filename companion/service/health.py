@@ -69,6 +69,8 @@ class HealthMonitor:
         self.current = Health("lost", "off" if not vision_configured else "stale", "initialising")
         self.source_set = cfg.ekf_source_set_gnss
         self._gnss_good_since_s = math.nan
+        self._gnss_judged_good = False  # once: a later "lost" is a loss, not the start-up verdict
+        self._nav_since_s = math.nan
 
     def assess(
         self, t_s: float, gnss_status: str, nav: NavState | None, last_vision_ok_t_s: float,
@@ -89,6 +91,11 @@ class HealthMonitor:
             vision = "off"
         else:
             vision = "ok" if t_s - last_vision_ok_t_s <= self.vision_stale_s else "stale"
+        self._gnss_judged_good |= gnss_status == "good"
+        if filt != "ok":
+            self._nav_since_s = math.nan
+        elif math.isnan(self._nav_since_s):
+            self._nav_since_s = t_s
         new = Health(gnss_status, vision, filt)
         if new == self.current:
             return None
@@ -103,7 +110,11 @@ class HealthMonitor:
         if gnss != "good":  # the hold counts uninterrupted good GNSS only
             self._gnss_good_since_s = math.nan
         if gnss in ("lost", "spoof_suspected"):
-            navigating = self.current.filter == "ok"
+            # navigating, and GNSS judged good before or not for ekf_switch_back_s since the
+            # filter started (denied from power-on): not the verdict of a fix not yet judged
+            navigating = self.current.filter == "ok" and (
+                self._gnss_judged_good
+                or t_s - self._nav_since_s >= self.cfg.ekf_switch_back_s)
             want = self.cfg.ekf_source_set_vision if navigating else self.source_set
         elif gnss == "good":
             if math.isnan(self._gnss_good_since_s):

@@ -61,11 +61,30 @@ def test_no_switch_to_vision_before_the_filter_navigates() -> None:
     monitor.assess(0.0, "lost", None, 0.0)
     assert monitor.current.filter == "initialising"
     assert monitor.wanted_source_set(0.0) is None
-    monitor.assess(1.0, "lost", NAV, 0.0)  # navigating (INS only) with GNSS lost: switch
-    assert monitor.wanted_source_set(1.0) == monitor.cfg.ekf_source_set_vision
 
 
 def test_switching_off_never_asks() -> None:
     monitor = HealthMonitor(HealthConfig(ekf_source_switch=False), 2.0, True)
     monitor.assess(0.0, "lost", None, 0.0)
     assert monitor.wanted_source_set(0.0) is None
+
+
+def test_no_switch_to_vision_on_the_start_up_lost_verdict() -> None:
+    """Navigating while the GNSS verdict still reads its start-up "lost" (the filter began on
+    a fix the integrity monitor has not judged yet) is no GNSS loss: under load this moved
+    ArduPilot SITL's EKF3 to ExternalNav at start (tests/sitl source-set test, `companion sim
+    --autopilot`). Never judged good, GNSS counts as lost after ``ekf_switch_back_s`` of
+    navigation (denied from power-on); once judged good, a loss switches at once."""
+    cfg = HealthConfig(ekf_source_switch=True, ekf_switch_back_s=5.0)
+    monitor = HealthMonitor(cfg, 2.0, False)
+    monitor.assess(0.0, "lost", None, 0.0)
+    monitor.assess(1.0, "lost", NAV, 0.0)
+    assert monitor.wanted_source_set(1.0) is None
+    assert monitor.wanted_source_set(5.9) is None
+    assert monitor.wanted_source_set(6.0) == cfg.ekf_source_set_vision
+    judged = HealthMonitor(cfg, 2.0, False)
+    judged.assess(0.0, "lost", NAV, 0.0)
+    judged.assess(0.5, "good", NAV, 0.0)
+    assert judged.wanted_source_set(0.5) is None
+    judged.assess(0.6, "lost", NAV, 0.0)
+    assert judged.wanted_source_set(0.6) == cfg.ekf_source_set_vision
