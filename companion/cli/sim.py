@@ -52,7 +52,7 @@ SITL_ROWS = (
     ("autopilot_denied_pos_max_m", "  GNSS denied: max (m)", "{:.2f}"),
     ("autopilot_spoof_pos_max_m", "  GNSS spoofed: max (m)", "{:.2f}"),
     ("landing_error_m", "landing from the planned point (m)", "{:.2f}"),
-    ("ekf_source_switches", "EKF source set switches", "{}"),
+    ("ekf_source_switches", "EKF source set (s after the leg began, verdict)", "{}"),
 )
 
 
@@ -79,6 +79,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _fmt(value: object, fmt: str) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "-"
+    if isinstance(value, list):  # ekf_source_switches
+        return ", ".join(f"{s['source_set']} at {s['t_s']:.0f} s ({s['gnss']}, "
+                         f"+{s['after_verdict_s']:.1f} s)" for s in value) or "none"
     return fmt.format(value)
 
 

@@ -23,6 +23,7 @@ from companion.service.service import Service
 COPTER_GUIDED = 4
 ARRIVED_M = 5.0  # a leg ends when the autopilot thinks it is this close to its end point
 TICK_S = 0.2
+MAP_RADIUS_M = 1800.0  # truth this far from home: off the shipped map, the flight is ended
 TOUCHDOWN_M = 0.5  # the autopilot's height above home at touchdown
 # the centre of the shipped map (maps/naip2020), its ground about 520 m above mean sea level
 HOME_LAT_DEG, HOME_LON_DEG, HOME_AMSL_M = 47.0204, -99.1548, 520.0
@@ -171,6 +172,8 @@ def _fly(gcs: Gcs, service: Service, plan: MissionPlan, log: MissionLog,
         source_set = service.health.source_set
         if not log.source_sets or log.source_sets[-1][1] != source_set:
             log.source_sets.append((now_s, source_set))
+        if horizontal_m(*gcs.track.truth, plan.home_lat_deg, plan.home_lon_deg) > MAP_RADIUS_M:
+            raise SitlTimeout(f"the vehicle left the map ({MAP_RADIUS_M:g} m from home)")
         time.sleep(TICK_S)
         return now_s - log.first_leg_s
 
