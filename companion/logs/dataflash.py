@@ -11,6 +11,7 @@ rad/s body FRD, GPS lat/lon deg and altitude m MSL, EKF position m NED from the 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import logging
 import math
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.logs.clockrate import BootClock, measure_boot_clock, needs_rescale
 from companion.logs.dataflash_formats import damaged_formats
 from companion.logs.instances import ImuHealth, choose_gnss, choose_imu
 from companion.logs.model import (
@@ -78,6 +80,14 @@ def _time_s(m: object) -> float:
     return m.TimeMS * 1e-3
 
 
+def _gps_time_s(m: object) -> float:
+    """A GPS message's GPS time (s since the GPS epoch): ``Week``/``TimeMS`` in 3.x logs,
+    ``GWk``/``GMS`` later; NaN when the receiver gave no time (week 0)."""
+    week, ms = ((m.Week, m.TimeMS) if getattr(m, "TimeUS", None) is None
+                else (getattr(m, "GWk", 0), getattr(m, "GMS", 0)))
+    return float(week) * 604800.0 + float(ms) * 1e-3 if week else math.nan
+
+
 def _instance(m: object, name: str, base: str) -> int | None:
     """Instance of a ``base`` message (IMU, GPS...): the ``I`` field of newer logs, the digit of
     IMU2/GPS2 in older ones; None when ``name`` is not one of them."""
@@ -111,7 +121,7 @@ class _ImuStream:
                          max(self.errors) - self.errors[0] if self.errors else 0)
 
 
-def _gnss_fix(m: object, gpa: object | None, undulation_m: float) -> GnssFix:
+def _gnss_fix(m: object, gpa: object | None, undulation_m: float, clock: BootClock) -> GnssFix:
     speed = float(m.Spd)
     course = math.radians(float(m.GCrs))
     vel = np.array([speed * math.cos(course), speed * math.sin(course), float(m.VZ)])
@@ -121,7 +131,7 @@ def _gnss_fix(m: object, gpa: object | None, undulation_m: float) -> GnssFix:
         sigma_v = float(gpa.VAcc) if float(gpa.VAcc) > 0 else math.nan
         sigma_vel = float(gpa.SAcc) if float(gpa.SAcc) > 0 else math.nan
     return GnssFix(
-        t_s=_time_s(m),
+        t_s=clock.gps_seconds(_time_s(m)),
         lat_deg=float(m.Lat),
         lon_deg=float(m.Lng),
         height_m=float(m.Alt) + undulation_m,
@@ -251,11 +261,34 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
         data.issues.append(ParseIssue(f"byte {reader.offset}",
                                       f"log ends inside a message ({tail} byte(s) left): "
                                       "truncated"))
+    clock = _boot_clock(gnss_msgs, data)
+    for stream in imus.values():
+        stream.t_s = [clock.gps_seconds(t) for t in stream.t_s]
+    data.baro = [dataclasses.replace(b, t_s=clock.gps_seconds(b.t_s)) for b in data.baro]
+    data.attitude = [dataclasses.replace(a, t_s=clock.gps_seconds(a.t_s))
+                     for a in data.attitude]
     _take_imu(imus, imu_instance, data)
-    _take_gnss(gnss_msgs, gpa_by_time, undulation_m, data)
+    _take_gnss(gnss_msgs, gpa_by_time, undulation_m, clock, data)
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
     data.meta["ahrs_trim_rad"] = tuple(trim)
-    _take_reference(ekf, positions, origin, undulation_m, data)
+    _take_reference(ekf, positions, origin, undulation_m, clock, data)
+
+
+def _boot_clock(gnss_msgs: dict[int, list[object]], data: LogData) -> BootClock:
+    """The boot clock measured against the first receiver's GPS time
+    (``companion.logs.clockrate``): when it runs wrong, every time in the log is put on GPS
+    seconds, said in ``issues``; else the boot clock as it is."""
+    fixes = [m for m in gnss_msgs.get(min(gnss_msgs), []) if int(m.Status) >= 3] \
+        if gnss_msgs else []
+    clock = measure_boot_clock(np.array([_time_s(m) for m in fixes]),
+                               np.array([_gps_time_s(m) for m in fixes]))
+    if clock is None or not needs_rescale(clock):
+        return BootClock()
+    data.issues.append(ParseIssue("clock", f"the boot clock runs at {clock.boot_per_gps:.5f} "
+                                           "of GPS time: every time stamp rescaled to GPS "
+                                           "seconds"))
+    data.meta["boot_per_gps"] = clock.boot_per_gps
+    return clock
 
 
 def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) -> None:
@@ -279,10 +312,11 @@ def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) ->
 
 
 def _take_gnss(msgs: dict[int, list[object]], gpa_by_time: dict[tuple[int, float], object],
-               undulation_m: float, data: LogData) -> None:
+               undulation_m: float, clock: BootClock, data: LogData) -> None:
     if not msgs:
         return
-    streams = {i: [_gnss_fix(m, gpa_by_time.get((i, _time_s(m))), undulation_m) for m in ms]
+    streams = {i: [_gnss_fix(m, gpa_by_time.get((i, _time_s(m))), undulation_m, clock)
+                   for m in ms]
                for i, ms in msgs.items()}
     best, why = choose_gnss(streams)
     if len(streams) > 1:
@@ -293,12 +327,12 @@ def _take_gnss(msgs: dict[int, list[object]], gpa_by_time: dict[tuple[int, float
 
 def _take_reference(ekf: dict[str, list[object]], positions: dict[str, list[object]],
                     origin: tuple[float, float, float] | None, undulation_m: float,
-                    data: LogData) -> None:
+                    clock: BootClock, data: LogData) -> None:
     """The EKF solution placed by its origin (ORGN); without one, the autopilot's geodetic
     position output (POS, else AHR2), said in ``issues``; else no reference, said too."""
     source = next((name for name in EKF_MESSAGES if ekf[name]), None)
     if source is not None and origin is not None:
-        data.reference = _reference(source, ekf[source], origin)
+        data.reference = _reference(source, ekf[source], origin, clock)
         data.meta["ekf_origin_deg"] = (math.degrees(origin[0]), math.degrees(origin[1]),
                                        origin[2])
         return
@@ -310,13 +344,13 @@ def _take_reference(ekf: dict[str, list[object]], positions: dict[str, list[obje
     data.issues.append(ParseIssue("reference", f"{why}: reference from {fallback} "
                                                f"({POSITION_MESSAGES[fallback]})"))
     data.reference = _position_reference(fallback, positions[fallback], undulation_m,
-                                         data.attitude)
+                                         data.attitude, clock)
 
 
 def _position_reference(source: str, msgs: list[object], undulation_m: float,
-                        attitude: list[AttitudeSample]) -> Reference:
+                        attitude: list[AttitudeSample], clock: BootClock) -> Reference:
     """Geodetic positions as logged (MSL + N); no velocity; attitude from ATT (AHR2 its own)."""
-    t = np.array([_time_s(m) for m in msgs])
+    t = np.array([clock.gps_seconds(_time_s(m)) for m in msgs])
     if source == "AHR2":
         euler = np.array([[m.Roll, m.Pitch, m.Yaw] for m in msgs], dtype=float)
     else:
@@ -329,7 +363,8 @@ def _position_reference(source: str, msgs: list[object], undulation_m: float,
         vel_ned_mps=np.full((len(t), 3), np.nan), euler_deg=euler)
 
 
-def _reference(source: str, msgs: list[object], origin: tuple[float, float, float]) -> Reference:
+def _reference(source: str, msgs: list[object], origin: tuple[float, float, float],
+               clock: BootClock) -> Reference:
     """EKF NED position from the origin -> geodetic (WGS-84 tangent plane; ArduPilot's own
     spherical conversion differs by < 1 mm within 100 m of the origin)."""
     n = len(msgs)
@@ -339,7 +374,7 @@ def _reference(source: str, msgs: list[object], origin: tuple[float, float, floa
         lat[i], lon[i], h[i] = math.degrees(la), math.degrees(lo), hh
     return Reference(
         source=source,
-        t_s=np.array([_time_s(m) for m in msgs]),
+        t_s=np.array([clock.gps_seconds(_time_s(m)) for m in msgs]),
         lat_deg=lat, lon_deg=lon, height_m=h,
         vel_ned_mps=np.array([[m.VN, m.VE, m.VD] for m in msgs], dtype=float),
         euler_deg=np.array([[m.Roll, m.Pitch, m.Yaw] for m in msgs], dtype=float),

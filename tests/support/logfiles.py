@@ -166,15 +166,19 @@ class DataFlashWriter:
 
 def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 1,
                     gps_instances: int = 1, orgn: bool = True, pos: bool = True,
-                    sick_imu: int | None = None, sick_gps: int | None = None) -> Path:
+                    sick_imu: int | None = None, sick_gps: int | None = None,
+                    boot_per_gps: float = 1.0) -> Path:
     """A static quad's DataFlash log: IMU at 50 Hz per instance, GPS at 5 Hz, ATT and the EKF at
-    10 Hz. ``sick_imu`` has its health flags down and errors counting; ``sick_gps`` no fix."""
+    10 Hz. ``sick_imu`` has its health flags down and errors counting; ``sick_gps`` no fix.
+    ``boot_per_gps`` is the rate of the boot clock that stamps the messages (boot seconds per
+    GPS second; the Erle PXF's runs at 12/13); with 3.x messages the GPS time is logged."""
     w = DataFlashWriter(DF_MESSAGES_4 if era >= 4 else DF_MESSAGES_3)
     boot_s = 100.0
     if era >= 4 and orgn:
         w.put("ORGN", TimeUS=boot_s * 1e6, Type=0, Lat=LAT0, Lng=LON0, Alt=ALT0)
     for k in range(int(seconds * 50)):
-        t = boot_s + k / 50.0
+        t_gps = boot_s + k / 50.0
+        t = boot_s + k / 50.0 * boot_per_gps
         for i in range(imus):
             sick = i == sick_imu
             vals = dict(GyrX=0.001, AccZ=-G0, GH=0 if sick else 1, AH=0 if sick else 1,
@@ -191,7 +195,7 @@ def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 
                     w.put("GPS", TimeUS=t * 1e6, I=i, **fix)
                     w.put("GPA", TimeUS=t * 1e6, I=i, HAcc=0.8, VAcc=1.2, SAcc=0.2)
                 else:  # TimeMS is the GPS time of week here, boot time is T
-                    w.put("GPS", TimeMS=3e8 + t * 1e3, Week=2200, T=t * 1e3, **fix)
+                    w.put("GPS", TimeMS=3e8 + t_gps * 1e3, Week=2200, T=t * 1e3, **fix)
         if k % 5 == 0:
             if era >= 4:
                 w.put("ATT", TimeUS=t * 1e6)
