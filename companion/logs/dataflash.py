@@ -1,5 +1,6 @@
-"""ArduPilot DataFlash (.BIN) logs through pymavlink's DFReader: IMU, GPS(+GPA), BARO, ATT and
-the autopilot's own EKF solution (XKF1 for EKF3, NKF1 for EKF2) as the reference.
+"""ArduPilot DataFlash (.BIN) logs through pymavlink's DFReader: IMU, GPS (+GPA, or UBX3 in 3.x
+logs), BARO, ATT and the autopilot's own EKF solution (XKF1 for EKF3, NKF1 for EKF2) as the
+reference.
 
 DFReader resynchronises silently over damaged bytes; the reader notices every jump of the read
 offset larger than the message it returned and records the byte offset and how much was
@@ -121,15 +122,45 @@ class _ImuStream:
                          max(self.errors) - self.errors[0] if self.errors else 0)
 
 
-def _gnss_fix(m: object, gpa: object | None, undulation_m: float, clock: BootClock) -> GnssFix:
+# the receiver's own accuracy (horizontal, vertical m; speed m/s): GPA in ArduPilot 3.4 and
+# later; UBX3 (u-blox NAV-POSLLH/NAV-VELNED hAcc, vAcc, sAcc) in 3.x logs of a u-blox receiver
+ACCURACY_MESSAGES = {"GPA": ("I", "HAcc", "VAcc", "SAcc"),
+                     "UBX3": ("Instance", "hAcc", "vAcc", "sAcc")}
+ACCURACY_MAX_AGE_S = 0.05  # an accuracy report belongs to the fix logged with it
+
+
+@dataclass(slots=True)
+class _Accuracies:
+    """The receivers' accuracy reports per instance, in boot time order."""
+
+    t_s: dict[int, list[float]] = field(default_factory=dict)
+    values: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+
+    def add(self, m: object, name: str) -> None:
+        inst, *keys = ACCURACY_MESSAGES[name]
+        i = int(getattr(m, inst, 0))
+        self.t_s.setdefault(i, []).append(_time_s(m))
+        self.values.setdefault(i, []).append(tuple(float(getattr(m, k)) for k in keys))
+
+    def at(self, i: int, t_s: float) -> tuple[float, float, float] | None:
+        """The report of instance ``i`` nearest ``t_s`` (boot s), if within the max age."""
+        times = self.t_s.get(i)
+        if not times:
+            return None
+        k = int(np.searchsorted(times, t_s))
+        near = min((j for j in (k - 1, k) if 0 <= j < len(times)),
+                   key=lambda j: abs(times[j] - t_s))
+        return self.values[i][near] if abs(times[near] - t_s) <= ACCURACY_MAX_AGE_S else None
+
+
+def _gnss_fix(m: object, accuracy: tuple[float, float, float] | None, undulation_m: float,
+              clock: BootClock) -> GnssFix:
     speed = float(m.Spd)
     course = math.radians(float(m.GCrs))
     vel = np.array([speed * math.cos(course), speed * math.sin(course), float(m.VZ)])
     sigma_h = sigma_v = sigma_vel = math.nan
-    if gpa is not None:
-        sigma_h = float(gpa.HAcc) if float(gpa.HAcc) > 0 else math.nan
-        sigma_v = float(gpa.VAcc) if float(gpa.VAcc) > 0 else math.nan
-        sigma_vel = float(gpa.SAcc) if float(gpa.SAcc) > 0 else math.nan
+    if accuracy is not None:
+        sigma_h, sigma_v, sigma_vel = (a if a > 0 else math.nan for a in accuracy)
     return GnssFix(
         t_s=clock.gps_seconds(_time_s(m)),
         lat_deg=float(m.Lat),
@@ -209,7 +240,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
                    imu_instance: int | None, progress: Callable[[float], None] | None) -> None:
     imus: dict[int, _ImuStream] = {}
     gnss_msgs: dict[int, list[object]] = {}
-    gpa_by_time: dict[tuple[int, float], object] = {}
+    accuracies = _Accuracies()
     ekf: dict[str, list[object]] = {name: [] for name in EKF_MESSAGES}
     positions: dict[str, list[object]] = {name: [] for name in POSITION_MESSAGES}
     origin: tuple[float, float, float] | None = None
@@ -238,8 +269,8 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
             imus.setdefault(i, _ImuStream()).add(m)
         elif (i := _instance(m, name, "GPS")) is not None:
             gnss_msgs.setdefault(i, []).append(m)
-        elif name == "GPA":
-            gpa_by_time[(int(getattr(m, "I", 0)), _time_s(m))] = m
+        elif name in ACCURACY_MESSAGES:
+            accuracies.add(m, name)
         elif name == "BARO" and int(getattr(m, "I", 0)) == 0:
             data.baro.append(BaroSample(_time_s(m), float(m.Alt)))
         elif name == "ATT":
@@ -268,7 +299,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     data.attitude = [dataclasses.replace(a, t_s=clock.gps_seconds(a.t_s))
                      for a in data.attitude]
     _take_imu(imus, imu_instance, data)
-    _take_gnss(gnss_msgs, gpa_by_time, undulation_m, clock, data)
+    _take_gnss(gnss_msgs, accuracies, undulation_m, clock, data)
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
     data.meta["ahrs_trim_rad"] = tuple(trim)
     _take_reference(ekf, positions, origin, undulation_m, clock, data)
@@ -311,11 +342,11 @@ def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) ->
     data.meta["imu"] = why
 
 
-def _take_gnss(msgs: dict[int, list[object]], gpa_by_time: dict[tuple[int, float], object],
+def _take_gnss(msgs: dict[int, list[object]], accuracies: _Accuracies,
                undulation_m: float, clock: BootClock, data: LogData) -> None:
     if not msgs:
         return
-    streams = {i: [_gnss_fix(m, gpa_by_time.get((i, _time_s(m))), undulation_m, clock)
+    streams = {i: [_gnss_fix(m, accuracies.at(i, _time_s(m)), undulation_m, clock)
                    for m in ms]
                for i, ms in msgs.items()}
     best, why = choose_gnss(streams)

@@ -49,6 +49,9 @@ def test_arducopter_3x_time_ms_and_gps_boot_time(tmp_path: Path) -> None:
     assert d.imu[1].t_s - d.imu[0].t_s == pytest.approx(0.02)
     # GPS TimeMS is the GPS time of week: the boot time T must be used
     assert len(d.gnss) == 20 and d.gnss[0].t_s == pytest.approx(100.0)
+    # no GPA in 3.x: the receiver's accuracy is UBX3's, not the 0.05 m/s default of a silent one
+    assert (d.gnss[0].sigma_h_m, d.gnss[0].sigma_v_m) == pytest.approx((2.3, 4.0))
+    assert d.gnss[-1].sigma_vel_mps == pytest.approx(0.6)
     assert d.reference is not None and d.reference.source == "AHR2"
     assert "no EKF origin (ORGN)" in _issues(d) and "reference from AHR2" in _issues(d)
 

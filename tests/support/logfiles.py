@@ -123,11 +123,12 @@ DF_MESSAGES_4 = {
     "BCN": ("QBBfffffff", "TimeUS,Health,Cnt,D0,D1,D2,D3,PosX,PosY,PosZ"),
 }
 # ArduPilot 3.x: TimeMS, IMU2 instead of an instance field, GPS boot time in T (TimeMS is the
-# GPS time of week), EKF1 and no ORGN
+# GPS time of week), the u-blox accuracy in UBX3 (no GPA), EKF1 and no ORGN
 DF_MESSAGES_3 = {
     "IMU": ("Iffffff", "TimeMS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
     "IMU2": ("Iffffff", "TimeMS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
     "GPS": ("BIHBCLLeefffI", "Status,TimeMS,Week,NSats,HDop,Lat,Lng,RelAlt,Alt,Spd,GCrs,VZ,T"),
+    "UBX3": ("IBfff", "TimeMS,Instance,hAcc,vAcc,sAcc"),
     "ATT": ("Ifff", "TimeMS,Roll,Pitch,Yaw"),
     "EKF1": ("Ifffffffff", "TimeMS,Roll,Pitch,Yaw,VN,VE,VD,PN,PE,PD"),
     "AHR2": ("IffffLL", "TimeMS,Roll,Pitch,Yaw,Alt,Lat,Lng"),
@@ -196,6 +197,7 @@ def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 
                     w.put("GPA", TimeUS=t * 1e6, I=i, HAcc=0.8, VAcc=1.2, SAcc=0.2)
                 else:  # TimeMS is the GPS time of week here, boot time is T
                     w.put("GPS", TimeMS=3e8 + t_gps * 1e3, Week=2200, T=t * 1e3, **fix)
+                    w.put("UBX3", TimeMS=t * 1e3, Instance=i, hAcc=2.3, vAcc=4.0, sAcc=0.6)
         if k % 5 == 0:
             if era >= 4:
                 w.put("ATT", TimeUS=t * 1e6)
