@@ -27,6 +27,7 @@ import numpy as np
 
 from companion.logs.clockrate import BootClock, measure_boot_clock, needs_rescale
 from companion.logs.dataflash_formats import damaged_formats
+from companion.logs.heading import measure_heading_offset
 from companion.logs.instances import ImuHealth, choose_gnss, choose_imu
 from companion.logs.model import (
     AttitudeSample,
@@ -246,6 +247,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     origin: tuple[float, float, float] | None = None
     skipped = TalliedIssues(data.issues, "damaged stretch(es) skipped")
     trim = [0.0, 0.0, 0.0]
+    compass = {"logged": 0, "nonzero": 0}
     index = 0
     while True:
         before = reader.offset
@@ -276,6 +278,9 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
         elif name == "ATT":
             data.attitude.append(AttitudeSample(_time_s(m), np.radians(
                 [float(m.Roll), float(m.Pitch), float(m.Yaw)])))
+        elif name == "MAG":
+            compass["logged"] += 1
+            compass["nonzero"] += any(float(getattr(m, k)) != 0 for k in ("MagX", "MagY", "MagZ"))
         elif name in EKF_MESSAGES and _ekf_core(m) == 0:
             ekf[name].append(m)
         elif name in POSITION_MESSAGES:
@@ -300,6 +305,8 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
                      for a in data.attitude]
     _take_imu(imus, imu_instance, data)
     _take_gnss(gnss_msgs, accuracies, undulation_m, clock, data)
+    if compass["logged"] and not compass["nonzero"]:
+        _reference_yaw(data)
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
     data.meta["ahrs_trim_rad"] = tuple(trim)
     _take_reference(ekf, positions, origin, undulation_m, clock, data)
@@ -320,6 +327,34 @@ def _boot_clock(gnss_msgs: dict[int, list[object]], data: LogData) -> BootClock:
                                            "seconds"))
     data.meta["boot_per_gps"] = clock.boot_per_gps
     return clock
+
+
+def _reference_yaw(data: LogData) -> None:
+    """A log whose compass read zero throughout: the autopilot's yaw is not a heading, so ATT's
+    yaw is turned by the offset GNSS shows (``companion.logs.heading``), said in ``issues``;
+    without enough motion to measure it, said too (the start heading is then the autopilot's)."""
+    fixes = [f for f in data.gnss if f.fix_type >= 3]
+    found = None
+    if data.imu and data.attitude and fixes:
+        found = measure_heading_offset(
+            np.array([s.t_s for s in data.imu]), np.array([s.accel_mps2 for s in data.imu]),
+            np.array([a.t_s for a in data.attitude]),
+            np.array([a.euler_rad for a in data.attitude]),
+            np.array([f.t_s for f in fixes]), np.array([f.vel_ned_mps for f in fixes]))
+    if found is None:
+        data.issues.append(ParseIssue("MAG", "the compass read zero throughout: the autopilot's "
+                                             "yaw is not a heading, and too little motion to "
+                                             "measure its offset from GNSS"))
+        return
+    turn = np.array([0.0, 0.0, found.offset_rad])
+    data.attitude = [dataclasses.replace(a, euler_rad=a.euler_rad + turn) for a in data.attitude]
+    data.meta["yaw_offset_rad"] = found.offset_rad
+    data.issues.append(ParseIssue("MAG", f"the compass read zero throughout: the autopilot's yaw "
+                                         f"is not a heading; turned by "
+                                         f"{math.degrees(found.offset_rad):+.1f} deg, measured "
+                                         f"from GNSS velocity changes against the specific "
+                                         f"force ({found.windows} windows, t={found.t0_s:.1f}-"
+                                         f"{found.t1_s:.1f} s, agreement {found.agreement:.2f})"))
 
 
 def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) -> None:
