@@ -129,11 +129,13 @@ DF_MESSAGES_3 = {
     "IMU2": ("Iffffff", "TimeMS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
     "GPS": ("BIHBCLLeefffI", "Status,TimeMS,Week,NSats,HDop,Lat,Lng,RelAlt,Alt,Spd,GCrs,VZ,T"),
     "UBX3": ("IBfff", "TimeMS,Instance,hAcc,vAcc,sAcc"),
+    "MAG": ("Ihhh", "TimeMS,MagX,MagY,MagZ"),
     "ATT": ("Ifff", "TimeMS,Roll,Pitch,Yaw"),
     "EKF1": ("Ifffffffff", "TimeMS,Roll,Pitch,Yaw,VN,VE,VD,PN,PE,PD"),
     "AHR2": ("IffffLL", "TimeMS,Roll,Pitch,Yaw,Alt,Lat,Lng"),
 }
-_DF_STRUCT = {"B": "B", "C": "H", "e": "i", "f": "f", "H": "H", "I": "I", "L": "i", "Q": "Q"}
+_DF_STRUCT = {"B": "B", "C": "H", "e": "i", "f": "f", "h": "h", "H": "H", "I": "I", "L": "i",
+              "Q": "Q"}
 _DF_SCALE = {"C": 100.0, "e": 100.0, "L": 1e7}  # stored integer = value * scale
 
 
@@ -168,11 +170,12 @@ class DataFlashWriter:
 def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 1,
                     gps_instances: int = 1, orgn: bool = True, pos: bool = True,
                     sick_imu: int | None = None, sick_gps: int | None = None,
-                    boot_per_gps: float = 1.0) -> Path:
+                    boot_per_gps: float = 1.0, zero_mag: bool = False) -> Path:
     """A static quad's DataFlash log: IMU at 50 Hz per instance, GPS at 5 Hz, ATT and the EKF at
     10 Hz. ``sick_imu`` has its health flags down and errors counting; ``sick_gps`` no fix.
     ``boot_per_gps`` is the rate of the boot clock that stamps the messages (boot seconds per
-    GPS second; the Erle PXF's runs at 12/13); with 3.x messages the GPS time is logged."""
+    GPS second; the Erle PXF's runs at 12/13); with 3.x messages the GPS time is logged, and
+    MAG, all zero with ``zero_mag`` (a compass that never read, as on the Erle PXF)."""
     w = DataFlashWriter(DF_MESSAGES_4 if era >= 4 else DF_MESSAGES_3)
     boot_s = 100.0
     if era >= 4 and orgn:
@@ -206,6 +209,7 @@ def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 
                     w.put("POS", TimeUS=t * 1e6, Lat=LAT0, Lng=LON0, Alt=ALT0)
             else:
                 w.put("ATT", TimeMS=t * 1e3)
+                w.put("MAG", TimeMS=t * 1e3, **({} if zero_mag else dict(MagX=200, MagZ=-400)))
                 w.put("EKF1", TimeMS=t * 1e3)
                 if pos:
                     w.put("AHR2", TimeMS=t * 1e3, Alt=ALT0, Lat=LAT0, Lng=LON0)
