@@ -128,6 +128,7 @@ class _ImuStream:
 ACCURACY_MESSAGES = {"GPA": ("I", "HAcc", "VAcc", "SAcc"),
                      "UBX3": ("Instance", "hAcc", "vAcc", "sAcc")}
 ACCURACY_MAX_AGE_S = 0.05  # an accuracy report belongs to the fix logged with it
+MAG_FIELDS = ("MagX", "MagY", "MagZ")  # all zero throughout: the compass never read
 
 
 @dataclass(slots=True)
@@ -141,7 +142,7 @@ class _Accuracies:
         inst, *keys = ACCURACY_MESSAGES[name]
         i = int(getattr(m, inst, 0))
         self.t_s.setdefault(i, []).append(_time_s(m))
-        self.values.setdefault(i, []).append(tuple(float(getattr(m, k)) for k in keys))
+        self.values.setdefault(i, []).append(tuple(float(getattr(m, k, math.nan)) for k in keys))
 
     def at(self, i: int, t_s: float) -> tuple[float, float, float] | None:
         """The report of instance ``i`` nearest ``t_s`` (boot s), if within the max age."""
@@ -280,7 +281,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
                 [float(m.Roll), float(m.Pitch), float(m.Yaw)])))
         elif name == "MAG":
             compass["logged"] += 1
-            compass["nonzero"] += any(float(getattr(m, k)) != 0 for k in ("MagX", "MagY", "MagZ"))
+            compass["nonzero"] += any(float(getattr(m, k, 0)) != 0 for k in MAG_FIELDS)
         elif name in EKF_MESSAGES and _ekf_core(m) == 0:
             ekf[name].append(m)
         elif name in POSITION_MESSAGES:
