@@ -1,5 +1,6 @@
-"""ArduPilot DataFlash (.BIN) logs through pymavlink's DFReader: IMU, GPS(+GPA), BARO, ATT and
-the autopilot's own EKF solution (XKF1 for EKF3, NKF1 for EKF2) as the reference.
+"""ArduPilot DataFlash (.BIN) logs through pymavlink's DFReader: IMU, GPS (+GPA, or UBX3 in 3.x
+logs), BARO, ATT and the autopilot's own EKF solution (XKF1 for EKF3, NKF1 for EKF2) as the
+reference.
 
 DFReader resynchronises silently over damaged bytes; the reader notices every jump of the read
 offset larger than the message it returned and records the byte offset and how much was
@@ -11,6 +12,7 @@ rad/s body FRD, GPS lat/lon deg and altitude m MSL, EKF position m NED from the 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import logging
 import math
@@ -23,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.logs.clockrate import BootClock, measure_boot_clock, needs_rescale
 from companion.logs.dataflash_formats import damaged_formats
+from companion.logs.heading import measure_heading_offset
 from companion.logs.instances import ImuHealth, choose_gnss, choose_imu
 from companion.logs.model import (
     AttitudeSample,
@@ -114,6 +118,14 @@ def _time_s(m: object) -> float:
     return m.TimeMS * 1e-3
 
 
+def _gps_time_s(m: object) -> float:
+    """A GPS message's GPS time (s since the GPS epoch): ``Week``/``TimeMS`` in 3.x logs,
+    ``GWk``/``GMS`` later; NaN when the receiver gave no time (week 0)."""
+    week, ms = ((m.Week, m.TimeMS) if getattr(m, "TimeUS", None) is None
+                else (getattr(m, "GWk", 0), getattr(m, "GMS", 0)))
+    return float(week) * 604800.0 + float(ms) * 1e-3 if week else math.nan
+
+
 def _instance(m: object, name: str, base: str) -> int | None:
     """Instance of a ``base`` message (IMU, GPS...): the ``I`` field of newer logs, the digit of
     IMU2/GPS2 in older ones; None when ``name`` is not one of them."""
@@ -147,17 +159,48 @@ class _ImuStream:
                          max(self.errors) - self.errors[0] if self.errors else 0)
 
 
-def _gnss_fix(m: object, gpa: object | None, undulation_m: float) -> GnssFix:
+# the receiver's own accuracy (horizontal, vertical m; speed m/s): GPA in ArduPilot 3.4 and
+# later; UBX3 (u-blox NAV-POSLLH/NAV-VELNED hAcc, vAcc, sAcc) in 3.x logs of a u-blox receiver
+ACCURACY_MESSAGES = {"GPA": ("I", "HAcc", "VAcc", "SAcc"),
+                     "UBX3": ("Instance", "hAcc", "vAcc", "sAcc")}
+ACCURACY_MAX_AGE_S = 0.05  # an accuracy report belongs to the fix logged with it
+MAG_FIELDS = ("MagX", "MagY", "MagZ")  # all zero throughout: the compass never read
+
+
+@dataclass(slots=True)
+class _Accuracies:
+    """The receivers' accuracy reports per instance, in boot time order."""
+
+    t_s: dict[int, list[float]] = field(default_factory=dict)
+    values: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+
+    def add(self, m: object, name: str) -> None:
+        inst, *keys = ACCURACY_MESSAGES[name]
+        i = int(getattr(m, inst, 0))
+        self.t_s.setdefault(i, []).append(_time_s(m))
+        self.values.setdefault(i, []).append(tuple(float(getattr(m, k, math.nan)) for k in keys))
+
+    def at(self, i: int, t_s: float) -> tuple[float, float, float] | None:
+        """The report of instance ``i`` nearest ``t_s`` (boot s), if within the max age."""
+        times = self.t_s.get(i)
+        if not times:
+            return None
+        k = int(np.searchsorted(times, t_s))
+        near = min((j for j in (k - 1, k) if 0 <= j < len(times)),
+                   key=lambda j: abs(times[j] - t_s))
+        return self.values[i][near] if abs(times[near] - t_s) <= ACCURACY_MAX_AGE_S else None
+
+
+def _gnss_fix(m: object, accuracy: tuple[float, float, float] | None, undulation_m: float,
+              clock: BootClock) -> GnssFix:
     speed = float(m.Spd)
     course = math.radians(float(m.GCrs))
     vel = np.array([speed * math.cos(course), speed * math.sin(course), float(m.VZ)])
     sigma_h = sigma_v = sigma_vel = math.nan
-    if gpa is not None:
-        sigma_h = float(gpa.HAcc) if float(gpa.HAcc) > 0 else math.nan
-        sigma_v = float(gpa.VAcc) if float(gpa.VAcc) > 0 else math.nan
-        sigma_vel = float(gpa.SAcc) if float(gpa.SAcc) > 0 else math.nan
+    if accuracy is not None:
+        sigma_h, sigma_v, sigma_vel = (a if a > 0 else math.nan for a in accuracy)
     return GnssFix(
-        t_s=_time_s(m),
+        t_s=clock.gps_seconds(_time_s(m)),
         lat_deg=float(m.Lat),
         lon_deg=float(m.Lng),
         height_m=float(m.Alt) + undulation_m,
@@ -235,13 +278,14 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
                    imu_instance: int | None, progress: Callable[[float], None] | None) -> None:
     imus: dict[int, _ImuStream] = {}
     gnss_msgs: dict[int, list[object]] = {}
-    gpa_by_time: dict[tuple[int, float], object] = {}
+    accuracies = _Accuracies()
     ekf: dict[str, list[object]] = {name: [] for name in EKF_MESSAGES}
     positions: dict[str, list[object]] = {name: [] for name in POSITION_MESSAGES}
     origin: tuple[float, float, float] | None = None
     skipped = TalliedIssues(data.issues, "damaged stretch(es) skipped")
     unusable = TalliedIssues(data.issues, "message(s) of a damaged format skipped")
     trim = [0.0, 0.0, 0.0]
+    compass = {"logged": 0, "nonzero": 0}
     index = 0
     while True:
         before = reader.offset
@@ -268,13 +312,16 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
             imus.setdefault(i, _ImuStream()).add(m)
         elif (i := _instance(m, name, "GPS")) is not None:
             gnss_msgs.setdefault(i, []).append(m)
-        elif name == "GPA":
-            gpa_by_time[(int(getattr(m, "I", 0)), _time_s(m))] = m
+        elif name in ACCURACY_MESSAGES:
+            accuracies.add(m, name)
         elif name == "BARO" and int(getattr(m, "I", 0)) == 0:
             data.baro.append(BaroSample(_time_s(m), float(m.Alt)))
         elif name == "ATT":
             data.attitude.append(AttitudeSample(_time_s(m), np.radians(
                 [float(m.Roll), float(m.Pitch), float(m.Yaw)])))
+        elif name == "MAG":
+            compass["logged"] += 1
+            compass["nonzero"] += any(float(getattr(m, k, 0)) != 0 for k in MAG_FIELDS)
         elif name in EKF_MESSAGES and _ekf_core(m) == 0:
             ekf[name].append(m)
         elif name in POSITION_MESSAGES:
@@ -292,11 +339,64 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
         data.issues.append(ParseIssue(f"byte {reader.offset}",
                                       f"log ends inside a message ({tail} byte(s) left): "
                                       "truncated"))
+    clock = _boot_clock(gnss_msgs, data)
+    for stream in imus.values():
+        stream.t_s = [clock.gps_seconds(t) for t in stream.t_s]
+    data.baro = [dataclasses.replace(b, t_s=clock.gps_seconds(b.t_s)) for b in data.baro]
+    data.attitude = [dataclasses.replace(a, t_s=clock.gps_seconds(a.t_s))
+                     for a in data.attitude]
     _take_imu(imus, imu_instance, data)
-    _take_gnss(gnss_msgs, gpa_by_time, undulation_m, data)
+    _take_gnss(gnss_msgs, accuracies, undulation_m, clock, data)
+    if compass["logged"] and not compass["nonzero"]:
+        _reference_yaw(data)
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
     data.meta["ahrs_trim_rad"] = tuple(trim)
-    _take_reference(ekf, positions, origin, undulation_m, data)
+    _take_reference(ekf, positions, origin, undulation_m, clock, data)
+
+
+def _boot_clock(gnss_msgs: dict[int, list[object]], data: LogData) -> BootClock:
+    """The boot clock measured against the first receiver's GPS time
+    (``companion.logs.clockrate``): when it runs wrong, every time in the log is put on GPS
+    seconds, said in ``issues``; else the boot clock as it is."""
+    fixes = [m for m in gnss_msgs.get(min(gnss_msgs), []) if int(m.Status) >= 3] \
+        if gnss_msgs else []
+    clock = measure_boot_clock(np.array([_time_s(m) for m in fixes]),
+                               np.array([_gps_time_s(m) for m in fixes]))
+    if clock is None or not needs_rescale(clock):
+        return BootClock()
+    data.issues.append(ParseIssue("clock", f"the boot clock runs at {clock.boot_per_gps:.5f} "
+                                           "of GPS time: every time stamp rescaled to GPS "
+                                           "seconds"))
+    data.meta["boot_per_gps"] = clock.boot_per_gps
+    return clock
+
+
+def _reference_yaw(data: LogData) -> None:
+    """A log whose compass read zero throughout: the autopilot's yaw is not a heading, so ATT's
+    yaw is turned by the offset GNSS shows (``companion.logs.heading``), said in ``issues``;
+    without enough motion to measure it, said too (the start heading is then the autopilot's)."""
+    fixes = [f for f in data.gnss if f.fix_type >= 3]
+    found = None
+    if data.imu and data.attitude and fixes:
+        found = measure_heading_offset(
+            np.array([s.t_s for s in data.imu]), np.array([s.accel_mps2 for s in data.imu]),
+            np.array([a.t_s for a in data.attitude]),
+            np.array([a.euler_rad for a in data.attitude]),
+            np.array([f.t_s for f in fixes]), np.array([f.vel_ned_mps for f in fixes]))
+    if found is None:
+        data.issues.append(ParseIssue("MAG", "the compass read zero throughout: the autopilot's "
+                                             "yaw is not a heading, and too little motion to "
+                                             "measure its offset from GNSS"))
+        return
+    turn = np.array([0.0, 0.0, found.offset_rad])
+    data.attitude = [dataclasses.replace(a, euler_rad=a.euler_rad + turn) for a in data.attitude]
+    data.meta["yaw_offset_rad"] = found.offset_rad
+    data.issues.append(ParseIssue("MAG", f"the compass read zero throughout: the autopilot's yaw "
+                                         f"is not a heading; turned by "
+                                         f"{math.degrees(found.offset_rad):+.1f} deg, measured "
+                                         f"from GNSS velocity changes against the specific "
+                                         f"force ({found.windows} windows, t={found.t0_s:.1f}-"
+                                         f"{found.t1_s:.1f} s, agreement {found.agreement:.2f})"))
 
 
 def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) -> None:
@@ -319,11 +419,12 @@ def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) ->
     data.meta["imu"] = why
 
 
-def _take_gnss(msgs: dict[int, list[object]], gpa_by_time: dict[tuple[int, float], object],
-               undulation_m: float, data: LogData) -> None:
+def _take_gnss(msgs: dict[int, list[object]], accuracies: _Accuracies,
+               undulation_m: float, clock: BootClock, data: LogData) -> None:
     if not msgs:
         return
-    streams = {i: [_gnss_fix(m, gpa_by_time.get((i, _time_s(m))), undulation_m) for m in ms]
+    streams = {i: [_gnss_fix(m, accuracies.at(i, _time_s(m)), undulation_m, clock)
+                   for m in ms]
                for i, ms in msgs.items()}
     best, why = choose_gnss(streams)
     if len(streams) > 1:
@@ -334,12 +435,12 @@ def _take_gnss(msgs: dict[int, list[object]], gpa_by_time: dict[tuple[int, float
 
 def _take_reference(ekf: dict[str, list[object]], positions: dict[str, list[object]],
                     origin: tuple[float, float, float] | None, undulation_m: float,
-                    data: LogData) -> None:
+                    clock: BootClock, data: LogData) -> None:
     """The EKF solution placed by its origin (ORGN); without one, the autopilot's geodetic
     position output (POS, else AHR2), said in ``issues``; else no reference, said too."""
     source = next((name for name in EKF_MESSAGES if ekf[name]), None)
     if source is not None and origin is not None:
-        data.reference = _reference(source, ekf[source], origin)
+        data.reference = _reference(source, ekf[source], origin, clock)
         data.meta["ekf_origin_deg"] = (math.degrees(origin[0]), math.degrees(origin[1]),
                                        origin[2])
         return
@@ -351,13 +452,13 @@ def _take_reference(ekf: dict[str, list[object]], positions: dict[str, list[obje
     data.issues.append(ParseIssue("reference", f"{why}: reference from {fallback} "
                                                f"({POSITION_MESSAGES[fallback]})"))
     data.reference = _position_reference(fallback, positions[fallback], undulation_m,
-                                         data.attitude)
+                                         data.attitude, clock)
 
 
 def _position_reference(source: str, msgs: list[object], undulation_m: float,
-                        attitude: list[AttitudeSample]) -> Reference:
+                        attitude: list[AttitudeSample], clock: BootClock) -> Reference:
     """Geodetic positions as logged (MSL + N); no velocity; attitude from ATT (AHR2 its own)."""
-    t = np.array([_time_s(m) for m in msgs])
+    t = np.array([clock.gps_seconds(_time_s(m)) for m in msgs])
     if source == "AHR2":
         euler = np.array([[m.Roll, m.Pitch, m.Yaw] for m in msgs], dtype=float)
     else:
@@ -370,7 +471,8 @@ def _position_reference(source: str, msgs: list[object], undulation_m: float,
         vel_ned_mps=np.full((len(t), 3), np.nan), euler_deg=euler)
 
 
-def _reference(source: str, msgs: list[object], origin: tuple[float, float, float]) -> Reference:
+def _reference(source: str, msgs: list[object], origin: tuple[float, float, float],
+               clock: BootClock) -> Reference:
     """EKF NED position from the origin -> geodetic (WGS-84 tangent plane; ArduPilot's own
     spherical conversion differs by < 1 mm within 100 m of the origin)."""
     n = len(msgs)
@@ -380,7 +482,7 @@ def _reference(source: str, msgs: list[object], origin: tuple[float, float, floa
         lat[i], lon[i], h[i] = math.degrees(la), math.degrees(lo), hh
     return Reference(
         source=source,
-        t_s=np.array([_time_s(m) for m in msgs]),
+        t_s=np.array([clock.gps_seconds(_time_s(m)) for m in msgs]),
         lat_deg=lat, lon_deg=lon, height_m=h,
         vel_ned_mps=np.array([[m.VN, m.VE, m.VD] for m in msgs], dtype=float),
         euler_deg=np.array([[m.Roll, m.Pitch, m.Yaw] for m in msgs], dtype=float),
