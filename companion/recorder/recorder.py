@@ -331,15 +331,17 @@ class Recorder:
         return shutil.disk_usage(path).free < self.cfg.min_free_bytes
 
     def _halt(self, reason: str, detail: str) -> None:
-        """Stop recording for good (navigation goes on); one event."""
+        """Stop recording for good (navigation goes on); one event, sent before ``status``
+        says stopped, so whoever sees the status has the event too (a loaded machine showed
+        the status first)."""
         self._active = False
         self._queue.clear()
         if self.status.startswith("stopped"):
             return
-        self.status = f"stopped: {reason}"
         self.counters[f"stopped_{reason}"] += 1
         log.error("recording stopped (%s): %s", reason, detail)
         self._notify("recording_stopped", f"{reason}: {detail}")
+        self.status = f"stopped: {reason}"
 
     def _notify(self, kind: str, detail: str) -> None:
         if self.on_event is None:

@@ -178,9 +178,17 @@ def _check_stops_on_full_disk(rec: Recorder, events: list) -> None:
 def test_disk_full_stops_recording_injected_enospc(small_cfg):
     room = [300_000]
     events: list = []
-    rec = Recorder(small_cfg, opener=lambda p: _FullDisk(p, room),
-                   on_event=lambda kind, detail: events.append((kind, detail)))
+    status_then: list[str] = []
+
+    def on_event(kind: str, detail: str) -> None:
+        status_then.append(rec.status)
+        events.append((kind, detail))
+
+    rec = Recorder(small_cfg, opener=lambda p: _FullDisk(p, room), on_event=on_event)
     _check_stops_on_full_disk(rec, events)
+    # the event goes out before the status says stopped: a poller of the status has it (under
+    # load the status was seen first and the event list was still short)
+    assert not status_then[1].startswith("stopped")
 
 
 @contextlib.contextmanager
