@@ -257,23 +257,23 @@ def test_a_wandering_ins_attitude_is_pulled_back_not_refused(flight_data):
     assert abs(roll_err) < math.radians(2.0)
 
 
-def test_imu_below_the_strapdown_rate_is_not_integrated():
-    """An 8 Hz IMU (the auterion fmuv3 ULog) with good GNSS: no start, and the status says why."""
-    params = NavParams()
-    pipe = Pipeline(params, InitConfig(mode="gnss"))
+def _feed_8hz_at_rest(pipe: Pipeline) -> Pipeline:
+    """10 s of an 8 Hz IMU at rest with ATTITUDE, and GNSS at 4 Hz."""
     for k in range(80):
         t = k / 8.0
         pipe.imu(ImuSample(t, np.array([0.0, 0.0, -9.81]), np.zeros(3), 0.125))
         pipe.attitude(t, np.zeros(3))
         if k % 2 == 0:
             pipe.gnss(GnssFix(t, 47.0, 8.0, 500.0, np.zeros(3), 1.0, 2.0, 0.2))
+    return pipe
+
+
+def test_imu_below_the_strapdown_rate_is_not_integrated():
+    """An 8 Hz IMU (the auterion fmuv3 ULog) with good GNSS: no start, and the status says why."""
+    params = NavParams()
+    pipe = _feed_8hz_at_rest(Pipeline(params, InitConfig(mode="gnss")))
     assert pipe.filter is None
     assert "IMU at 8.0 Hz is below nav.strapdown_min_rate_hz = 20 Hz" in pipe.status
-    ok = Pipeline(replace(params, strapdown_min_rate_hz=5.0), InitConfig(mode="gnss"))
-    for k in range(80):
-        t = k / 8.0
-        ok.imu(ImuSample(t, np.array([0.0, 0.0, -9.81]), np.zeros(3), 0.125))
-        ok.attitude(t, np.zeros(3))
-        if k % 2 == 0:
-            ok.gnss(GnssFix(t, 47.0, 8.0, 500.0, np.zeros(3), 1.0, 2.0, 0.2))
+    ok = _feed_8hz_at_rest(Pipeline(replace(params, strapdown_min_rate_hz=5.0),
+                                    InitConfig(mode="gnss")))
     assert ok.filter is not None
