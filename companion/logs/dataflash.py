@@ -79,9 +79,7 @@ TAKEN = {
     "GPA": ("HAcc", "VAcc", "SAcc"),
     "BARO": ("Alt",),
     "ATT": ("Roll", "Pitch", "Yaw"),
-    "XKF1": ("Roll", "Pitch", "Yaw", "VN", "VE", "VD", "PN", "PE", "PD"),
-    "NKF1": ("Roll", "Pitch", "Yaw", "VN", "VE", "VD", "PN", "PE", "PD"),
-    "EKF1": ("Roll", "Pitch", "Yaw", "VN", "VE", "VD", "PN", "PE", "PD"),
+    **dict.fromkeys(EKF_MESSAGES, ("Roll", "Pitch", "Yaw", "VN", "VE", "VD", "PN", "PE", "PD")),
     "POS": ("Lat", "Lng", "Alt"),
     "AHR2": ("Roll", "Pitch", "Yaw", "Lat", "Lng", "Alt"),
     "ORGN": ("Type", "Lat", "Lng", "Alt"),
@@ -284,6 +282,7 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     origin: tuple[float, float, float] | None = None
     skipped = TalliedIssues(data.issues, "damaged stretch(es) skipped")
     unusable = TalliedIssues(data.issues, "message(s) of a damaged format skipped")
+    verdicts: dict[object, str] = {}
     trim = [0.0, 0.0, 0.0]
     compass = {"logged": 0, "nonzero": 0}
     index = 0
@@ -305,7 +304,9 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
         if progress is not None and index % 5000 == 0:
             progress(reader.offset / max(reader.data_len, 1))
         name = m.get_type()
-        if why := _unusable(m, name):
+        if (why := verdicts.get(m.fmt)) is None:  # it depends on the FMT alone: once per type
+            why = verdicts[m.fmt] = _unusable(m, name)
+        if why:
             unusable.add(f"byte {before} (message {index})", f"{name}: {why}: skipped")
             continue
         if (i := _instance(m, name, "IMU")) is not None:

@@ -39,7 +39,7 @@ from companion.nav.params import NavParams
 from companion.service.camera import ScheduledFrameSource
 from companion.service.config import ServiceConfig
 from companion.service.health import Health
-from companion.service.service import Service, ServiceObserver
+from companion.service.service import STOP_SIGNALS, Service, ServiceObserver
 from companion.shipped import shipped
 from companion.sim import sensors
 from companion.sim.run import Scenario, SensorData, simulate
@@ -199,7 +199,7 @@ def parent_alive(parent_pid: int) -> bool:
     return os.getppid() == parent_pid
 
 
-def _put_while_parent(out: Any, item: Any, parent_pid: int) -> bool:
+def put_while_parent(out: Any, item: Any, parent_pid: int) -> bool:
     """``out.put(item)``, waiting no longer than the parent lives; False when it is gone."""
     while parent_alive(parent_pid):
         try:
@@ -236,9 +236,9 @@ def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, ou
         images = [render(row) for row in poses]
         ready.set()
         for row, image in zip(poses, images, strict=True):
-            if not _put_while_parent(out, (float(row[0]), image), parent_pid):
+            if not put_while_parent(out, (float(row[0]), image), parent_pid):
                 return
-        _put_while_parent(out, None, parent_pid)
+        put_while_parent(out, None, parent_pid)
         return
     ready.set()
     render_sim_s = 0.0
@@ -252,9 +252,9 @@ def _render_frames(poses: np.ndarray, seed: int, clock: ScaledClock, t0: Any, ou
             start = time.monotonic()
             image = render(row)
             render_sim_s = (time.monotonic() - start) * clock.speedup
-        if not _put_while_parent(out, (float(row[0]), image), parent_pid):
+        if not put_while_parent(out, (float(row[0]), image), parent_pid):
             return
-    _put_while_parent(out, None, parent_pid)
+    put_while_parent(out, None, parent_pid)
 
 
 class SimCamera:
@@ -359,7 +359,6 @@ class Progress:
             self.stream.write("\n")
 
 
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 async def fly(plan: LoopbackPlan, data: SensorData, truth: Truth, clock: ScaledClock,

@@ -16,6 +16,7 @@ import os
 import queue
 import threading
 
+from companion.loopback.flight import die_with_parent, parent_alive, put_while_parent
 from companion.loopback.gcs import Pose
 from companion.service.camera import WAIT_SLICE_S
 from companion.types import Frame
@@ -37,14 +38,16 @@ def _render(calibration: str, image_dir: str, seed: int, poses: object, out: obj
     photometric = Photometric()
     rng = np.random.default_rng(seed + 1000)
     parent = os.getppid()
-    while os.getppid() == parent:
+    die_with_parent(parent)
+    while parent_alive(parent):
         try:
             request = poses.get(timeout=1.0)
         except queue.Empty:
             continue
         t_s, lat, lon, agl, roll, pitch, yaw = request
-        out.put((t_s, render_view(source, camera, lat, lon, agl, roll, pitch, yaw, photometric,
-                                  rng)))
+        image = render_view(source, camera, lat, lon, agl, roll, pitch, yaw, photometric, rng)
+        if not put_while_parent(out, (t_s, image), parent):
+            return
 
 
 class TruthCamera:

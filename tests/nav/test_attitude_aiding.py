@@ -13,12 +13,12 @@ from companion.nav.aiding import Nominal, Rejected
 from companion.nav.aiding.attitude import (
     AttitudeFix,
     attitude_model,
-    dcm_euler,
     measurement_variances,
 )
 from companion.nav.filter import NavFilter
 from companion.nav.params import NavParams
 from companion.nav.rotations import (
+    dcm_to_euler,
     euler_to_dcm,
     euler_to_quat,
     quat_mult,
@@ -61,8 +61,8 @@ def test_trim_turns_the_vehicle_attitude_into_the_imu_frame() -> None:
     given, an INS in the IMU frame sees no innovation; without it, the trim itself."""
     trim = (0.012, -0.017, 0.0)
     c_imu = euler_to_dcm(0.1, 0.05, 1.0)
-    vehicle = dcm_euler(c_imu @ euler_to_dcm(*trim).T)
-    x = Nominal(_ins(euler_to_quat(*dcm_euler(c_imu))))
+    vehicle = dcm_to_euler(c_imu @ euler_to_dcm(*trim).T)
+    x = Nominal(_ins(euler_to_quat(*dcm_to_euler(c_imu))))
     with_trim = attitude_model(x, AttitudeFix(0.0, vehicle), NavParams(attitude_trim_rad=trim))
     assert np.abs(with_trim.innovation).max() < 1e-12
     without = attitude_model(x, AttitudeFix(0.0, vehicle), NavParams())

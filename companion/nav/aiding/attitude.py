@@ -27,7 +27,7 @@ from companion.nav.aiding import Measurement, Nominal, Rejected
 from companion.nav.aiding.optical import heading_row
 from companion.nav.errormodel import ATT, N_STATES
 from companion.nav.params import NavParams
-from companion.nav.rotations import euler_to_dcm, wrap_pi
+from companion.nav.rotations import dcm_to_euler, euler_to_dcm, wrap_pi
 
 MIN_COS_PITCH = 0.1  # beyond ~84 deg of pitch, roll and yaw are not defined well enough
 
@@ -53,12 +53,6 @@ def attitude_rows(c_nb: np.ndarray) -> np.ndarray:
     h[1, ATT.start + 1] = c[0, 0] / cos_pitch
     h[2] = heading_row(c)[0]
     return h
-
-
-def dcm_euler(c_nb: np.ndarray) -> tuple[float, float, float]:
-    """ZYX roll, pitch, yaw of a DCM (Groves 2013 eq. 2.23)."""
-    return (math.atan2(c_nb[2, 1], c_nb[2, 2]), -math.asin(max(-1.0, min(1.0, c_nb[2, 0]))),
-            math.atan2(c_nb[1, 0], c_nb[0, 0]))
 
 
 def measurement_variances(params: NavParams) -> tuple[float, float]:
@@ -88,10 +82,10 @@ def attitude_model(x: Nominal, z: AttitudeFix, params: NavParams) -> Measurement
     # C_vb the trim rotation (a level vehicle frame has the IMU at the trim angles)
     if any(params.attitude_trim_rad):
         c_meas = euler_to_dcm(*euler) @ euler_to_dcm(*params.attitude_trim_rad)
-        euler = np.array(dcm_euler(c_meas))
+        euler = dcm_to_euler(c_meas)
     if 1.0 - c[2, 0] ** 2 < MIN_COS_PITCH**2 or math.cos(euler[1]) < MIN_COS_PITCH:
         raise Rejected("attitude_singular_pitch")
-    predicted = dcm_euler(c)
+    predicted = dcm_to_euler(c)
     n = 3 if params.attitude_aiding == "roll_pitch_yaw" else 2
     innov = np.array([wrap_pi(float(euler[i]) - predicted[i]) for i in range(n)])
     var_tilt, var_yaw = measurement_variances(params)
