@@ -46,11 +46,12 @@ from companion.types import GnssFix, ImuSample
 
 log = logging.getLogger(__name__)
 
+ACK_WAIT_S = 10.0  # a COMMAND_ACK later than this after our command is not taken as its answer
 WARN_EVERY_S = 10.0  # a kind of suspicious frame is logged at most this often (all are counted)
 SIGNATURE_REJECTED = "Invalid signature"  # pymavlink's BAD_DATA reason: unsigned or bad signature
 SUSPICIOUS = ("origin_null_island", "origin_bad_position", "origin_implausible",
               "origin_change_unconfirmed", "boot_time_", "reboot_held_off", "ignored_address",
-              "signature_rejected")
+              "signature_rejected", "gnss_time_")
 
 AUTOPILOT_KINDS = {
     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
@@ -120,10 +121,12 @@ class MavlinkLink:
         self._next_stall_check_s = 0.0
         self._stall_wait_s = options.stall_s
         self._pending_sync_ns: dict[int, None] = {}
+        self._awaiting_ack: dict[int, float] = {}  # command -> when we last sent it
         self._last_imu_boot_s: float | None = None
         self._last_imu_arrival_s = 0.0
         self._last_gps_key: object = None
         self._unix_minus_boot_us: int | None = None
+        self._gps_stamped = False  # a fix of this boot carried a usable time
         self._conn = None
         self._conn_failing = False
         self._tcpin = self.options.connect.startswith("tcpin:")
@@ -239,6 +242,8 @@ class MavlinkLink:
                 return
             if self.raw_tap is not None:
                 self.raw_tap(msg.get_msgbuf(), self.clock(), False)
+            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+                self._awaiting_ack[msg.command] = self.clock()
 
     # ----- I/O thread -------------------------------------------------------------------
     def _emit(self, item: LinkItem) -> None:
@@ -507,6 +512,7 @@ class MavlinkLink:
         self.origin_gate.forget()
         self.origin = None
         self._unix_minus_boot_us = None
+        self._gps_stamped = False
         self._restart_after("autopilot reboot")
         self._event("reboot", why)
 
@@ -544,12 +550,29 @@ class MavlinkLink:
             return
         self._last_gps_key = key
         fix = decode_gps_raw_int(msg, self._gnss_options)
-        boot_s = gps_time_boot_s(msg.time_usec, self._unix_minus_boot_us)
-        fix.t_s = now if boot_s is None else self.mapper.to_companion(boot_s, now)
+        fix.t_s = self._gps_time(msg.time_usec, now)
         if self.origin is None and self.origin_gate.position is None:
             self._next_origin_req_s = now  # an origin refused as unverified can be judged now
         self.origin_gate.position = (fix.lat_deg, fix.lon_deg)
         self._emit(fix)
+
+    def _gps_time(self, time_usec: int, now: float) -> float:
+        """Companion time of a fix, or ``Rejected`` when its stamp cannot be the autopilot's:
+        mapped ahead of its arrival by more than ``reboot_threshold_s`` (the transport and
+        mapping slack), or missing once this boot's fixes carried one. A forged fix with a
+        random stamp was taken "now" before (``tools/fuzz.py``: 7 000 a second, a spoofing
+        suspicion per burst). A fix without a time (PX4 SIH) is stamped on arrival."""
+        boot_s = gps_time_boot_s(time_usec, self._unix_minus_boot_us)
+        if boot_s is None:
+            if self._gps_stamped:
+                raise Rejected("gnss_time_missing", f"time_usec={time_usec} after stamped fixes")
+            return now
+        offset_s = self.mapper.offset_s(now)
+        if offset_s is not None and boot_s - offset_s - now > self.options.reboot_threshold_s:
+            raise Rejected("gnss_time_ahead", f"fix stamped {boot_s - offset_s - now:.3g} s "
+                           "after its arrival")
+        self._gps_stamped = True
+        return self.mapper.to_companion(boot_s, now)
 
     def _on_attitude(self, msg: object, now: float) -> None:
         boot_s, euler = decode_attitude(msg)
@@ -601,10 +624,18 @@ class MavlinkLink:
         if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE:  # our origin polling: count only
             self.counters[f"request_message_{result}"] += 1
             return
+        if msg.command == mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN:
+            self._next_origin_req_s = 0.0  # whoever set it: ask for the new origin
+        sent_s = self._awaiting_ack.get(msg.command)
+        if sent_s is None or now - sent_s > ACK_WAIT_S:
+            # another sender's command (a GCS's, seen through a router) or a forgery: counted,
+            # never one log line each (the fuzz bench forged 7 000)
+            self.counters["ack_not_ours"] += 1
+            return
+        if msg.result != mavlink.MAV_RESULT_IN_PROGRESS:
+            del self._awaiting_ack[msg.command]
         cmd = mavlink.enums["MAV_CMD"].get(msg.command)
         self._event("command_ack", f"{cmd.name if cmd else msg.command} {result}")
-        if msg.command == mavlink.MAV_CMD_DO_SET_GLOBAL_ORIGIN:
-            self._next_origin_req_s = 0.0
 
     _HANDLERS: ClassVar[dict[str, Callable[[MavlinkLink, object, float], None]]] = {
         **dict.fromkeys(IMU_MESSAGES, _on_imu),

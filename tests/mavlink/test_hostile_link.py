@@ -216,6 +216,60 @@ async def test_forged_low_boot_times_cause_no_reboot_storm_a_real_reboot_is_seen
         await link.close()
 
 
+@run_async
+async def test_forged_fixes_stamped_ahead_or_unstamped_are_refused_real_ones_pass(
+        udp_port, encoder):
+    """Fixes far from the vehicle with a random stamp (``tools/fuzz.py``'s forgeries) were taken
+    as "now" and set off a spoofing suspicion per burst; real fixes keep coming through."""
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}", imu_gap_s=10.0))
+    await link.start()
+    ap = _raw_peer(udp_port)
+    try:
+        ap.send(encoder(_heartbeat()))
+        await collect(link, lambda it: bool(events(it, "vehicle")))
+        real = _Stepper(100.0)
+        await _stream(ap, encoder, 0.3, real, None)  # the boot timeline, mapped on arrival
+        fixes: list[GnssFix] = []
+        for k in range(10):
+            ap.send(encoder(_fix(47.2, 8.5, real.now() - 0.1)))
+            ap.send(encoder(_fix(47.3, 8.6, real.now() + 1000.0 * (k + 1))))
+            ap.send(encoder(_fix(47.3, 8.6, 0.0)))
+            fixes += [it for it in await collect(link, lambda it: count(it, GnssFix) >= 1,
+                                                 timeout_s=2.0) if isinstance(it, GnssFix)]
+            await _stream(ap, encoder, 0.05, real, None)
+        await wait_for(lambda: link.counters["gnss_time_missing"] == 10, "unstamped", link)
+        assert link.counters["gnss_time_ahead"] == 10
+        assert len(fixes) == 10
+        assert all(abs(f.lat_deg - 47.2) < 1e-6 for f in fixes)  # not one forgery
+    finally:
+        ap.close()
+        await link.close()
+
+
+@run_async
+async def test_an_ack_for_a_command_we_never_sent_is_counted_not_logged(udp_port, encoder):
+    """The fuzz bench's forged COMMAND_ACKs each made an info log line and an event (7 442)."""
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"))
+    await link.start()
+    ap = _raw_peer(udp_port)
+    try:
+        ap.send(encoder(_heartbeat()))
+        await collect(link, lambda it: bool(events(it, "vehicle")))
+        for _ in range(50):
+            ap.send(encoder(mavlink.MAVLink_command_ack_message(
+                mavlink.MAV_CMD_SET_EKF_SOURCE_SET, mavlink.MAV_RESULT_ACCEPTED)))
+        await wait_for(lambda: link.counters["ack_not_ours"] == 50, "counted", link)
+        link.send(link._command_long(mavlink.MAV_CMD_SET_EKF_SOURCE_SET, 2))
+        ap.send(encoder(mavlink.MAVLink_command_ack_message(
+            mavlink.MAV_CMD_SET_EKF_SOURCE_SET, mavlink.MAV_RESULT_ACCEPTED)))
+        items = await collect(link, lambda it: bool(events(it, "command_ack")))
+        assert [e.detail for e in events(items, "command_ack")] == \
+            ["MAV_CMD_SET_EKF_SOURCE_SET MAV_RESULT_ACCEPTED"]
+    finally:
+        ap.close()
+        await link.close()
+
+
 def _vpe_state(link: MavlinkLink, t_s: float) -> NavState:
     o = link.origin
     return NavState(t_s, o.lat_deg + 1e-5, o.lon_deg, o.height_m, np.zeros(3),

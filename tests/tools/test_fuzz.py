@@ -30,6 +30,11 @@ def test_hostile_frames_at_a_running_service():
     assert tally.cases == 6000
     assert tally.escapes == 0 and tally.hangs == 0, tally.examples
     assert len(tally.recovery_s) == 1 and tally.recovery_s[0] < 12.0
+    # forged fixes with random stamps were taken "now": a spoofing suspicion per burst, the
+    # INS coasting 10 sigma away (the 10^6 run); now refused at the link by their stamps
+    assert tally.figures["link_counters"]["gnss_time_ahead"] > 0
+    assert all(gnss != "spoof_suspected" for _, gnss, _ in tally.figures["health"])
+    assert max(tally.figures["max_error_per_burst_sigma"]) < 4.0
 
 
 def test_damaged_files_at_replay():

@@ -202,6 +202,7 @@ def run(plan: Plan) -> Tally:
     _score(tally, plan, observed, truth, t0_s, sorted(bursts), [t + offset_s for t in start_s],
            offset_s)
     tally.figures["service_counters"] = {k: v for k, v in sorted(service.counters.items())}
+    tally.figures["link_counters"] = dict(service.link.counters.most_common(25))
     tally.figures["pipeline_counters"] = dict(service.pipeline.counters.most_common(25))
     tally.figures["health"] = [(round(t - t0_s, 1), h.gnss, h.filter)
                                for t, h in observed.health_changes]
