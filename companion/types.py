@@ -47,6 +47,18 @@ class GnssFix:
     sigma_vel_mps: float = float("nan")
     fix_type: int = 3
     satellites: int = 0
+    # an error the fix is known to have at least (m; the barometer's witness of a glitch): the
+    # filter keeps its horizontal position variance at least its square when it fuses the fix
+    error_floor_m: float = 0.0
+
+
+@dataclass(slots=True)
+class BaroSample:
+    """A barometric altitude (m, on the barometer's own datum: the autopilot's baro reference
+    in a log, the standard-atmosphere pressure altitude over MAVLink)."""
+
+    t_s: float
+    alt_m: float
 
 
 @dataclass(slots=True)

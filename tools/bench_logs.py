@@ -9,8 +9,10 @@ the bench. Per log: vehicle (the log's own name for it), IMU and GNSS rates, spa
 GNSS accepted %, spoofing claims, times GNSS was followed after an inconsistency (INS
 re-aligned), resets, median / p95 / max horizontal distance from the
 estimate to the log's 3-D fixes, mean NIS of the accepted fixes, and the replay's status. The
-distance is to every fix the log holds, a glitch included: a glitch that is correctly rejected
-shows as a large max with a small median, which is why the median and p95 are given too.
+distance is to every fix the log holds but those the filter de-weighted because the barometer
+showed their height off (counted in "baro de-weighted": a glitch, ``evidence.BaroWitness``); a
+shorter glitch that is correctly rejected shows as a large max with a small median, which is why
+the median and p95 are given too.
 ``--json`` writes the rows and the totals with the same keys as the table.
 """
 
@@ -39,7 +41,8 @@ COLUMNS = (  # (key, heading, format)
     ("gnss_hz", "GNSS Hz", "{:.1f}"), ("span_s", "span s", "{:.0f}"),
     ("estimates", "estimates", "{}"), ("gnss_accepted_pct", "GNSS accepted %", "{:.1f}"),
     ("spoof_claims", "spoofing claims", "{}"),
-    ("gnss_followed", "GNSS followed (inconsistent)", "{}"), ("resets", "resets", "{}"),
+    ("gnss_followed", "GNSS followed (inconsistent)", "{}"),
+    ("gnss_deweighted", "baro de-weighted", "{}"), ("resets", "resets", "{}"),
     ("dist_median_m", "median m", "{:.2f}"), ("dist_p95_m", "p95 m", "{:.2f}"),
     ("dist_max_m", "max m", "{:.1f}"), ("nis_mean", "NIS mean", "{:.2f}"),
     ("status", "status", "{}"))
@@ -70,10 +73,11 @@ def vehicle_of(path: Path, fmt: str) -> str:
     return "-"
 
 
-def gnss_reference(data: LogData) -> Reference:
-    """The log's 3-D fixes as a reference trajectory (position only)."""
+def gnss_reference(data: LogData, leave_out_s: frozenset[float] = frozenset()) -> Reference:
+    """The log's 3-D fixes as a reference trajectory (position only), but those at
+    ``leave_out_s``."""
     fixes = [f for f in data.gnss if f.fix_type >= 3 and math.isfinite(f.lat_deg)
-             and math.isfinite(f.lon_deg)]
+             and math.isfinite(f.lon_deg) and f.t_s not in leave_out_s]
     n = len(fixes)
     return Reference("log GNSS", np.array([f.t_s for f in fixes]),
                      np.array([f.lat_deg for f in fixes]), np.array([f.lon_deg for f in fixes]),
@@ -92,7 +96,8 @@ def measure(data: LogData, result: ReplayResult) -> dict[str, Any]:
     """The row's figures from a finished replay."""
     innov = result.innovations
     nis = [i.nis for i in innov if i.accepted and math.isfinite(i.nis)]
-    c = compare(result.estimates, gnss_reference(data))
+    deweighted = frozenset(i.t_s for i in innov if i.deweighted)
+    c = compare(result.estimates, gnss_reference(data, deweighted))
     dist = np.hypot(c.d_ned_m[:, 0], c.d_ned_m[:, 1]) if len(c) else np.empty(0)
     dist = dist[np.isfinite(dist)]
 
@@ -105,6 +110,7 @@ def measure(data: LogData, result: ReplayResult) -> dict[str, Any]:
         if innov else math.nan,
         "spoof_claims": int(result.counters.get("gnss_spoof_suspected", 0)),
         "gnss_followed": int(result.counters.get("gnss_followed_inconsistent", 0)),
+        "gnss_deweighted": len(deweighted),
         "resets": sum(v for k, v in result.counters.items() if k.startswith("reset_")),
         "dist_median_m": pct(50), "dist_p95_m": pct(95), "dist_max_m": pct(100),
         "nis_mean": float(np.mean(nis)) if nis else math.nan,
@@ -112,14 +118,19 @@ def measure(data: LogData, result: ReplayResult) -> dict[str, Any]:
     }
 
 
+COUNTS = ("estimates", "spoof_claims", "gnss_followed", "gnss_deweighted", "resets")
+
+
+def empty_row(path: Path) -> dict[str, Any]:
+    """A row for a log with nothing measured yet: counts 0, figures NaN."""
+    row: dict[str, Any] = {key: math.nan for key, _, _ in COLUMNS}
+    row.update({key: 0 for key in COUNTS}, log=path.name, vehicle="-", status="")
+    return row
+
+
 def bench_one(path: Path, init_mode: str) -> dict[str, Any]:
     """One log's row; a log that cannot be read or started says why in ``status``."""
-    row: dict[str, Any] = {"log": path.name, "vehicle": "-", "imu_hz": math.nan,
-                           "gnss_hz": math.nan, "span_s": math.nan, "estimates": 0,
-                           "gnss_accepted_pct": math.nan, "spoof_claims": 0, "gnss_followed": 0,
-                           "resets": 0,
-                           "dist_median_m": math.nan, "dist_p95_m": math.nan,
-                           "dist_max_m": math.nan, "nis_mean": math.nan, "status": ""}
+    row = empty_row(path)
     try:
         fmt = detect_format(path)
         row["vehicle"] = vehicle_of(path, fmt)
@@ -161,10 +172,7 @@ def bench_log(path: Path, init_mode: str = "auto", timeout_s: float = 600.0) -> 
                else f"died: exit code {proc.exitcode}"}
     proc.kill()
     proc.join()
-    base = {key: math.nan for key, _, _ in COLUMNS}
-    base.update(log=path.name, vehicle="-", estimates=0, spoof_claims=0, gnss_followed=0,
-                resets=0)
-    return {**base, **row, "path": str(path)}
+    return {**empty_row(path), **row, "path": str(path)}
 
 
 def totals(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -177,11 +185,8 @@ def totals(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {"log": f"{len(rows)} logs", "vehicle": f"{len(ran)} navigated",
             "imu_hz": math.nan, "gnss_hz": math.nan,
             "span_s": sum(r["span_s"] for r in rows if math.isfinite(r["span_s"])),
-            "estimates": sum(r["estimates"] for r in rows),
+            **{key: sum(r[key] for r in rows) for key in COUNTS},
             "gnss_accepted_pct": math.nan,
-            "spoof_claims": sum(r["spoof_claims"] for r in rows),
-            "gnss_followed": sum(r["gnss_followed"] for r in rows),
-            "resets": sum(r["resets"] for r in rows),
             "dist_median_m": worst("dist_median_m"), "dist_p95_m": worst("dist_p95_m"),
             "dist_max_m": worst("dist_max_m"), "nis_mean": math.nan,
             "status": f"{sum(r['status'].startswith(('raised', 'timeout', 'died')) for r in rows)}"

@@ -36,8 +36,8 @@ ATTITUDE_REJECTS_TO_INFLATE = 3  # consecutive refusals of the autopilot's attit
 
 
 # the methods whose calls are recorded as events (and so may be replayed)
-INPUT_KINDS = frozenset({"imu", "gnss", "attitude", "vision", "speed", "reset", "reposition",
-                         "block_gnss", "unblock_gnss"})
+INPUT_KINDS = frozenset({"imu", "gnss", "attitude", "baro", "vision", "speed", "reset",
+                         "reposition", "block_gnss", "unblock_gnss"})
 
 
 @dataclass
@@ -173,6 +173,17 @@ class Pipeline:
             self._fuse_gnss(fix)
         else:
             self._pending_gnss.append(fix)
+
+    def baro(self, t_s: float, alt_m: float) -> None:
+        """A barometric altitude (m, the barometer's own datum): GNSS height's witness, and
+        the height while GNSS height cannot be used (``NavFilter.baro``); counted when fused."""
+        self._record("baro", (t_s, alt_m))
+        if self.filter is None:
+            return
+        result = self.filter.baro(t_s, alt_m)
+        if result is not None:
+            self.counters["baro_accepted" if result.accepted else
+                          f"baro_rejected_{result.reason}"] += 1
 
     def vision(self, fix: VisionFix) -> bool:
         """A map-matching fix, fused at its own (late) capture time; True if accepted."""
@@ -357,6 +368,8 @@ class Pipeline:
             self.counters["gnss_followed_inconsistent"] += 1
         if integrity.readmissions > back:
             self.counters["gnss_readmitted"] += 1
+        if self.filter.gnss_deweighted:
+            self.counters["gnss_baro_deweighted"] += 1
         self.on_gnss(fix, result)
 
     def on_gnss(self, fix: GnssFix, result: UpdateResult) -> None:

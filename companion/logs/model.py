@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.types import GnssFix, ImuSample, SpeedSample
+from companion.types import BaroSample, GnssFix, ImuSample, SpeedSample
 
 
 class LogError(ValueError):
@@ -49,14 +49,6 @@ class TalliedIssues:
     def close(self, where: str) -> None:
         if self.count > self.listed:
             self.issues.append(ParseIssue(where, f"{self.count} {self.kind} in all"))
-
-
-@dataclass(slots=True)
-class BaroSample:
-    """A barometric altitude (m, relative to the autopilot's own baro reference)."""
-
-    t_s: float
-    alt_m: float
 
 
 @dataclass(slots=True)

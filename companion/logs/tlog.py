@@ -41,7 +41,7 @@ from companion.mavlink.decode import AutopilotAttitude
 from companion.mavlink.link import LinkEvent
 from companion.mavlink.offline import OfflineLink
 from companion.mavlink.options import LinkOptions
-from companion.types import GnssFix, ImuSample
+from companion.types import BaroSample, GnssFix, ImuSample
 
 STAMP_LEN = 8
 # Neighbours on each side a stamp is judged against, and how far out of line it may be: logged
@@ -232,6 +232,8 @@ def _collect(link: OfflineLink, data: LogData) -> None:
             gnss.append(item)
         elif isinstance(item, AutopilotAttitude):
             data.attitude.append(AttitudeSample(item.t_s, np.asarray(item.euler_rad)))
+        elif isinstance(item, BaroSample):
+            data.baro.append(item)
         elif isinstance(item, LinkEvent) and item.kind in ("reboot", "imu_gap"):
             data.issues.append(ParseIssue(f"t {item.t_s:.3f} s", f"{item.kind} {item.detail}"))
     if imu and imu[0].dt_s <= 0.0 and len(imu) > 1:

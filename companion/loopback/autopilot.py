@@ -35,7 +35,7 @@ from companion.mavlink._pymavlink import (
     mavutil,
 )
 from companion.mavlink.connection import setup_signing
-from companion.mavlink.decode import GlobalOrigin
+from companion.mavlink.decode import ISA_EXPONENT, ISA_P0_HPA, ISA_T0_OVER_L_M, GlobalOrigin
 from companion.mavlink.output import ardupilot_errors
 from companion.nav import earth
 from companion.nav.earth import G0_MPS2, offset_geodetic
@@ -49,6 +49,7 @@ DEFAULT_INTERVAL_S = {  # used when SET_MESSAGE_INTERVAL asks for the default (0
     mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
     mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.1,
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: 0.2,
 }
 IMU_IDS = (
     mavlink.MAVLINK_MSG_ID_RAW_IMU,
@@ -102,6 +103,10 @@ class AutopilotSource(Protocol):
         """[roll, pitch, yaw] rad of the autopilot's own estimate."""
         ...
 
+    def baro_at(self, t_s: float) -> float | None:
+        """The barometer's altitude (m, standard atmosphere), None without one."""
+        ...
+
 
 class StationarySource:
     """A vehicle at rest, level, heading ``yaw_rad``, with white sensor noise.
@@ -120,6 +125,7 @@ class StationarySource:
         self.dt_s = 1.0 / imu_rate_hz
         self.duration_s = duration_s
         self._rng = np.random.default_rng(seed)
+        self._baro_rng = np.random.default_rng(seed + 1)  # the IMU and GNSS draws stay as they were
         self._k = 0
         lat = math.radians(lat_deg)
         c_bn = np.array([[math.cos(yaw_rad), math.sin(yaw_rad), 0.0],
@@ -145,6 +151,9 @@ class StationarySource:
 
     def attitude_at(self, t_s: float) -> np.ndarray | None:
         return np.array([0.0, 0.0, self.yaw_rad])
+
+    def baro_at(self, t_s: float) -> float | None:
+        return self.height_m + self._baro_rng.normal(0.0, 0.5)
 
 
 def _mm(value_m: float) -> int:
@@ -288,7 +297,7 @@ class SimAutopilot:
             self._pending = None
             self._imu(t_src - self._boot_src_s, accel, gyro)
         for msg_id in (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
-                       mavlink.MAVLINK_MSG_ID_SYSTEM_TIME):
+                       mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE):
             sched = self._streams.get(msg_id)
             if sched is not None and boot_s >= sched.next_s:
                 sched.next_s = max(sched.next_s + sched.interval_s, boot_s)
@@ -325,6 +334,12 @@ class SimAutopilot:
         if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
             self._send(mavlink.MAVLink_system_time_message(
                 round((time.time()) * 1e6), round(boot_s * 1e3) & 0xFFFFFFFF))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE:
+            alt_m = self.source.baro_at(src_now)
+            if alt_m is not None:  # the standard atmosphere (decode.decode_scaled_pressure)
+                p_hpa = ISA_P0_HPA * (1.0 - alt_m / ISA_T0_OVER_L_M) ** (1.0 / ISA_EXPONENT)
+                self._send(mavlink.MAVLink_scaled_pressure_message(
+                    round(boot_s * 1e3) & 0xFFFFFFFF, p_hpa, 0.0, 2000))
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             euler = self.source.attitude_at(src_now)
             if euler is not None:

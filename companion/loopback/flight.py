@@ -120,7 +120,7 @@ def sensor_data(plan: LoopbackPlan, params: NavParams) -> SensorData:
         report_sigmas=True,
     )
     scenario = Scenario(flight=racetrack(plan), imu_rate_hz=plan.imu_rate_hz, gnss=gnss,
-                        optical=None)
+                        optical=None, baro=sensors.BaroConfig(bias_sigma_m=1.0))
     return simulate(scenario, params, np.random.default_rng(plan.seed))
 
 

@@ -165,6 +165,21 @@ def decode_attitude(msg: object) -> tuple[float, np.ndarray]:
     return msg.time_boot_ms * 1e-3, euler
 
 
+ISA_P0_HPA = 1013.25  # standard-atmosphere sea-level pressure
+ISA_T0_OVER_L_M = 44330.8  # T0 / L = 288.15 K / 0.0065 K/m
+ISA_EXPONENT = 0.190263  # R L / (g M), US Standard Atmosphere 1976, troposphere
+
+
+def decode_scaled_pressure(msg: object) -> tuple[float, float]:
+    """SCALED_PRESSURE → (time_boot_s, pressure altitude m): h = T0/L (1 - (p/p0)^(RL/gM)),
+    the troposphere of the US Standard Atmosphere 1976; its datum is the standard one, the
+    filter learns the offset to the ellipsoid (``evidence.BaroWitness``)."""
+    p_hpa = float(msg.press_abs)
+    if not (math.isfinite(p_hpa) and 100.0 <= p_hpa <= 1100.0):
+        raise Rejected("baro_bad_pressure", f"press_abs={p_hpa} hPa")
+    return msg.time_boot_ms * 1e-3, ISA_T0_OVER_L_M * (1.0 - (p_hpa / ISA_P0_HPA) ** ISA_EXPONENT)
+
+
 @dataclass(frozen=True, slots=True)
 class GlobalOrigin:
     """The autopilot's EKF origin (GPS_GLOBAL_ORIGIN); ``height_m`` ellipsoidal (MSL + N)."""

@@ -34,6 +34,7 @@ from companion.mavlink.decode import (
     decode_global_origin,
     decode_gps_raw_int,
     decode_imu,
+    decode_scaled_pressure,
     gps_time_boot_s,
 )
 from companion.mavlink.options import LinkOptions
@@ -42,7 +43,7 @@ from companion.mavlink.reboot import RebootDetector, RebootRules
 from companion.mavlink.streams import StreamPlan
 from companion.mavlink.timesync import TimeMapper
 from companion.mavlink.udpin import PeerLock, UdpinConnection
-from companion.types import GnssFix, ImuSample
+from companion.types import BaroSample, GnssFix, ImuSample
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +76,7 @@ class LinkEvent:
     detail: str = ""
 
 
-LinkItem = ImuSample | GnssFix | AutopilotAttitude | GlobalOrigin | LinkEvent
+LinkItem = ImuSample | GnssFix | AutopilotAttitude | BaroSample | GlobalOrigin | LinkEvent
 _CLOSED = object()  # queued by close() to end iteration
 
 
@@ -105,7 +106,7 @@ class MavlinkLink:
         self._next_warn_s: dict[str, float] = {}
         self.plan = StreamPlan(
             options.imu_rate_hz, options.gnss_rate_hz, options.attitude_rate_hz,
-            options.system_time_rate_hz, options.imu_candidates,
+            options.system_time_rate_hz, options.imu_candidates, options.baro_rate_hz,
         )
         self._gnss_options = GnssOptions(options.geoid_undulation_m, options.uere_m)
         self._sysid = options.system_id
@@ -579,6 +580,11 @@ class MavlinkLink:
         self._observe_boot(boot_s, now)
         self._emit(AutopilotAttitude(self.mapper.to_companion(boot_s, now), euler))
 
+    def _on_pressure(self, msg: object, now: float) -> None:
+        boot_s, alt_m = decode_scaled_pressure(msg)
+        self._observe_boot(boot_s, now)
+        self._emit(BaroSample(self.mapper.to_companion(boot_s, now), alt_m))
+
     def _on_system_time(self, msg: object, now: float) -> None:
         self._observe_boot(msg.time_boot_ms * 1e-3, now)
         if msg.time_unix_usec:
@@ -641,6 +647,7 @@ class MavlinkLink:
         **dict.fromkeys(IMU_MESSAGES, _on_imu),
         "GPS_RAW_INT": _on_gps,
         "ATTITUDE": _on_attitude,
+        "SCALED_PRESSURE": _on_pressure,
         "SYSTEM_TIME": _on_system_time,
         "TIMESYNC": _on_timesync,
         "GPS_GLOBAL_ORIGIN": _on_origin,

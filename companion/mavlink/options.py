@@ -36,6 +36,8 @@ class LinkOptions:
     gnss_rate_hz: float = option(5.0, "GPS_RAW_INT stream rate requested", gt=0, max=50)
     attitude_rate_hz: float = option(10.0, "ATTITUDE stream rate requested (initial attitude)",
                                      gt=0, max=400)
+    baro_rate_hz: float = option(5.0, "SCALED_PRESSURE stream rate requested: the barometer, "
+                                      "witness of GNSS height (0 = not asked for)", min=0, max=50)
     geoid_undulation_m: float = option(
         0.0, "geoid height N (m): ellipsoidal height = GPS_RAW_INT MSL altitude + N"
     )

@@ -21,6 +21,7 @@ MSG_IDS = {
     "GPS_RAW_INT": mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
     "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
     "SYSTEM_TIME": mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+    "SCALED_PRESSURE": mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE,
 }
 
 
@@ -41,6 +42,7 @@ class StreamPlan:
     attitude_rate_hz: float = 10.0
     system_time_rate_hz: float = 1.0
     imu_candidates: tuple[str, ...] = IMU_CANDIDATES
+    baro_rate_hz: float = 0.0  # 0: not asked for
     ack_timeout_s: float = 1.0
     max_attempts: int = 3
     status: dict[str, StreamStatus] = field(default_factory=dict)
@@ -76,6 +78,8 @@ class StreamPlan:
             ("ATTITUDE", self.attitude_rate_hz),
             ("SYSTEM_TIME", self.system_time_rate_hz),
         ]
+        if self.baro_rate_hz > 0.0:
+            wanted.append(("SCALED_PRESSURE", self.baro_rate_hz))
         for name, rate_hz in wanted:
             self.status[name] = StreamStatus(name, rate_hz)
 

@@ -21,6 +21,15 @@ third before it ends a suspicion:
   ``integrity_credible_vibration_mps2``, when a sample reached the clipping level
   ``integrity_clip_accel_mps2`` in the last ``integrity_evidence_s``, or when it has coasted
   for ``integrity_credible_coast_s`` without an accepted GNSS or vision fix.
+* ``BaroWitness``: does the barometer contradict the receiver's height? A fix whose height
+  is off the barometer's (once its offset from the ellipsoid is learned from agreeing fixes)
+  beyond the 1-dof chi-square quantile carries an error of at least that size: the filter
+  fuses it with its position variance raised by the disagreement squared on every axis (a
+  receiver that is 100 m off in height is not assumed good horizontally) and without its
+  velocity, and holds the height on the barometer. A de-weighted fix, not a rejection or a
+  spoofing claim: with an INS that cannot be believed either (the erle ``_181_gpsglitch``
+  log: 46 Hz, 3-7 m/s^2 vibration) nothing else bounds the horizontal (coasting: 2.9 km in 69
+  s), and the stated covariance then covers the receiver's error.
 * ``SpoofedTrack``: is GNSS still where the spoofer put it? The latest fix that failed its
   gate *and* contradicted the receiver's previous fix (a glitch, a spoofer's step, a forged fix
   interleaved with real ones) marks the spoofed track, as its innovation against the INS (b,
@@ -38,6 +47,7 @@ Pure bookkeeping, a few float operations per IMU sample (the filter's hot path).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +57,9 @@ from companion.nav.kalman import chi2_threshold
 from companion.nav.params import NavParams
 from companion.types import GnssFix
 
+BARO_OFFSET_FIRST = 5  # fixes averaged for the barometer's first offset
+BARO_MAX_AGE_S = 0.5  # a baro sample further than this from a fix cannot judge it
+BARO_RATE_SPAN_S = 2.0  # the barometer's climb rate is taken over this span
 LOWPASS_TAU_S = 1.0  # vibration is what the specific force does about its 1 s mean
 RATE_TAU_S = 2.0  # averaging time of the sample-rate and vibration estimates
 
@@ -175,6 +188,95 @@ class GnssSelfCheck:
         if t_s - self._last_doubt_t <= self.params.integrity_evidence_s:
             return [self.last_doubt]
         return []
+
+
+class BaroWitness:
+    """Does the barometer contradict the receiver's height? (module docstring, "BaroWitness")
+
+    The barometer's offset from the ellipsoid, ``o = h_gnss - h_baro``, is learned from the
+    fixes it agrees with (the mean of the first ``BARO_OFFSET_FIRST`` fixes, then a first-order
+    low-pass of time constant ``baro_offset_tau_s``, so weather and temperature drift follow).
+    A fix whose d = h_gnss - h_baro - o has d^2 / (sigma_v^2 + baro_var) above the 1-dof
+    chi-square quantile ``1 - integrity_false_alarm`` is contradicted by ``d`` metres. A
+    receiver in a glitch wanders through the right height now and then, so the largest
+    disagreement is held for ``integrity_evidence_s`` and then decays with that time constant
+    (``error_m``); while it lasts no fix moves the offset."""
+
+    def __init__(self, params: NavParams) -> None:
+        self.params = params
+        self._baro: tuple[float, float] | None = None  # (t_s, altitude m) of the latest sample
+        self._recent: deque[tuple[float, float]] = deque()  # the last BARO_RATE_SPAN_S of them
+        self._offset_m = 0.0
+        self._n = 0
+        self._offset_t = -math.inf
+        self._peak = (-math.inf, 0.0)  # (t_s, |d| m) of the largest recent disagreement
+        self.agreement_var_m2 = params.baro_var_m2  # mean d^2 of the agreeing fixes
+        self.fix_interval_s = math.nan  # between the last two fixes checked
+        self.contradictions = 0
+        self._gate = chi2_threshold(1.0 - params.integrity_false_alarm, 1)
+
+    def baro(self, t_s: float, alt_m: float) -> None:
+        if math.isfinite(t_s) and math.isfinite(alt_m):
+            self._baro = (t_s, alt_m)
+            self._recent.append(self._baro)
+            while t_s - self._recent[0][0] > BARO_RATE_SPAN_S:
+                self._recent.popleft()
+
+    def climb_mps(self) -> tuple[float, float]:
+        """Vertical speed (m/s, up) over the last ``BARO_RATE_SPAN_S`` of samples and its
+        variance (NaN: too short a span)."""
+        (t0, a0), (t1, a1) = self._recent[0], self._recent[-1]
+        span = t1 - t0
+        if span < 0.5 * BARO_RATE_SPAN_S:
+            return math.nan, math.nan
+        return (a1 - a0) / span, 2.0 * self.params.baro_var_m2 / (span * span)
+
+    def height_m(self, alt_m: float) -> float | None:
+        """A barometric altitude as an ellipsoidal height, once the offset is learned."""
+        return alt_m + self._offset_m if self._n >= BARO_OFFSET_FIRST else None
+
+    def current_height_m(self, t_s: float) -> float | None:
+        """The latest baro sample as an ellipsoidal height, if within ``BARO_MAX_AGE_S``."""
+        b = self._baro
+        if b is None or abs(t_s - b[0]) > BARO_MAX_AGE_S:
+            return None
+        return self.height_m(b[1])
+
+    def error_m(self, t_s: float) -> float:
+        """The receiver's height error the barometer has shown lately (held, then decaying)."""
+        t_peak, d = self._peak
+        late = t_s - t_peak - self.params.integrity_evidence_s
+        return d if late <= 0.0 else d * math.exp(-late / self.params.integrity_evidence_s)
+
+    def check(self, fix: GnssFix) -> float:
+        """``error_m`` after judging this fix (0: the barometer has nothing against GNSS, or
+        cannot tell: no current baro sample); a fix it agrees with refines the offset."""
+        b = self._baro
+        if b is None or abs(fix.t_s - b[0]) > BARO_MAX_AGE_S or not math.isfinite(fix.height_m):
+            return self.error_m(fix.t_s)
+        raw = fix.height_m - b[1]
+        self.fix_interval_s = fix.t_s - self._offset_t
+        if self._n < BARO_OFFSET_FIRST:
+            self._n += 1
+            self._offset_m += (raw - self._offset_m) / self._n
+            self._offset_t = fix.t_s
+            return 0.0
+        d = raw - self._offset_m
+        var = _var(fix.sigma_v_m, self.params.gnss_pos_var_ned_m2[2]) + self.params.baro_var_m2
+        if d * d > self._gate * var:
+            self.contradictions += 1
+            if abs(d) >= self.error_m(fix.t_s):
+                self._peak = (fix.t_s, abs(d))
+        error = self.error_m(fix.t_s)
+        k = min(max(fix.t_s - self._offset_t, 0.0) / self.params.baro_offset_tau_s, 1.0)
+        self._offset_t = fix.t_s
+        if error * error <= self.params.baro_var_m2:  # no glitch (left): the offset follows,
+            # by at most one sigma a fix (Huber): a glitch growing inside the gate moves it little
+            step = max(-math.sqrt(var), min(d, math.sqrt(var)))
+            self._offset_m += k * step
+            self.agreement_var_m2 += k * (step * step - self.agreement_var_m2)
+            return 0.0
+        return error
 
 
 def _var(sigma: float, default_var: float) -> float:

@@ -22,7 +22,7 @@ import logging
 import math
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
@@ -50,7 +50,7 @@ from companion.nav.errormodel import (
     discretize_q,
     state_noise_psd,
 )
-from companion.nav.evidence import GnssEpoch, GnssSelfCheck, InsCredibility
+from companion.nav.evidence import BaroWitness, GnssEpoch, GnssSelfCheck, InsCredibility
 from companion.nav.history import EPS_T, Event, History, ImuGap, ImuStep, Snapshot
 from companion.nav.integrity import GnssIntegrity
 from companion.nav.kalman import (
@@ -69,6 +69,8 @@ from companion.types import GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 __all__ = ["NavFilter", "PartResult", "UpdateResult"]
 
 log = logging.getLogger(__name__)
+
+BARO_INTERVAL_S = 1.0  # barometric heights fused at most this often (their error is slow)
 
 
 class Source(Enum):
@@ -121,6 +123,10 @@ class NavFilter:
         self.integrity = GnssIntegrity(self.params)
         self.credibility = InsCredibility(self.params)  # evidence for the integrity verdict
         self.gnss_check = GnssSelfCheck(self.params)
+        self.baro_witness = BaroWitness(self.params)
+        self._gnss_height_t = -math.inf  # latest fused fix whose height the barometer accepted
+        self.gnss_deweighted = False  # the last fix was fused de-weighted (``_baro_weighed``)
+        self._baro_fused_t = -math.inf
         self._counters: Counter[str] = Counter()
         self._q = state_noise_psd(self.params)
         self._aug = AugmentedStates(self.params)
@@ -382,11 +388,77 @@ class NavFilter:
 
     # ------------------------------------------------------------------ updates
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
-        """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate."""
+        """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate; a
+        fix the barometer contradicts is de-weighted first (``_baro_weighed``)."""
+        original = fix
         with contextlib.suppress(Rejected):
             gnss.check_fix(fix)
             self.gnss_check.push(fix)
-        return self._fuse(Source.GNSS, fix, gnss.check_fix)
+            fix = self._baro_weighed(fix)
+        self.gnss_deweighted = fix is not original
+        if self.gnss_deweighted and not self.credibility.doubts(fix.t_s):
+            # a credible INS coasts (the barometer holds the height) rather than take it
+            return self._rejected("gnss", "baro_contradicted")
+        result = self._fuse(Source.GNSS, fix, gnss.check_fix)
+        if result.accepted and not self.gnss_deweighted:
+            self._gnss_height_t = max(self._gnss_height_t, fix.t_s)
+        return result
+
+    def _baro_weighed(self, fix: GnssFix) -> GnssFix:
+        """The fix as fused while the barometer shows the receiver's height d metres off
+        (``evidence.BaroWitness.error_m``): a receiver that far off is not assumed good on any
+        axis, so sigma_h and sigma_v become hypot(sigma, d), its velocity is dropped (the erle
+        log's glitch reported 72 m/s), and ``error_floor_m`` = d: the glitch is one slowly
+        varying error, not white noise that dozens of fixes average away."""
+        d = self.baro_witness.check(fix)
+        if not d:
+            return fix
+        self._count("gnss_baro_deweighted", f"{d:.1f} m")
+        var = self.params.gnss_pos_var_ned_m2
+        sigma_h = fix.sigma_h_m if math.isfinite(fix.sigma_h_m) else math.sqrt(var[0])
+        sigma_v = fix.sigma_v_m if math.isfinite(fix.sigma_v_m) else math.sqrt(var[2])
+        sigma_vel = (fix.sigma_vel_mps if math.isfinite(fix.sigma_vel_mps)
+                     else math.sqrt(self.params.gnss_vel_var_m2ps2))
+        return replace(fix, sigma_h_m=math.hypot(sigma_h, d), sigma_v_m=math.hypot(sigma_v, d),
+                       sigma_vel_mps=math.hypot(sigma_vel, d / self.params.integrity_evidence_s),
+                       error_floor_m=d)
+
+    def baro(self, t_s: float, alt_m: float) -> UpdateResult | None:
+        """A barometric altitude (m, on the barometer's own datum): the witness of GNSS height
+        always; while no fix with a height the barometer accepted has been fused for
+        ``integrity_lost_s``, fused with its climb rate (``update_baro``, at most once per
+        ``BARO_INTERVAL_S``) with the variance its agreement with GNSS showed. None when not
+        fused."""
+        w = self.baro_witness
+        w.baro(t_s, alt_m)
+        height_m = w.height_m(alt_m)
+        if (height_m is None or not self.initialized
+                or t_s - self._gnss_height_t <= self.params.integrity_lost_s
+                or t_s - self._baro_fused_t < BARO_INTERVAL_S):
+            return None
+        self._baro_fused_t = t_s
+        climb_mps, climb_var = w.climb_mps()
+        # in a glitch (GNSS height shown off) a refused height means the INS's is the one off
+        return self._fuse(Source.BARO, baro.HeightSample(
+            t_s, height_m, self.params.baro_var_m2 + w.agreement_var_m2, climb_mps, climb_var,
+            realign_if_refused=w.error_m(t_s) > 0.0))
+
+    def _realign_height(self, z: baro.HeightSample) -> None:
+        """Move the INS height (and vertical velocity, with a climb rate) onto the barometer's,
+        their variances to its, their correlations dropped: while GNSS height is shown off by
+        the barometer, a barometric height the gate refuses means the INS height ran away
+        (the erle ``_181_gpsglitch`` log: 46 Hz, vibrating), as ``_realign`` for GNSS."""
+        rows = [(2, -(z.height_m - self.ins.h), z.var_m2)]  # dp_D = -(h_true - h_est)
+        if math.isfinite(z.climb_mps) and math.isfinite(z.climb_var_m2ps2):
+            rows.append((5, -z.climb_mps - self.ins.vel_ned()[2], z.climb_var_m2ps2))
+        dx = np.zeros(self._aug.n)
+        for i, err, var in rows:
+            self.p[i, :] = 0.0
+            self.p[:, i] = 0.0
+            self.p[i, i] = var
+            dx[i] = err
+        self._correct(dx)
+        self._count("baro_realigned")
 
     def confirm_gnss(self) -> None:
         """An independent check (vision against GNSS directly) finds GNSS consistent again; the
@@ -498,6 +570,8 @@ class NavFilter:
             return self._rejected(source.value, e.reason)
         self._align_to_stamp([m], z.t_s)
         result = self._gated_update(source.value, [m])
+        if source is Source.BARO and not result.accepted and z.realign_if_refused:
+            self._realign_height(z)
         if source is Source.VISION and result.accepted:
             self.integrity.note_independent_fix()
             self.credibility.aided(z.t_s)
@@ -506,6 +580,8 @@ class NavFilter:
     def _apply_gnss(self, fix: GnssFix, admission: Admission | None
                     ) -> tuple[UpdateResult, Admission]:
         """Integrity decision (kept on a replay), then each part gated and fused on its own."""
+        if fix.error_floor_m > 0.0:
+            self._floor_horizontal(fix.error_floor_m)
         parts = [self._measure(gnss.position_model, fix)]
         with contextlib.suppress(Rejected):  # a fix without a usable velocity: position only
             parts.append(self._measure(gnss.velocity_model, fix))
@@ -537,6 +613,15 @@ class NavFilter:
         if result.accepted:
             self.credibility.aided(fix.t_s)
         return result, admission
+
+    def _floor_horizontal(self, sigma_m: float) -> None:
+        """Keep the horizontal position variance at least ``sigma_m``^2 (both axes scaled with
+        their cross terms, as ``inflate_leading`` does): see ``GnssFix.error_floor_m``."""
+        var = float(max(self.p[0, 0], self.p[1, 1]))
+        if var < sigma_m * sigma_m:
+            t = np.ones(self.p.shape[0])
+            t[:2] = sigma_m / math.sqrt(max(var, 1e-12))
+            self.p = self.p * np.outer(t, t)
 
     def _realign(self, parts: list[Measurement], stats: list) -> UpdateResult:
         """Follow GNSS after an undecided inconsistency (``GnssIntegrity``, "Verdict"): the INS

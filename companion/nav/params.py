@@ -48,10 +48,12 @@ class NavParams:
     optical_pos_var_m2: float = option(25.0, "optical position noise variance per horizontal axis "
                                              "(m^2), for a vision fix that carries no finite "
                                              "covariance", gt=0)
-    baro_var_m2: float = option(4.0, "barometric height noise variance (m^2; Table 1); a baro "
-                                     "height is fused with the variance it comes with "
-                                     "(NavFilter.update_baro), so the filter does not read this",
-                                gt=0)
+    baro_var_m2: float = option(4.0, "barometric height noise variance (m^2; Table 1): the "
+                                     "barometer's witness of GNSS height and its height aid "
+                                     "while GNSS height is de-weighted (NavFilter.baro)", gt=0)
+    baro_offset_tau_s: float = option(30.0, "time constant of the barometer's offset from the "
+                                            "ellipsoid, learned from the GNSS fixes it agrees "
+                                            "with (s; companion.nav.evidence.BaroWitness)", gt=0)
     # IMU white noise as PSDs (Table 1 q_eta, see module docstring)
     accel_noise_psd: float = option(9e-6, "accelerometer white noise PSD ((m/s^2)^2/Hz; Table 1 "
                                           "q_eta): per-sample variance psd / dt, 0.18 m/s/sqrt(h) "

@@ -56,13 +56,15 @@ class RecordType(IntEnum):
     EV_UNBLOCK_GNSS = 17  # ... or trusts it again
     EV_VISION_LOS = 18  # a vision fix with its line of sight (replaces EV_VISION in new files)
     EV_SPEED = 19  # a wheel speed (ground vehicles)
+    EV_BARO = 20  # a barometric altitude
 
 
 EVENT_TYPES = {"imu": RecordType.EV_IMU, "gnss": RecordType.EV_GNSS,
                "attitude": RecordType.EV_ATTITUDE, "vision": RecordType.EV_VISION_LOS,
                "reset": RecordType.EV_RESET, "reposition": RecordType.EV_REPOSITION,
                "block_gnss": RecordType.EV_BLOCK_GNSS,
-               "unblock_gnss": RecordType.EV_UNBLOCK_GNSS, "speed": RecordType.EV_SPEED}
+               "unblock_gnss": RecordType.EV_UNBLOCK_GNSS, "speed": RecordType.EV_SPEED,
+               "baro": RecordType.EV_BARO}
 
 
 TEXT_EVENT_KINDS = {RecordType.EV_RESET: "reset", RecordType.EV_BLOCK_GNSS: "block_gnss",
@@ -143,6 +145,7 @@ _VISION = struct.Struct("<?17dI")
 _LOS = struct.Struct("<7d")
 _REPOSITION = struct.Struct("<6d")
 _SPEED = struct.Struct("<3d")
+_BARO = struct.Struct("<2d")
 _FRAME_TIME = struct.Struct("<dII")
 _FRAME_JPEG = struct.Struct("<dB")
 _NAV_FLOATS = 4 + 3 + 4 + 3 + 3 + 3 + 225
@@ -179,6 +182,15 @@ def encode_attitude(payload: tuple[float, Any]) -> bytes:
 def decode_attitude(b: bytes) -> tuple[float, np.ndarray]:
     v = _ATT.unpack(b)
     return v[0], np.array(v[1:4])
+
+
+def encode_baro(payload: tuple[float, float]) -> bytes:
+    return _BARO.pack(*payload)
+
+
+def decode_baro(b: bytes) -> tuple[float, float]:
+    t_s, alt_m = _BARO.unpack(b)
+    return t_s, alt_m
 
 
 def encode_speed(s: SpeedSample) -> bytes:
@@ -288,6 +300,7 @@ PAYLOAD_ENCODERS: dict[int, Callable[[Any], bytes]] = {
     RecordType.EV_BLOCK_GNSS: encode_text,
     RecordType.EV_UNBLOCK_GNSS: encode_text,
     RecordType.EV_SPEED: encode_speed,
+    RecordType.EV_BARO: encode_baro,
 }
 
 
@@ -309,6 +322,8 @@ def decode_payload(rtype: int, t_rec_s: float, b: bytes) -> Any:
         return Event("reposition", decode_reposition(b))
     if rtype == RecordType.EV_SPEED:
         return Event("speed", decode_speed(b))
+    if rtype == RecordType.EV_BARO:
+        return Event("baro", decode_baro(b))
     if rtype == RecordType.NAV_STATE:
         return decode_state(b)
     if rtype in (RecordType.MAV_RX, RecordType.MAV_TX):

@@ -48,7 +48,7 @@ from companion.recorder.format import (
     same_state,
 )
 from companion.replay.reader import Damage, RecordingReader
-from companion.types import Event, GnssFix, ImuSample, NavState
+from companion.types import BaroSample, Event, GnssFix, ImuSample, NavState
 
 PIPELINE_TYPES = (*EVENT_TYPES.values(), RecordType.EV_VISION)  # EV_VISION: older files
 
@@ -198,6 +198,8 @@ def link_item_event(item: LinkItem) -> Event | None:
         return Event("gnss", item)
     if isinstance(item, AutopilotAttitude):
         return Event("attitude", (item.t_s, item.euler_rad))
+    if isinstance(item, BaroSample):
+        return Event("baro", (item.t_s, item.alt_m))
     if isinstance(item, LinkEvent) and item.kind == "reboot":
         return Event("reset", "autopilot_reboot")
     return None
@@ -206,7 +208,7 @@ def link_item_event(item: LinkItem) -> Event | None:
 def _is_link_event(ev: Event) -> bool:
     """Whether the live pipeline got this event from the link (so the raw bytes hold it);
     the others are vision fixes and the service's and pipeline's own decisions."""
-    return ev.kind in ("imu", "gnss", "attitude") or (
+    return ev.kind in ("imu", "gnss", "attitude", "baro") or (
         ev.kind == "reset" and ev.payload == "autopilot_reboot")
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.logs.model import AttitudeSample, LogData, ParseIssue
+from companion.logs.model import AttitudeSample, BaroSample, LogData, ParseIssue
 from companion.recorder.format import FormatError, RecordType
 from companion.replay.estimates import Estimates
 from companion.replay.reader import RecordingReader
@@ -35,6 +35,8 @@ def read_recording_log(path: str | Path) -> LogData:
             data.gnss.append(ev.payload)
         elif ev.kind == "attitude":
             data.attitude.append(AttitudeSample(ev.payload[0], np.asarray(ev.payload[1])))
+        elif ev.kind == "baro":
+            data.baro.append(BaroSample(*ev.payload))
     data.messages = sum(kinds.values()) + len(states)
     if states:
         data.reference = Estimates.from_states(states).to_reference("recorded estimates")

@@ -34,7 +34,7 @@ from companion.replay.recording import pipeline_from_meta, replay_recording
 from companion.replay.status import describe
 from companion.types import Event, GnssFix, NavState
 
-KIND_ORDER = {"imu": 0, "attitude": 1, "gnss": 2, "speed": 3}
+KIND_ORDER = {"imu": 0, "attitude": 1, "baro": 2, "gnss": 3, "speed": 4}
 
 
 @dataclass(slots=True)
@@ -47,6 +47,7 @@ class Innovation:
     nis: float
     reason: str
     position_accepted: bool = False  # the position part itself fused (the plotted rows)
+    deweighted: bool = False  # the barometer showed the receiver's height off: de-weighted
 
 
 class RecordingPipeline(Pipeline):
@@ -70,7 +71,8 @@ class RecordingPipeline(Pipeline):
         self.innovations.append(Innovation(fix.t_s, bool(result.accepted),
                                            np.asarray(result.innovation, dtype=float).copy(),
                                            float(result.nis), result.reason,
-                                           bool(pos.accepted) if pos is not None else False))
+                                           bool(pos.accepted) if pos is not None else False,
+                                           self.filter.gnss_deweighted))
 
 
 @dataclass
@@ -131,10 +133,11 @@ def start_problem(data: LogData, cfg: InitConfig) -> str:
 
 
 def events_from_log(data: LogData) -> list[Event]:
-    """IMU, attitude, GNSS and wheel-speed samples as one time-ordered event list."""
+    """IMU, attitude, barometer, GNSS and wheel-speed samples as one time-ordered event list."""
     keyed = [(s.t_s, KIND_ORDER["imu"], Event("imu", s)) for s in data.imu]
     keyed += [(a.t_s, KIND_ORDER["attitude"], Event("attitude", (a.t_s, a.euler_rad)))
               for a in data.attitude]
+    keyed += [(b.t_s, KIND_ORDER["baro"], Event("baro", (b.t_s, b.alt_m))) for b in data.baro]
     keyed += [(f.t_s, KIND_ORDER["gnss"], Event("gnss", f)) for f in data.gnss]
     keyed += [(s.t_s, KIND_ORDER["speed"], Event("speed", s)) for s in data.speed]
     keyed.sort(key=lambda k: (k[0], k[1]))

@@ -64,7 +64,7 @@ from companion.service.vision_worker import (
 from companion.telemetry.bridge import TelemetryObserver
 from companion.telemetry.config import MqttConfig
 from companion.telemetry.publisher import TelemetryPublisher
-from companion.types import GnssFix, ImuSample, NavState, VisionFix
+from companion.types import BaroSample, GnssFix, ImuSample, NavState, VisionFix
 
 log = logging.getLogger("companion.service")
 
@@ -284,6 +284,8 @@ class Service:
                 self.pipeline.gnss(item)
             elif isinstance(item, AutopilotAttitude):
                 self.pipeline.attitude(item.t_s, item.euler_rad)
+            elif isinstance(item, BaroSample):
+                self.pipeline.baro(item.t_s, item.alt_m)
             elif isinstance(item, LinkEvent):
                 self._on_link_event(item)
             elif isinstance(item, GlobalOrigin):

@@ -42,6 +42,14 @@ class TrajectorySource:
             return None
         return self._fixes[i]
 
+    def baro_at(self, t_s: float) -> float | None:
+        """The newest simulated barometric height at or before ``t_s`` (None without one)."""
+        baro = self.data.baro
+        if baro is None:
+            return None
+        i = int(np.searchsorted(baro.t_s, t_s + 1e-9, side="right")) - 1
+        return float(baro.height_m[i]) if i >= 0 else None
+
     def attitude_at(self, t_s: float) -> np.ndarray | None:
         t = self.data.traj.t_s
         k = int(np.clip(np.round((t_s - t[0]) / self.data.traj.dt_s), 0, len(t) - 1))
