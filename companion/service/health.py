@@ -102,6 +102,12 @@ class HealthMonitor:
         self.current = new
         return new
 
+    @property
+    def autopilot_on_our_position(self) -> bool:
+        """The autopilot's EKF was switched to the set that fuses companion's position
+        (``ekf_source_set_vision``): its attitude is then shaped by our own estimate."""
+        return self.cfg.ekf_source_switch and self.source_set == self.cfg.ekf_source_set_vision
+
     def wanted_source_set(self, t_s: float) -> int | None:
         """The EKF source set to switch to now, or None to leave it (and when switching is off)."""
         if not self.cfg.ekf_source_switch:

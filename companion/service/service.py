@@ -283,7 +283,7 @@ class Service:
                 self.gnss_check.add_gnss(item)
                 self.pipeline.gnss(item)
             elif isinstance(item, AutopilotAttitude):
-                self.pipeline.attitude(item.t_s, item.euler_rad)
+                self._autopilot_attitude(item)
             elif isinstance(item, BaroSample):
                 self.pipeline.baro(item.t_s, item.alt_m)
             elif isinstance(item, LinkEvent):
@@ -291,6 +291,16 @@ class Service:
             elif isinstance(item, GlobalOrigin):
                 event(log, "ekf_origin", lat_deg=item.lat_deg, lon_deg=item.lon_deg,
                       height_m=item.height_m)
+
+    def _autopilot_attitude(self, item: AutopilotAttitude) -> None:
+        """To the pipeline, but not while the autopilot's EKF runs on our position and we are
+        navigating: its tilt then follows our own position error, and fusing it closes a loop
+        that ran companion 250 m away in a 60 s jam on ArduCopter SITL (docs/filter.md, "Why
+        this is not circular"). A filter that must start again still gets it."""
+        if self.health.autopilot_on_our_position and self.pipeline.filter is not None:
+            self.counters["attitude_withheld_autopilot_on_us"] += 1
+            return
+        self.pipeline.attitude(item.t_s, item.euler_rad)
 
     def _on_link_event(self, ev: LinkEvent) -> None:
         self.counters[f"link_{ev.kind}"] += 1

@@ -155,9 +155,11 @@ def test_source_switch_is_published(broker, collector):
     """GNSS denied, then back: the EKF source set goes to vision and back, each an event."""
     plan = LoopbackPlan(duration_s=32.0, speedup=6.0, camera=False, denied=True, spoof=False,
                         ekf_source_switch=True, seed=5)
-    fly_loopback(plan, None, mqtt=mqtt(broker.url, "loop4"))
+    run = fly_loopback(plan, None, mqtt=mqtt(broker.url, "loop4"))
     assert collector.wait_for(lambda: "offline" in collector.of("status"), 5.0)
     switched = [e for e in collector.of("events") if e["kind"] == "source_switched"]
     sets = [e["detail"]["source_set"] for e in switched]
     assert 2 in sets and sets[-1] == 1, switched
     assert all(e["severity"] == "warning" for e in switched)
+    # while the autopilot ran on our position, its attitude was kept out of the filter
+    assert run.service.counters["attitude_withheld_autopilot_on_us"] > 0

@@ -88,3 +88,23 @@ def test_no_switch_to_vision_on_the_start_up_lost_verdict() -> None:
     assert judged.wanted_source_set(0.5) is None
     judged.assess(0.6, "lost", NAV, 0.0)
     assert judged.wanted_source_set(0.6) == cfg.ekf_source_set_vision
+
+
+def test_autopilot_on_our_position_follows_the_source_set() -> None:
+    """While the autopilot's EKF runs on companion's position its attitude is not independent
+    (the service withholds it from the filter: ArduCopter SITL ran 250 m away in a jam)."""
+    cfg = HealthConfig(ekf_source_switch=True, ekf_switch_back_s=1.0)
+    monitor = HealthMonitor(cfg, vision_stale_s=2.0, vision_configured=True)
+    monitor.assess(0.0, "good", NAV, 0.0)
+    assert not monitor.autopilot_on_our_position
+    monitor.assess(1.0, "lost", NAV, 1.0)
+    monitor.wanted_source_set(1.0)
+    assert monitor.autopilot_on_our_position
+    monitor.assess(2.0, "good", NAV, 2.0)
+    monitor.wanted_source_set(2.0)
+    monitor.wanted_source_set(3.5)
+    assert not monitor.autopilot_on_our_position
+    off = HealthMonitor(HealthConfig(ekf_source_switch=False), 2.0, True)
+    off.assess(0.0, "lost", NAV, 0.0)
+    off.wanted_source_set(0.0)
+    assert not off.autopilot_on_our_position
