@@ -23,13 +23,13 @@ third before it ends a suspicion:
   for ``integrity_credible_coast_s`` without an accepted GNSS or vision fix.
 * ``BaroWitness``: does the barometer contradict the receiver's height? A fix whose height
   is off the barometer's (once its offset from the ellipsoid is learned from agreeing fixes)
-  beyond the 1-dof chi-square quantile carries an error of at least that size: the filter
-  fuses it with its position variance raised by the disagreement squared on every axis (a
-  receiver that is 100 m off in height is not assumed good horizontally) and without its
-  velocity, and holds the height on the barometer. A de-weighted fix, not a rejection or a
-  spoofing claim: with an INS that cannot be believed either (the erle ``_181_gpsglitch``
-  log: 46 Hz, 3-7 m/s^2 vibration) nothing else bounds the horizontal (coasting: 2.9 km in 69
-  s), and the stated covariance then covers the receiver's error.
+  beyond the 1-dof chi-square quantile carries an error of at least that size. A credible
+  INS refuses it; one that cannot be believed either (the erle ``_181_gpsglitch`` log: 46 Hz,
+  3-7 m/s^2 vibration) has nothing else to bound the horizontal (coasting: 2.9 km in 69 s), so
+  the filter fuses it de-weighted: its variances raised by the disagreement squared on every
+  axis (a receiver 100 m off in height is not assumed good horizontally), its velocity's by
+  (d / ``integrity_evidence_s``)^2, and a floor of d^2 under the horizontal position variance;
+  the height is held on the barometer. The stated covariance then covers the receiver's error.
 * ``SpoofedTrack``: is GNSS still where the spoofer put it? The latest fix that failed its
   gate *and* contradicted the receiver's previous fix (a glitch, a spoofer's step, a forged fix
   interleaved with real ones) marks the spoofed track, as its innovation against the INS (b,

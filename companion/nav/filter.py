@@ -407,9 +407,10 @@ class NavFilter:
     def _baro_weighed(self, fix: GnssFix) -> GnssFix:
         """The fix as fused while the barometer shows the receiver's height d metres off
         (``evidence.BaroWitness.error_m``): a receiver that far off is not assumed good on any
-        axis, so sigma_h and sigma_v become hypot(sigma, d), its velocity is dropped (the erle
-        log's glitch reported 72 m/s), and ``error_floor_m`` = d: the glitch is one slowly
-        varying error, not white noise that dozens of fixes average away."""
+        axis, so sigma_h and sigma_v become hypot(sigma, d), its velocity sigma
+        hypot(sigma_vel, d / integrity_evidence_s) (the erle log's glitch reported 72 m/s), and
+        ``error_floor_m`` = d: the glitch is one slowly varying error, not white noise that
+        dozens of fixes average away."""
         d = self.baro_witness.check(fix)
         if not d:
             return fix
