@@ -51,7 +51,11 @@ class ImuNoiseMonitor:
         """The sample rate of the window so far (before 10 intervals: of the last window, else
         of the last interval; 0 before any): what the strapdown-rate floor is checked against.
         Intervals up to ``RATE_MAX_DT_S`` count, so a slow IMU is measured although each of its
-        intervals is a gap to the filter."""
+        intervals is a gap to the filter; but when most intervals are within
+        ``max_imu_gap_s``, the rate is theirs: a 0.5 s logging gap in a 25 Hz log is an outage
+        the filter coasts over, not a slow IMU (it reset the filter, ``imu_rate_low``)."""
+        if self._short_n >= 10 and 2 * self._short_n > self._rate_n:
+            return self._short_n / self._short_dt
         if self._rate_n >= 10:
             return self._rate_n / self._rate_dt
         if self.level.rate_hz > 0.0:
@@ -62,6 +66,8 @@ class ImuNoiseMonitor:
         self._t0 = t_s
         self._rate_n = 0
         self._rate_dt = 0.0
+        self._short_n = 0  # of those, the intervals within max_imu_gap_s
+        self._short_dt = 0.0
         self._n = 0
         self._dt_sum = 0.0
         self._sq_a = [0.0, 0.0, 0.0]
@@ -77,6 +83,9 @@ class ImuNoiseMonitor:
         if 0.0 < dt <= RATE_MAX_DT_S:
             self._rate_n += 1
             self._rate_dt += dt
+            if dt <= self.params.max_imu_gap_s:
+                self._short_n += 1
+                self._short_dt += dt
         if not 0.0 < dt <= self.params.max_imu_gap_s:  # a gap or a repeat: no difference
             return self._slow_window(t_s)
         for i in range(3):

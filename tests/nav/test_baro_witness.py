@@ -23,7 +23,7 @@ from companion.sim.trajectory import Flight, Straight, Turn, generate
 from companion.types import GnssFix
 from tests.sim.test_imu_pathologies import VIBRATING
 
-GLITCH_S = (45.0, 80.0)  # after the 0.5 s logging gap at 40 s (a reset: IMU rate low)
+GLITCH_S = (45.0, 80.0)  # after the 0.5 s logging gap at 40 s
 # a slow quad's 160 s: legs and turns, so the INS has tilt and heading to get wrong
 FLIGHT = Flight((Straight(40.0), Turn(180.0, 30.0), Straight(40.0), Turn(-180.0, 30.0),
                  Straight(20.0)), height_m=500.0, speed_mps=8.0)

@@ -52,3 +52,18 @@ def test_slow_imu_rate_is_measured() -> None:
     levels = _levels(monitor, 8.0, 10.0, 0.01, 0.001)
     assert levels and levels[-1].rate_hz == pytest.approx(8.0)
     assert monitor.rate_hz == pytest.approx(8.0)
+
+
+def test_a_logging_gap_is_not_a_slow_imu() -> None:
+    """25 Hz with a 0.5 s gap: the window's count over its span said 18.5 Hz, below the 20 Hz
+    strapdown floor, and reset the filter (``imu_rate_low``); the gap is an outage the filter
+    coasts over. An IMU whose intervals are mostly long is still measured as slow."""
+    monitor = ImuNoiseMonitor(NavParams())
+    times = [k * 0.04 for k in range(40)] + [2.06 + k * 0.04 for k in range(40)]
+    for t in times:
+        monitor.push(t, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0))
+    assert monitor.rate_hz == pytest.approx(25.0)
+    gappy = ImuNoiseMonitor(NavParams())  # 5 Hz bursts: most intervals 0.2 s
+    for k in range(60):
+        gappy.push(0.2 * k, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0))
+    assert gappy.rate_hz == pytest.approx(5.0)
