@@ -210,8 +210,7 @@ class BaroWitness:
         self._n = 0
         self._offset_t = -math.inf
         self._peak = (-math.inf, 0.0)  # (t_s, |d| m) of the largest recent disagreement
-        self.agreement_var_m2 = params.baro_var_m2  # mean d^2 of the agreeing fixes
-        self.fix_interval_s = math.nan  # between the last two fixes checked
+        self.agreement_var_m2 = params.baro_var_m2  # mean square of the offset's (clipped) steps
         self.contradictions = 0
         self._gate = chi2_threshold(1.0 - params.integrity_false_alarm, 1)
 
@@ -235,12 +234,10 @@ class BaroWitness:
         """A barometric altitude as an ellipsoidal height, once the offset is learned."""
         return alt_m + self._offset_m if self._n >= BARO_OFFSET_FIRST else None
 
-    def current_height_m(self, t_s: float) -> float | None:
-        """The latest baro sample as an ellipsoidal height, if within ``BARO_MAX_AGE_S``."""
+    def _current(self, t_s: float) -> tuple[float, float] | None:
+        """The latest baro sample, if within ``BARO_MAX_AGE_S`` of ``t_s``."""
         b = self._baro
-        if b is None or abs(t_s - b[0]) > BARO_MAX_AGE_S:
-            return None
-        return self.height_m(b[1])
+        return None if b is None or abs(t_s - b[0]) > BARO_MAX_AGE_S else b
 
     def error_m(self, t_s: float) -> float:
         """The receiver's height error the barometer has shown lately (held, then decaying)."""
@@ -251,11 +248,10 @@ class BaroWitness:
     def check(self, fix: GnssFix) -> float:
         """``error_m`` after judging this fix (0: the barometer has nothing against GNSS, or
         cannot tell: no current baro sample); a fix it agrees with refines the offset."""
-        b = self._baro
-        if b is None or abs(fix.t_s - b[0]) > BARO_MAX_AGE_S or not math.isfinite(fix.height_m):
+        b = self._current(fix.t_s)
+        if b is None or not math.isfinite(fix.height_m):
             return self.error_m(fix.t_s)
         raw = fix.height_m - b[1]
-        self.fix_interval_s = fix.t_s - self._offset_t
         if self._n < BARO_OFFSET_FIRST:
             self._n += 1
             self._offset_m += (raw - self._offset_m) / self._n

@@ -415,13 +415,15 @@ class NavFilter:
         if not d:
             return fix
         self._count("gnss_baro_deweighted", f"{d:.1f} m")
-        var = self.params.gnss_pos_var_ned_m2
-        sigma_h = fix.sigma_h_m if math.isfinite(fix.sigma_h_m) else math.sqrt(var[0])
-        sigma_v = fix.sigma_v_m if math.isfinite(fix.sigma_v_m) else math.sqrt(var[2])
-        sigma_vel = (fix.sigma_vel_mps if math.isfinite(fix.sigma_vel_mps)
-                     else math.sqrt(self.params.gnss_vel_var_m2ps2))
-        return replace(fix, sigma_h_m=math.hypot(sigma_h, d), sigma_v_m=math.hypot(sigma_v, d),
-                       sigma_vel_mps=math.hypot(sigma_vel, d / self.params.integrity_evidence_s),
+        p = self.params
+
+        def raised(sigma: float, default_var: float, by: float) -> float:
+            return math.hypot(sigma if math.isfinite(sigma) else math.sqrt(default_var), by)
+
+        return replace(fix, sigma_h_m=raised(fix.sigma_h_m, p.gnss_pos_var_ned_m2[0], d),
+                       sigma_v_m=raised(fix.sigma_v_m, p.gnss_pos_var_ned_m2[2], d),
+                       sigma_vel_mps=raised(fix.sigma_vel_mps, p.gnss_vel_var_m2ps2,
+                                            d / p.integrity_evidence_s),
                        error_floor_m=d)
 
     def baro(self, t_s: float, alt_m: float) -> UpdateResult | None:
@@ -617,12 +619,10 @@ class NavFilter:
 
     def _floor_horizontal(self, sigma_m: float) -> None:
         """Keep the horizontal position variance at least ``sigma_m``^2 (both axes scaled with
-        their cross terms, as ``inflate_leading`` does): see ``GnssFix.error_floor_m``."""
+        their cross terms, ``inflate_leading``): see ``GnssFix.error_floor_m``."""
         var = float(max(self.p[0, 0], self.p[1, 1]))
         if var < sigma_m * sigma_m:
-            t = np.ones(self.p.shape[0])
-            t[:2] = sigma_m / math.sqrt(max(var, 1e-12))
-            self.p = self.p * np.outer(t, t)
+            self.p = inflate_leading(self.p, 2, sigma_m * sigma_m / max(var, 1e-12))
 
     def _realign(self, parts: list[Measurement], stats: list) -> UpdateResult:
         """Follow GNSS after an undecided inconsistency (``GnssIntegrity``, "Verdict"): the INS

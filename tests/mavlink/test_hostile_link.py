@@ -29,6 +29,7 @@ from tests.mavlink.test_link import (
     count,
     events,
     linked,
+    raw_linked,
     run_async,
 )
 
@@ -81,12 +82,8 @@ def _fix(lat_deg: float, lon_deg: float, t_s: float) -> object:
 
 @run_async
 async def test_origin_must_be_plausible_and_a_change_needs_consistent_reports(udp_port, encoder):
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"))
-    await link.start()
-    ap = _raw_peer(udp_port)  # plays the autopilot: every frame below has its ids
-    try:
-        ap.send(encoder(_heartbeat()))
-        await collect(link, lambda it: bool(events(it, "vehicle")))
+    # ap plays the autopilot: every frame below has its ids
+    async with raw_linked(udp_port, encoder) as (link, ap):
         ap.send(encoder(_origin(47.0, 8.0)))  # no fix, no solution yet: cannot be judged
         await wait_for(lambda: link.counters["origin_unverified"] == 1, "unverified", link)
         ap.send(encoder(_origin(0.0, 0.0)))
@@ -129,9 +126,6 @@ async def test_origin_must_be_plausible_and_a_change_needs_consistent_reports(ud
             await asyncio.sleep(0.6)
         items = await collect(link, lambda it: count(it, GlobalOrigin) == 1)
         assert link.origin.lat_deg == pytest.approx(47.1)
-    finally:
-        ap.close()
-        await link.close()
 
 
 def test_output_never_encodes_a_position_impossibly_far_from_the_origin():
@@ -179,13 +173,8 @@ async def _stream(ap: socket.socket, encoder, duration_s: float, real: _Stepper 
 @run_async
 async def test_forged_low_boot_times_cause_no_reboot_storm_a_real_reboot_is_seen_once(
         udp_port, encoder):
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}",
-                                   reboot_holdoff_s=60.0, imu_gap_s=10.0))
-    await link.start()
-    ap = _raw_peer(udp_port)
-    try:
-        ap.send(encoder(_heartbeat()))
-        await collect(link, lambda it: bool(events(it, "vehicle")))
+    async with raw_linked(udp_port, encoder, reboot_holdoff_s=60.0,
+                          imu_gap_s=10.0) as (link, ap):
         real = _Stepper(100.0)
         # forged stamps at message rate, interleaved with the real ones: both a consistent
         # forged timeline (0.5 s onwards) and single stray low stamps
@@ -211,9 +200,6 @@ async def test_forged_low_boot_times_cause_no_reboot_storm_a_real_reboot_is_seen
         await _stream(ap, encoder, 1.5, _Stepper(0.1), None)
         await wait_for(lambda: link.counters["reboot_held_off"] >= 1, "hold-off", link)
         assert link.counters["reboots"] == 1
-    finally:
-        ap.close()
-        await link.close()
 
 
 @run_async
@@ -221,12 +207,7 @@ async def test_forged_fixes_stamped_ahead_or_unstamped_are_refused_real_ones_pas
         udp_port, encoder):
     """Fixes far from the vehicle with a random stamp (``tools/fuzz.py``'s forgeries) were taken
     as "now" and set off a spoofing suspicion per burst; real fixes keep coming through."""
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}", imu_gap_s=10.0))
-    await link.start()
-    ap = _raw_peer(udp_port)
-    try:
-        ap.send(encoder(_heartbeat()))
-        await collect(link, lambda it: bool(events(it, "vehicle")))
+    async with raw_linked(udp_port, encoder, imu_gap_s=10.0) as (link, ap):
         real = _Stepper(100.0)
         await _stream(ap, encoder, 0.3, real, None)  # the boot timeline, mapped on arrival
         fixes: list[GnssFix] = []
@@ -241,20 +222,12 @@ async def test_forged_fixes_stamped_ahead_or_unstamped_are_refused_real_ones_pas
         assert link.counters["gnss_time_ahead"] == 10
         assert len(fixes) == 10
         assert all(abs(f.lat_deg - 47.2) < 1e-6 for f in fixes)  # not one forgery
-    finally:
-        ap.close()
-        await link.close()
 
 
 @run_async
 async def test_an_ack_for_a_command_we_never_sent_is_counted_not_logged(udp_port, encoder):
     """The fuzz bench's forged COMMAND_ACKs each made an info log line and an event (7 442)."""
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"))
-    await link.start()
-    ap = _raw_peer(udp_port)
-    try:
-        ap.send(encoder(_heartbeat()))
-        await collect(link, lambda it: bool(events(it, "vehicle")))
+    async with raw_linked(udp_port, encoder) as (link, ap):
         for _ in range(50):
             ap.send(encoder(mavlink.MAVLink_command_ack_message(
                 mavlink.MAV_CMD_SET_EKF_SOURCE_SET, mavlink.MAV_RESULT_ACCEPTED)))
@@ -265,9 +238,6 @@ async def test_an_ack_for_a_command_we_never_sent_is_counted_not_logged(udp_port
         items = await collect(link, lambda it: bool(events(it, "command_ack")))
         assert [e.detail for e in events(items, "command_ack")] == \
             ["MAV_CMD_SET_EKF_SOURCE_SET MAV_RESULT_ACCEPTED"]
-    finally:
-        ap.close()
-        await link.close()
 
 
 def _vpe_state(link: MavlinkLink, t_s: float) -> NavState:
@@ -395,13 +365,7 @@ def test_config_check_refuses_a_missing_or_short_signing_key(tmp_path, capsys, c
 
 @run_async
 async def test_without_gnss_an_origin_is_judged_against_our_solution(udp_port, encoder):
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}",
-                                   origin_max_distance_m=5000.0))
-    await link.start()
-    ap = _raw_peer(udp_port)
-    try:
-        ap.send(encoder(_heartbeat()))
-        await collect(link, lambda it: bool(events(it, "vehicle")))
+    async with raw_linked(udp_port, encoder, origin_max_distance_m=5000.0) as (link, ap):
         link.set_position_hint(47.1, 8.0)  # the service's solution, no GNSS on the link
         ap.send(encoder(_origin(47.0, 8.0)))  # 11 km: beyond the configured 5 km
         await wait_for(lambda: link.counters["origin_implausible"] == 1, "refused", link)
@@ -409,6 +373,3 @@ async def test_without_gnss_an_origin_is_judged_against_our_solution(udp_port, e
         ap.send(encoder(_origin(47.0, 8.0)))
         await collect(link, lambda it: count(it, GlobalOrigin) == 1)
         assert link.origin.lat_deg == pytest.approx(47.0)
-    finally:
-        ap.close()
-        await link.close()

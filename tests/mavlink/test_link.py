@@ -83,6 +83,23 @@ async def linked(port: int, dialect: str = "ardupilot", *, clock: ScaledClock | 
         ap.stop()
 
 
+@contextlib.asynccontextmanager
+async def raw_linked(port: int, encoder: Callable[[object], bytes],
+                     **link_kw) -> AsyncIterator[tuple[MavlinkLink, socket.socket]]:
+    """A started link on ``udpin`` and a raw socket playing the autopilot (its ids, its
+    address), whose HEARTBEAT the link has taken; both closed on the way out."""
+    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{port}", **link_kw))
+    await link.start()
+    peer = _raw_peer(port)
+    try:
+        peer.send(encoder(_heartbeat()))
+        await collect(link, lambda it: bool(events(it, "vehicle")))
+        yield link, peer
+    finally:
+        peer.close()
+        await link.close()
+
+
 @run_async
 async def test_ardupilot_streams_decode_and_vpe_round_trip(udp_port):
     async with linked(udp_port, imu_rate_hz=200.0) as (link, ap):
@@ -157,12 +174,7 @@ def _raw_imu(t_s: float, az_mg: int = -1000) -> object:
 
 @run_async
 async def test_garbage_truncated_and_bad_crc_are_counted_and_survived(udp_port, encoder):
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}"))
-    await link.start()
-    peer = _raw_peer(udp_port)
-    try:
-        peer.send(encoder(_heartbeat()))
-        await collect(link, lambda it: bool(events(it, "vehicle")))
+    async with raw_linked(udp_port, encoder) as (link, peer):
         rng = np.random.default_rng(0)
         good = encoder(_raw_imu(1.0))
         bad_crc = bytearray(encoder(_raw_imu(1.001)))
@@ -179,19 +191,11 @@ async def test_garbage_truncated_and_bad_crc_are_counted_and_survived(udp_port, 
         assert link.counters["bad_data"] >= 2
         imu = [i for i in items if isinstance(i, ImuSample)]
         assert all(s.accel_mps2[2] == pytest.approx(-G0_MPS2) for s in imu)
-    finally:
-        peer.close()
-        await link.close()
 
 
 @run_async
 async def test_imu_duplicates_out_of_order_and_gaps(udp_port, encoder):
-    link = MavlinkLink(LinkOptions(connect=f"udpin:127.0.0.1:{udp_port}", imu_gap_s=0.1))
-    await link.start()
-    peer = _raw_peer(udp_port)
-    try:
-        peer.send(encoder(_heartbeat()))
-        await collect(link, lambda it: bool(events(it, "vehicle")))
+    async with raw_linked(udp_port, encoder, imu_gap_s=0.1) as (link, peer):
         for t_s in (1.000, 1.005, 1.005, 1.003, 1.010, 1.300, 1.305):
             peer.send(encoder(_raw_imu(t_s)))
         items = await collect(link, lambda it: count(it, ImuSample) >= 5)
@@ -206,9 +210,6 @@ async def test_imu_duplicates_out_of_order_and_gaps(udp_port, encoder):
         peer.send(encoder(_raw_imu(1.315)))
         items = await collect(link, lambda it: count(it, ImuSample) >= 1)
         assert link.counters["imu_accel_out_of_range"] == 1
-    finally:
-        peer.close()
-        await link.close()
 
 
 @run_async
