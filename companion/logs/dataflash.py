@@ -27,6 +27,7 @@ import numpy as np
 
 from companion.logs.clockrate import BootClock, measure_boot_clock, needs_rescale
 from companion.logs.dataflash_formats import damaged_formats
+from companion.logs.gnss_lag import DELAY_PARAMS, receiver_lag_s
 from companion.logs.heading import measure_heading_offset
 from companion.logs.instances import ImuHealth, choose_gnss, choose_imu
 from companion.logs.model import (
@@ -190,7 +191,7 @@ class _Accuracies:
 
 
 def _gnss_fix(m: object, accuracy: tuple[float, float, float] | None, undulation_m: float,
-              clock: BootClock) -> GnssFix:
+              clock: BootClock, lag_s: float) -> GnssFix:
     speed = float(m.Spd)
     course = math.radians(float(m.GCrs))
     vel = np.array([speed * math.cos(course), speed * math.sin(course), float(m.VZ)])
@@ -198,7 +199,7 @@ def _gnss_fix(m: object, accuracy: tuple[float, float, float] | None, undulation
     if accuracy is not None:
         sigma_h, sigma_v, sigma_vel = (a if a > 0 else math.nan for a in accuracy)
     return GnssFix(
-        t_s=clock.gps_seconds(_time_s(m)),
+        t_s=clock.gps_seconds(_time_s(m)) - lag_s,
         lat_deg=float(m.Lat),
         lon_deg=float(m.Lng),
         height_m=float(m.Alt) + undulation_m,
@@ -270,6 +271,7 @@ def read_dataflash(path: str | Path, undulation_m: float = 0.0,
 
 # the autopilot's attitude (ATT) is of the IMU frame rotated by this roll, pitch, yaw (rad)
 AHRS_TRIM_PARAMS = ("AHRS_TRIM_X", "AHRS_TRIM_Y", "AHRS_TRIM_Z")
+GPS_DELAY_PARAMS = frozenset(n for names in DELAY_PARAMS.values() for n in names)
 
 
 def _read_messages(reader: object, data: LogData, undulation_m: float,
@@ -284,6 +286,8 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     unusable = TalliedIssues(data.issues, "message(s) of a damaged format skipped")
     verdicts: dict[object, str] = {}
     trim = [0.0, 0.0, 0.0]
+    delays: dict[str, float] = {}
+    texts: list[str] = []
     compass = {"logged": 0, "nonzero": 0}
     index = 0
     while True:
@@ -329,6 +333,10 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
             positions[name].append(m)
         elif name == "PARM" and m.Name in AHRS_TRIM_PARAMS:
             trim[AHRS_TRIM_PARAMS.index(m.Name)] = float(m.Value)
+        elif name == "PARM" and m.Name in GPS_DELAY_PARAMS:
+            delays[m.Name] = float(m.Value)
+        elif name == "MSG":
+            texts.append(str(getattr(m, "Message", "")))
         elif name == "ORGN" and int(m.Type) == 0 and origin is None:
             origin = (math.radians(float(m.Lat)), math.radians(float(m.Lng)),
                       float(m.Alt) + undulation_m)
@@ -347,7 +355,8 @@ def _read_messages(reader: object, data: LogData, undulation_m: float,
     data.attitude = [dataclasses.replace(a, t_s=clock.gps_seconds(a.t_s))
                      for a in data.attitude]
     _take_imu(imus, imu_instance, data)
-    _take_gnss(gnss_msgs, accuracies, undulation_m, clock, data)
+    _take_gnss(gnss_msgs, accuracies, undulation_m, clock, data,
+               lambda i: receiver_lag_s(delays, texts, i))
     if compass["logged"] and not compass["nonzero"]:
         _reference_yaw(data)
     data.baro = sort_by_time(data.baro, data.issues, "BARO")
@@ -421,10 +430,14 @@ def _take_imu(imus: dict[int, _ImuStream], wanted: int | None, data: LogData) ->
 
 
 def _take_gnss(msgs: dict[int, list[object]], accuracies: _Accuracies,
-               undulation_m: float, clock: BootClock, data: LogData) -> None:
+               undulation_m: float, clock: BootClock, data: LogData,
+               lag: Callable[[int], tuple[float, str]]) -> None:
+    """The healthiest receiver's fixes, each stamped when it was measured: its log stamp less
+    the receiver's lag (``companion.logs.gnss_lag``)."""
     if not msgs:
         return
-    streams = {i: [_gnss_fix(m, accuracies.at(i, _time_s(m)), undulation_m, clock)
+    lags = {i: lag(i) for i in msgs}
+    streams = {i: [_gnss_fix(m, accuracies.at(i, _time_s(m)), undulation_m, clock, lags[i][0])
                    for m in ms]
                for i, ms in msgs.items()}
     best, why = choose_gnss(streams)
@@ -432,6 +445,7 @@ def _take_gnss(msgs: dict[int, list[object]], accuracies: _Accuracies,
         data.issues.append(ParseIssue("GPS", f"using {why}"))
     data.gnss = sort_by_time(streams[best], data.issues, "GPS")
     data.meta["gnss"] = why
+    data.meta["gnss_lag"] = f"{lags[best][0]:.2f} s ({lags[best][1]})"
 
 
 def _take_reference(ekf: dict[str, list[object]], positions: dict[str, list[object]],

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.logs.gnss_lag import px4_lag_s
 from companion.logs.instances import choose_gnss
 from companion.logs.model import (
     AttitudeSample,
@@ -86,9 +87,10 @@ def _dataset(topics: list, name: str) -> dict[str, np.ndarray] | None:
 
 
 def _gnss_streams(topics: list, undulation_m: float | None, fallback_undulation_m: float,
-                  issues: list[ParseIssue]) -> tuple[list[GnssFix], float | None]:
-    """The healthiest receiver's fixes (``companion.logs.instances``) and its undulation; the
-    choice is an issue when the log has several receivers."""
+                  issues: list[ParseIssue], lag_s: float) -> tuple[list[GnssFix], float | None]:
+    """The healthiest receiver's fixes (``companion.logs.instances``), stamped ``lag_s`` before
+    their log time (``companion.logs.gnss_lag``), and its undulation; the choice is an issue
+    when the log has several receivers."""
     for topic in GPS_TOPICS:
         found = instances(topics, topic)
         if found:
@@ -99,7 +101,7 @@ def _gnss_streams(topics: list, undulation_m: float | None, fallback_undulation_
     streams: dict[int, tuple[list[GnssFix], float]] = {}
     for multi_id, d in found.items():
         with _fields_of(f"{topic} instance {multi_id}", "instance skipped", issues):
-            streams[multi_id] = _gnss(d, undulation_m, fallback_undulation_m)
+            streams[multi_id] = _gnss(d, undulation_m, fallback_undulation_m, lag_s)
     if not streams:
         return [], None
     best, why = choose_gnss({i: f for i, (f, _) in streams.items()})
@@ -109,9 +111,9 @@ def _gnss_streams(topics: list, undulation_m: float | None, fallback_undulation_
 
 
 def _gnss(d: dict[str, np.ndarray], undulation_m: float | None,
-          fallback_undulation_m: float) -> tuple[list[GnssFix], float]:
+          fallback_undulation_m: float, lag_s: float) -> tuple[list[GnssFix], float]:
     """GNSS fixes; returns the undulation used (from alt_ellipsoid - alt when the log has both)."""
-    t = d["timestamp"].astype(float) * 1e-6
+    t = d["timestamp"].astype(float) * 1e-6 - lag_s
     lat = _field(d, "latitude_deg")
     lat = lat.astype(float) if lat is not None else d["lat"].astype(float) * 1e-7
     lon = _field(d, "longitude_deg")
@@ -224,7 +226,9 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
             data.imu = finalize_imu(t, accel, gyro, data.issues, "sensor_combined")
     else:
         data.issues.append(ParseIssue("sensor_combined", "topic missing: no IMU"))
-    fixes, used_n = _gnss_streams(topics, undulation_m, fallback_undulation_m, data.issues)
+    lag_s, lag_why = px4_lag_s(ulog.initial_parameters)
+    fixes, used_n = _gnss_streams(topics, undulation_m, fallback_undulation_m, data.issues,
+                                  lag_s)
     if used_n is None:
         used_n = fallback_undulation_m if undulation_m is None else undulation_m
     data.gnss = sort_by_time(fixes, data.issues, "gps")
@@ -239,5 +243,6 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
                     data.issues):
         data.reference = _reference(topics, used_n, data.attitude)
     data.meta.update(undulation_m=used_n, corrupt=bool(ulog.file_corruption),
+                     gnss_lag=f"{lag_s:.2f} s ({lag_why})",
                      topics=sorted({d.name for d in topics}))
     return data

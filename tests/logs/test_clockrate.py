@@ -34,8 +34,9 @@ def test_slow_boot_clock_is_rescaled_to_gps_seconds(tmp_path: Path) -> None:
     assert step_s(t_gnss) == pytest.approx(0.2, rel=1e-3)
     assert step_s(np.array([a.t_s for a in d.attitude])) == pytest.approx(0.1, rel=1e-3)
     assert d.reference is not None and step_s(d.reference.t_s) == pytest.approx(0.1, rel=1e-3)
-    # one time axis: the first GNSS fix and the first IMU sample stay together
-    assert abs(t_gnss[0] - t_imu[0]) < 0.05
+    # one time axis: the first GNSS fix, written with the first IMU sample, is stamped the
+    # receiver's lag (0.2 s, tests/logs/test_gnss_lag.py) before it
+    assert abs(t_imu[0] - t_gnss[0] - 0.2) < 0.05
 
 
 def test_sound_boot_clock_is_left_alone(tmp_path: Path) -> None:

@@ -71,7 +71,8 @@ def test_arducopter_3x_time_ms_and_gps_boot_time(tmp_path: Path) -> None:
     assert len(d.imu) == 200 and d.imu[0].t_s == pytest.approx(100.0)
     assert d.imu[1].t_s - d.imu[0].t_s == pytest.approx(0.02)
     # GPS TimeMS is the GPS time of week: the boot time T must be used
-    assert len(d.gnss) == 20 and d.gnss[0].t_s == pytest.approx(100.0)
+    # (less the 0.2 s lag ArduPilot gives a receiver of no known driver: tests/logs/test_gnss_lag)
+    assert len(d.gnss) == 20 and d.gnss[0].t_s == pytest.approx(100.0 - 0.2)
     # no GPA in 3.x: the receiver's accuracy is UBX3's, not the 0.05 m/s default of a silent one
     assert (d.gnss[0].sigma_h_m, d.gnss[0].sigma_v_m) == pytest.approx((2.3, 4.0))
     assert d.gnss[-1].sigma_vel_mps == pytest.approx(0.6)

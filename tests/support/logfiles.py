@@ -121,6 +121,8 @@ DF_MESSAGES_4 = {
     "ORGN": ("QBLLe", "TimeUS,Type,Lat,Lng,Alt"),
     "POS": ("QLLf", "TimeUS,Lat,Lng,Alt"),
     "BCN": ("QBBfffffff", "TimeUS,Health,Cnt,D0,D1,D2,D3,PosX,PosY,PosZ"),
+    "PARM": ("QNf", "TimeUS,Name,Value"),
+    "MSG": ("QZ", "TimeUS,Message"),
 }
 # ArduPilot 3.x: TimeMS, IMU2 instead of an instance field, GPS boot time in T (TimeMS is the
 # GPS time of week), the u-blox accuracy in UBX3 (no GPA), EKF1 and no ORGN
@@ -135,7 +137,7 @@ DF_MESSAGES_3 = {
     "AHR2": ("IffffLL", "TimeMS,Roll,Pitch,Yaw,Alt,Lat,Lng"),
 }
 _DF_STRUCT = {"B": "B", "C": "H", "e": "i", "f": "f", "h": "h", "H": "H", "I": "I", "L": "i",
-              "Q": "Q"}
+              "Q": "Q", "N": "16s", "Z": "64s"}
 _DF_SCALE = {"C": 100.0, "e": 100.0, "L": 1e7}  # stored integer = value * scale
 
 
@@ -155,10 +157,11 @@ class DataFlashWriter:
         self.out += DF_HEAD + bytes([0x80]) + struct.pack(
             "<BB4s16s64s", mtype, size, name.encode(), fmt.encode(), cols.encode())
 
-    def put(self, name: str, **values: float) -> None:
+    def put(self, name: str, **values: float | str) -> None:
         mtype, fmt, cols = self.types[name]
-        packed = [round(values.get(c, 0) * _DF_SCALE.get(f, 1)) if f not in "f" else
-                  values.get(c, 0.0) for c, f in zip(cols, fmt, strict=True)]
+        packed = [str(values.get(c, "")).encode() if f in "NZ" else
+                  values.get(c, 0.0) if f == "f" else round(values.get(c, 0) * _DF_SCALE.get(f, 1))
+                  for c, f in zip(cols, fmt, strict=True)]
         self.out += DF_HEAD + bytes([mtype]) + struct.pack(
             "<" + "".join(_DF_STRUCT[c] for c in fmt), *packed)
 
@@ -170,14 +173,20 @@ class DataFlashWriter:
 def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 1,
                     gps_instances: int = 1, orgn: bool = True, pos: bool = True,
                     sick_imu: int | None = None, sick_gps: int | None = None,
-                    boot_per_gps: float = 1.0, zero_mag: bool = False) -> Path:
+                    boot_per_gps: float = 1.0, zero_mag: bool = False,
+                    params: dict[str, float] | None = None, texts: tuple[str, ...] = ()) -> Path:
     """A static quad's DataFlash log: IMU at 50 Hz per instance, GPS at 5 Hz, ATT and the EKF at
     10 Hz. ``sick_imu`` has its health flags down and errors counting; ``sick_gps`` no fix.
     ``boot_per_gps`` is the rate of the boot clock that stamps the messages (boot seconds per
     GPS second; the Erle PXF's runs at 12/13); with 3.x messages the GPS time is logged, and
-    MAG, all zero with ``zero_mag`` (a compass that never read, as on the Erle PXF)."""
+    MAG, all zero with ``zero_mag`` (a compass that never read, as on the Erle PXF). A 4.x log
+    starts with ``params`` (PARM) and ``texts`` (MSG)."""
     w = DataFlashWriter(DF_MESSAGES_4 if era >= 4 else DF_MESSAGES_3)
     boot_s = 100.0
+    for name, value in (params or {}).items():
+        w.put("PARM", TimeUS=boot_s * 1e6, Name=name, Value=value)
+    for text in texts:
+        w.put("MSG", TimeUS=boot_s * 1e6, Message=text)
     if era >= 4 and orgn:
         w.put("ORGN", TimeUS=boot_s * 1e6, Type=0, Lat=LAT0, Lng=LON0, Alt=ALT0)
     for k in range(int(seconds * 50)):
@@ -237,9 +246,10 @@ def _ulog_struct(fields: str) -> str:
 
 
 def write_ulog(path: Path, seconds: float = 4.0, gps_instances: int = 1,
-               sick_gps: int | None = None) -> Path:
+               sick_gps: int | None = None, params: dict[str, float] | None = None) -> Path:
     """A static PX4 ULog: sensor_combined at 50 Hz, GNSS at 5 Hz per receiver instance
-    (``sick_gps`` has no fix); the ULog file format as documented (header, F, A and D)."""
+    (``sick_gps`` has no fix), float ``params``; the ULog file format as documented (header,
+    F, P, A and D)."""
     out = bytearray(b"ULog\x01\x12\x35\x01" + struct.pack("<Q", 0))
 
     def msg(kind: str, body: bytes) -> None:
@@ -248,6 +258,9 @@ def write_ulog(path: Path, seconds: float = 4.0, gps_instances: int = 1,
     msg("B", bytes(40))
     for name, fields in ULOG_TOPICS.items():
         msg("F", f"{name}:{fields}".encode())
+    for name, value in (params or {}).items():
+        key = f"float {name}".encode()
+        msg("P", struct.pack("<B", len(key)) + key + struct.pack("<f", value))
     msg("A", struct.pack("<BH", 0, 0) + b"sensor_combined")
     for i in range(gps_instances):
         msg("A", struct.pack("<BH", i, 1 + i) + b"vehicle_gps_position")
