@@ -30,12 +30,11 @@ from typing import Any
 import numpy as np
 
 from companion.core.initializer import InitConfig
-from companion.logs import LogError, detect_format, read_log
+from companion.logs import LogError, detect_format, find_logs, read_log
 from companion.logs.model import LogData, Reference
 from companion.replay.compare import compare
 from companion.replay.runner import ReplayResult, choose_init, run_replay, start_problem
 
-LOG_SUFFIXES = (".bin", ".ulg", ".tlog")
 COLUMNS = (  # (key, heading, format)
     ("log", "log", "{}"), ("vehicle", "vehicle", "{}"), ("imu_hz", "IMU Hz", "{:.0f}"),
     ("gnss_hz", "GNSS Hz", "{:.1f}"), ("span_s", "span s", "{:.0f}"),
@@ -46,12 +45,6 @@ COLUMNS = (  # (key, heading, format)
     ("dist_median_m", "median m", "{:.2f}"), ("dist_p95_m", "p95 m", "{:.2f}"),
     ("dist_max_m", "max m", "{:.1f}"), ("nis_mean", "NIS mean", "{:.2f}"),
     ("status", "status", "{}"))
-
-
-def find_logs(folder: Path) -> list[Path]:
-    """Every log file under ``folder`` by its suffix, sorted by path."""
-    return sorted(p for p in folder.rglob("*") if p.is_file()
-                  and p.suffix.lower() in LOG_SUFFIXES)
 
 
 def vehicle_of(path: Path, fmt: str) -> str:
@@ -219,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_logs: {args.folder}: not a folder", file=sys.stderr)
         return 2
     rows = []
-    for path in find_logs(args.folder):
+    for path in find_logs([args.folder]):
         rows.append(bench_log(path, args.init, args.timeout_s))
         print(f"bench_logs: {path.name}: {rows[-1]['status']}", file=sys.stderr)
     total = totals(rows)

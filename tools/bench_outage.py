@@ -21,22 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from companion.core.initializer import InitConfig
-from companion.logs import LogError, read_log
+from companion.logs import LogError, find_logs, read_log
 from companion.nav.params import NavParams
 from companion.replay.outage import Outage, cut_gnss, outage_results
 from companion.replay.runner import choose_init, run_replay
-
-SUFFIXES = (".bin", ".ulg", ".tlog")
-
-
-def log_paths(paths: list[Path]) -> list[Path]:
-    out: list[Path] = []
-    for p in paths:
-        if p.is_dir():
-            out += sorted(q for q in p.rglob("*") if q.suffix.lower() in SUFFIXES)
-        else:
-            out.append(p)
-    return out
 
 
 def bench_one(path: Path, cut_s: float, margin_s: float, params: NavParams) -> dict[str, object]:
@@ -67,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="GNSS needed on either side of the cut (s)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    rows = [bench_one(p, args.cut_s, args.margin_s, NavParams()) for p in log_paths(args.paths)]
+    rows = [bench_one(p, args.cut_s, args.margin_s, NavParams()) for p in find_logs(args.paths)]
     print(f"{'log':45s} {'IMU Hz':>6s} {'cut s':>13s} {'err m':>8s} {'1-sig m':>8s} "
           f"{'in 3sig':>7s} {'NIS/dof':>7s}")
     for r in rows:

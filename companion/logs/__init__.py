@@ -14,9 +14,19 @@ from companion.logs.model import LogData, LogError, ParseIssue, Reference
 FORMATS = ("dataflash", "ulog", "tlog", "csv")
 MAVLINK_STX = (0xFD, 0xFE)  # MAVLink 2 and 1 start bytes
 HEAD_BYTES = 64 * 1024  # read to tell the format: room for a damaged tlog head and 3 packets
+LOG_SUFFIXES = (".bin", ".ulg", ".tlog")  # the autopilot log files a folder is searched for
 
-__all__ = ["FORMATS", "LogData", "LogError", "ParseIssue", "Reference", "detect_format",
-           "read_log"]
+__all__ = ["FORMATS", "LOG_SUFFIXES", "LogData", "LogError", "ParseIssue", "Reference",
+           "detect_format", "find_logs", "read_log"]
+
+
+def find_logs(paths: list[Path]) -> list[Path]:
+    """The files given, and every autopilot log under the folders given (by suffix, sorted)."""
+    out: list[Path] = []
+    for p in paths:
+        out += (sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in LOG_SUFFIXES)
+                if p.is_dir() else [p])
+    return out
 
 
 def detect_format(path: str | Path) -> str:

@@ -390,16 +390,19 @@ class NavFilter:
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
         """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate; a
         fix the barometer contradicts is de-weighted first (``_baro_weighed``)."""
-        original = fix
-        with contextlib.suppress(Rejected):
+        try:
             gnss.check_fix(fix)
-            self.gnss_check.push(fix)
-            fix = self._baro_weighed(fix)
+        except Rejected as e:  # the reason _fuse would give, checked once
+            self.gnss_deweighted = False
+            return self._rejected("gnss", e.reason if self.initialized else "not_initialized")
+        original = fix
+        self.gnss_check.push(fix)
+        fix = self._baro_weighed(fix)
         self.gnss_deweighted = fix is not original
         if self.gnss_deweighted and not self.credibility.doubts(fix.t_s):
             # a credible INS coasts (the barometer holds the height) rather than take it
             return self._rejected("gnss", "baro_contradicted")
-        result = self._fuse(Source.GNSS, fix, gnss.check_fix)
+        result = self._fuse(Source.GNSS, fix)
         if result.accepted and not self.gnss_deweighted:
             self._gnss_height_t = max(self._gnss_height_t, fix.t_s)
         return result

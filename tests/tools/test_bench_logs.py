@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.logs import find_logs
 from tests.support.logfiles import SHARED, need, write_tlog
 
 TOOL = Path(__file__).resolve().parents[2] / "tools" / "bench_logs.py"
@@ -72,7 +73,7 @@ def test_a_real_quad_log_tracks_its_gnss_without_a_spoofing_claim(bench) -> None
     """rrc_cuav_quad_hover_goodprop_1 (ArduCopter 4.1, 25 Hz IMU): before the integrity
     verdict "GNSS spoofing suspected" on healthy GNSS, then 513 m median / 3.1 km max away."""
     log = need(SHARED / "reallogs" / "ardupilot" / "rrc_cuav_quad_hover_goodprop_1.bin")
-    assert len(bench.find_logs(log.parents[1])) >= 16
+    assert len(find_logs([log.parents[1]])) >= 16
     row = bench.bench_one(log, "auto")
     assert row["spoof_claims"] == 0 and row["resets"] == 0
     assert row["dist_median_m"] <= 2.0 and row["dist_max_m"] <= 15.0
