@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from companion.mavlink._pymavlink import MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, mavlink, mavutil
 from companion.mavlink.timesync import ArrivalSync
-from companion.nav.earth import offset_ne_m
+from companion.nav.earth import horizontal_distance_m
 from companion.service.service import Service
 
 TRUTH = {"SIMSTATE": ("lat", "lng"), "HIL_STATE_QUATERNION": ("lat", "lon")}
@@ -41,7 +41,7 @@ class SitlTimeout(RuntimeError):
 
 
 def horizontal_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
-    return float(np.hypot(*offset_ne_m(lat2_deg, lon2_deg, lat1_deg, lon1_deg, 0.0)))
+    return horizontal_distance_m(lat2_deg, lon2_deg, lat1_deg, lon1_deg)
 
 
 @dataclass(frozen=True)

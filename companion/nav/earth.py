@@ -160,6 +160,13 @@ def offset_ne_m(lat_deg: float, lon_deg: float, ref_lat_deg: float, ref_lon_deg:
         (math.radians(ref_lat_deg), math.radians(ref_lon_deg), ref_height_m))[:2]
 
 
+def horizontal_distance_m(lat_deg: float, lon_deg: float, ref_lat_deg: float,
+                          ref_lon_deg: float, ref_height_m: float = 0.0) -> float:
+    """Horizontal distance (m) of a point from a reference: the length of ``offset_ne_m``."""
+    return float(np.hypot(*offset_ne_m(lat_deg, lon_deg, ref_lat_deg, ref_lon_deg,
+                                       ref_height_m)))
+
+
 def offset_geodetic(lat_rad: float, lon_rad: float, height_m: float,
                     d_ned_m: np.ndarray) -> tuple[float, float, float]:
     """Geodetic point displaced by a small NED vector (curvilinear, Groves 2013 eq. 2.119):

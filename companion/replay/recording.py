@@ -28,8 +28,6 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from companion.config import section_from_dict
 from companion.core.initializer import InitConfig
 from companion.core.pipeline import Pipeline, PipelineOptions
@@ -38,7 +36,7 @@ from companion.mavlink.decode import AutopilotAttitude
 from companion.mavlink.link import LinkEvent, LinkItem
 from companion.mavlink.offline import OfflineLink
 from companion.mavlink.options import LinkOptions
-from companion.nav.earth import offset_ne_m
+from companion.nav.earth import horizontal_distance_m
 from companion.nav.params import NavParams
 from companion.recorder.format import (
     EVENT_TYPES,
@@ -137,8 +135,7 @@ def check_replay(path: str | Path) -> ReplayCheck:
 
 def horizontal_diff_m(a: NavState, b: NavState) -> float:
     """Horizontal distance between two states' positions (m)."""
-    return float(np.hypot(*offset_ne_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg,
-                                       b.height_m)))
+    return horizontal_distance_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg, b.height_m)
 
 
 def recorded_states(path: str | Path) -> list[NavState]:

@@ -33,7 +33,7 @@ import numpy as np
 from companion.loopback.autopilot import ScaledClock, free_udp_port
 from companion.loopback.flight import LoopbackPlan, ServiceLog, fly, sensor_data
 from companion.loopback.scoring import Truth
-from companion.nav.earth import offset_ne_m
+from companion.nav.earth import horizontal_distance_m
 from companion.nav.params import NavParams
 from fuzzing.frames import frames
 from fuzzing.tally import Tally
@@ -155,8 +155,8 @@ def _horizontal(observed: ServiceLog, truth: Truth, t0_s: float) -> np.ndarray:
         pos = truth.position_at(s.t_s - t0_s)
         if pos is None:
             continue
-        err = float(np.hypot(*offset_ne_m(s.lat_deg, s.lon_deg, math.degrees(pos[0]),
-                                          math.degrees(pos[1]), pos[2])))
+        err = horizontal_distance_m(s.lat_deg, s.lon_deg, math.degrees(pos[0]),
+                                    math.degrees(pos[1]), pos[2])
         sigma = math.sqrt(max(float(s.cov[0, 0] + s.cov[1, 1]), 1e-12))
         rows.append((s.t_s, err, err / sigma))
     return np.array(rows).reshape(-1, 3)
