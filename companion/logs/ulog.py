@@ -1,6 +1,6 @@
 """PX4 ULog through pyulog: sensor_combined (IMU, body FRD, SI), vehicle_gps_position or
-sensor_gps, vehicle_attitude, and vehicle_local_position / vehicle_global_position as the
-reference.
+sensor_gps, vehicle_air_data (the barometer), vehicle_attitude, and vehicle_local_position /
+vehicle_global_position as the reference.
 
 Heights: PX4 logs GNSS altitude both MSL and ellipsoidal; the geoid undulation ``N`` is taken
 from their difference (median over the log) and applied to the reference's MSL heights, so GNSS
@@ -25,6 +25,7 @@ from companion.logs.gnss_lag import px4_lag_s
 from companion.logs.instances import choose_gnss
 from companion.logs.model import (
     AttitudeSample,
+    BaroSample,
     LogData,
     LogError,
     ParseIssue,
@@ -232,6 +233,14 @@ def read_ulog(path: str | Path, undulation_m: float | None = None,
     if used_n is None:
         used_n = fallback_undulation_m if undulation_m is None else undulation_m
     data.gnss = sort_by_time(fixes, data.issues, "gps")
+    air = _dataset(topics, "vehicle_air_data")  # the barometer PX4's EKF2 fuses
+    if air is not None:
+        with _fields_of("vehicle_air_data", "no barometer", data.issues):
+            t = air["timestamp"].astype(float) * 1e-6
+            alt = air["baro_alt_meter"].astype(float)
+            data.baro = sort_by_time([BaroSample(float(t[i]), float(alt[i]))
+                                      for i in range(len(t)) if math.isfinite(alt[i])],
+                                     data.issues, "vehicle_air_data")
     va = _dataset(topics, "vehicle_attitude")
     if va is not None:
         with _fields_of("vehicle_attitude", "no attitude", data.issues):

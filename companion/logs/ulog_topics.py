@@ -35,6 +35,7 @@ NEEDED = {
                                "z_valid", "v_xy_valid", "v_z_valid", "ref_lat", "ref_lon",
                                "ref_alt"),
     "vehicle_global_position": ("timestamp", "lat", "lon", "alt"),
+    "vehicle_air_data": ("timestamp", "baro_alt_meter"),
 }
 
 

@@ -7,7 +7,7 @@ import struct
 from pathlib import Path
 
 import pytest
-from support.logfiles import write_ulog
+from support.logfiles import BARO_ALT0_M, write_ulog
 
 from companion.logs.ulog import ULOG_HEADER_LEN, read_ulog
 
@@ -93,3 +93,15 @@ def test_one_bit_in_a_definitions_message_size_is_mended(tmp_path: Path, bit: in
     d = read_ulog(bad)
     assert len(d.imu) == 200 and len(d.gnss) == 20
     assert any(f"message size {size ^ bit} read as {size}" in str(i) for i in d.issues)
+
+
+def test_the_barometer_is_read_and_a_damaged_one_is_said(tmp_path: Path) -> None:
+    blob = write_ulog(tmp_path / "ok.ulg").read_bytes()
+    d = read_ulog(tmp_path / "ok.ulg")
+    assert len(d.baro) == 40 and [b.alt_m for b in d.baro] == [pytest.approx(BARO_ALT0_M)] * 40
+    assert d.baro[1].t_s - d.baro[0].t_s == pytest.approx(0.1)
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(blob.replace(b"baro_alt_meter", b"qwertyuiopasdf", 1))
+    d = read_ulog(bad)
+    assert not d.baro and len(d.imu) == 200 and len(d.gnss) == 20
+    assert any("vehicle_air_data" in str(i) for i in d.issues), [str(i) for i in d.issues]

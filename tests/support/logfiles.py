@@ -227,12 +227,14 @@ def write_dataflash(path: Path, era: int = 4, seconds: float = 4.0, imus: int = 
 
 # ----- ULog ------------------------------------------------------------------------------------
 _ULOG_TYPES = {"uint64_t": "Q", "int32_t": "i", "float": "f", "uint8_t": "B"}
+BARO_ALT0_M = 312.5  # the synthetic ULog's barometric altitude (m, on its own datum)
 ULOG_TOPICS = {
     "sensor_combined": "uint64_t timestamp;float[3] gyro_rad;float[3] accelerometer_m_s2",
     "vehicle_gps_position": ("uint64_t timestamp;int32_t lat;int32_t lon;int32_t alt;"
                              "int32_t alt_ellipsoid;float eph;float epv;float vel_n_m_s;"
                              "float vel_e_m_s;float vel_d_m_s;uint8_t fix_type;"
                              "uint8_t satellites_used"),
+    "vehicle_air_data": "uint64_t timestamp;float baro_alt_meter",
 }
 
 
@@ -248,8 +250,8 @@ def _ulog_struct(fields: str) -> str:
 def write_ulog(path: Path, seconds: float = 4.0, gps_instances: int = 1,
                sick_gps: int | None = None, params: dict[str, float] | None = None) -> Path:
     """A static PX4 ULog: sensor_combined at 50 Hz, GNSS at 5 Hz per receiver instance
-    (``sick_gps`` has no fix), float ``params``; the ULog file format as documented (header,
-    F, P, A and D)."""
+    (``sick_gps`` has no fix), the barometer at 10 Hz, float ``params``; the ULog file format as
+    documented (header, F, P, A and D)."""
     out = bytearray(b"ULog\x01\x12\x35\x01" + struct.pack("<Q", 0))
 
     def msg(kind: str, body: bytes) -> None:
@@ -264,7 +266,9 @@ def write_ulog(path: Path, seconds: float = 4.0, gps_instances: int = 1,
     msg("A", struct.pack("<BH", 0, 0) + b"sensor_combined")
     for i in range(gps_instances):
         msg("A", struct.pack("<BH", i, 1 + i) + b"vehicle_gps_position")
-    sc, gps = (_ulog_struct(ULOG_TOPICS[n]) for n in ULOG_TOPICS)
+    baro_id = 1 + gps_instances
+    msg("A", struct.pack("<BH", 0, baro_id) + b"vehicle_air_data")
+    sc, gps, baro = (_ulog_struct(ULOG_TOPICS[n]) for n in ULOG_TOPICS)
     for k in range(int(seconds * 50)):
         t_us = 10_000_000 + k * 20_000
         msg("D", struct.pack("<H", 0) + struct.pack(sc, t_us, 0.001, 0, 0, 0, 0, -G0))
@@ -274,6 +278,8 @@ def write_ulog(path: Path, seconds: float = 4.0, gps_instances: int = 1,
                 msg("D", struct.pack("<H", 1 + i) + struct.pack(
                     gps, t_us, round(LAT0 * 1e7), round(LON0 * 1e7), round(ALT0 * 1e3),
                     round((ALT0 + 48.0) * 1e3), 0.8, 1.2, 0.0, 0.0, 0.0, fix, sats))
+        if k % 5 == 0:
+            msg("D", struct.pack("<H", baro_id) + struct.pack(baro, t_us, BARO_ALT0_M))
     path.write_bytes(bytes(out))
     return path
 
