@@ -33,6 +33,7 @@ from companion.shipped import shipped
 from companion.types import Frame, NavState, VisionFix
 
 log = logging.getLogger(__name__)
+STOP_CHECK_S = 0.1  # a frame waiting for its prior re-checks the stop and the clock this often (s)
 
 Matcher = Callable[[Frame, NavState], VisionFix]
 
@@ -93,7 +94,6 @@ class VisionWorker:
         self.deliver(fix, prior)
         return fix
 
-
     def _prior(self, t_s: float) -> NavState | None:
         """The state at capture time ``t_s``, or None (counted: stale or no prior).
 
@@ -113,8 +113,9 @@ class VisionWorker:
                 return None
             caught_up = newest_s is not None and newest_s >= t_s
             if caught_up or self.clock.now() - t_s > self.history.horizon_s or \
-                    self._stop.wait(0.01):
+                    self._stop.is_set():
                 break
+            self.history.wait_for(t_s, STOP_CHECK_S)  # woken by the state it waits for
             waited = True
         prior = self.history.at(t_s)
         if prior is None:
@@ -132,6 +133,7 @@ class StateHistory:
         self._t: deque[float] = deque()
         self._states: deque[NavState] = deque()
         self._lock = threading.Lock()
+        self._added = threading.Condition(self._lock)
 
     def add(self, state: NavState) -> None:
         with self._lock:
@@ -140,6 +142,13 @@ class StateHistory:
             while self._t and self._t[0] < state.t_s - self.horizon_s:
                 self._t.popleft()
                 self._states.popleft()
+            self._added.notify_all()
+
+    def wait_for(self, t_s: float, timeout_s: float) -> bool:
+        """Block until a state at or after ``t_s`` is held, or ``timeout_s`` (wall) passes."""
+        with self._lock:
+            return self._added.wait_for(lambda: bool(self._t) and self._t[-1] >= t_s,
+                                        timeout_s)
 
     def clear(self) -> None:
         with self._lock:

@@ -127,6 +127,22 @@ def test_worker_waits_for_a_prior_that_lags_the_camera():
     assert worker.counters["dropped_no_prior"] == 1
 
 
+def test_a_waiting_frame_is_woken_by_the_state_it_waits_for():
+    """The vision thread sleeps on the history, not in a poll: the state it needs wakes it."""
+    history = StateHistory(5.0)
+    history.add(state(97.0))
+    woken: list[bool] = []
+    waiter = threading.Thread(target=lambda: woken.append(history.wait_for(99.0, 30.0)))
+    waiter.start()
+    history.add(state(98.0))  # not yet the one it waits for
+    time.sleep(0.05)
+    assert waiter.is_alive()
+    history.add(state(99.0))
+    waiter.join(timeout=10.0)  # 30 s if nothing woke it
+    assert not waiter.is_alive() and woken == [True]
+    assert not history.wait_for(100.0, 0.01)  # none that new: the timeout says so
+
+
 def test_scheduled_frames_released_at_capture_time():
     clock = MonotonicClock()
     t0 = clock.now()
