@@ -68,6 +68,11 @@ class VisionConfig:
               "3x this around the estimate, so an overconfident filter cannot narrow the search "
               "away from the truth", gt=0)
     stale_s: float = option(10.0, "no accepted fix for this long: vision health 'stale'", gt=0)
+    map_accuracy_m: float = option(
+        2.45, "the map's absolute georeferencing 1-sigma per axis (m): an error every fix on it "
+              "shares, so the GNSS-vs-map check does not average it away (NAIP's statement, 95 "
+              "% of points within 6 m of true ground, is 2.45 m; the 2017 and 2020 images of "
+              "the sample map differ by 2-3 m)", min=0)
     matcher: MatcherConfig = table(MatcherConfig, "scene matcher tuning (see docs/vision.md)")
 
 

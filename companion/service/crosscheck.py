@@ -85,16 +85,22 @@ class GnssVisionCheck:
 
     Each ok vision fix is paired with the GNSS fix nearest in time (within ``max_dt_s``, moved by
     its own ground velocity to the fix's time); over the last ``window`` pairs the mean difference
-    ``m`` is tested against its covariance, ``d² = mᵀ (S̄ / n)⁻¹ m`` with ``S̄`` the mean of
-    ``R_gnss + R_vision`` (the vision covariance already carries the tilt term). A slow spoofing
-    ramp that drags the whole solution along shows up here at once, while the filter (following
-    the GNSS) would still accept it. ``add_vision`` returns True (inconsistent), False (a full
+    ``m`` is tested against its covariance, ``d² = mᵀ (S̄ / n + σ_map² I)⁻¹ m`` with ``S̄`` the
+    mean of ``R_gnss + R_vision`` (the vision covariance already carries the tilt term) and
+    ``σ_map`` the map's georeferencing error (``map_sigma_m``): one error all the fixes share, so
+    averaging n of them does not shrink it. Without that term a 5 m offset between the map and
+    the receiver, 2 sigma of a NAIP map, read as a spoofed receiver once the receiver claimed
+    0.1 m (ArduCopter SITL, the landing of the jammed and spoofed mission). A slow spoofing
+    ramp that drags the whole solution along shows up here, while the filter (following the
+    GNSS) would still accept it. ``add_vision`` returns True (inconsistent), False (a full
     consistent window) or None (not enough pairs).
     """
 
     def __init__(self, window: int = 10, probability: float = 0.9999, max_dt_s: float = 0.3,
-                 default_sigma_m: float = 5.0, max_sigma_m: float = 10.0) -> None:
+                 default_sigma_m: float = 5.0, max_sigma_m: float = 10.0,
+                 map_sigma_m: float = 0.0) -> None:
         self.window = window
+        self.map_var_m2 = map_sigma_m**2
         # the receiver's own sigma, at most this: the device under test must not size its own
         # tolerance (a spoofer may claim 50 m and pass 60 m off; the verdict also ends the
         # filter's spoofing suspicion)
@@ -134,7 +140,7 @@ class GnssVisionCheck:
             return None
         n = len(self._pairs)
         mean = np.mean([d for d, _ in self._pairs], axis=0)
-        s_mean = np.mean([s for _, s in self._pairs], axis=0) / n
+        s_mean = np.mean([s for _, s in self._pairs], axis=0) / n + self.map_var_m2 * np.eye(2)
         self.last_d2 = float(mean @ np.linalg.solve(s_mean, mean))
         return self.last_d2 > self.threshold
 

@@ -44,7 +44,6 @@ from companion.service import sdnotify
 from companion.service.camera import CaptureThread, Clock, FrameSource, MonotonicClock
 from companion.service.config import ServiceConfig, mqtt_config
 from companion.service.crosscheck import (
-    Disagreement,
     GnssVisionCheck,
     VisionCrossCheck,
     fix_offset,
@@ -130,7 +129,8 @@ class Service:
         self.history = StateHistory(HISTORY_S)
         self.crosscheck = VisionCrossCheck()
         self._tilt_floor_rad2 = math.radians(cfg.vision.min_tilt_sigma_deg) ** 2
-        self.gnss_check = GnssVisionCheck(max_sigma_m=cfg.nav.integrity_max_sigma_h_m)
+        self.gnss_check = GnssVisionCheck(max_sigma_m=cfg.nav.integrity_max_sigma_h_m,
+                                          map_sigma_m=cfg.vision.map_accuracy_m)
         self.counters: Counter[str] = Counter()
         self.stop_event = asyncio.Event()
         self._period_s = 1.0 / cfg.output.rate_hz
@@ -320,7 +320,7 @@ class Service:
         checked = with_tilt_uncertainty(fix, prior, prior.height_m - ground_height_m(self.cfg),
                                         self._tilt_floor_rad2)
         item = fix_offset(checked, prior)
-        self._check_gnss_against_vision(checked, item)
+        self._check_gnss_against_vision(checked)
         alarm = self.crosscheck.add(item) if item is not None else None
         if alarm is None:
             return
@@ -333,18 +333,17 @@ class Service:
             self.pipeline.block_gnss("vision_disagrees")
         self._sync_resets()
 
-    def _check_gnss_against_vision(self, fix: VisionFix, item: Disagreement | None) -> None:
-        """GNSS vs vision directly: block GNSS while they disagree (and move the solution back
-        onto the map if it was dragged off), unblock after a consistent window."""
+    def _check_gnss_against_vision(self, fix: VisionFix) -> None:
+        """GNSS vs vision directly: block GNSS while they disagree, unblock after a consistent
+        window. A solution GNSS dragged off the map is moved back by the vision cross-check,
+        on five consistent fixes, not here on the latest one: a false match at the moment of
+        the verdict moved it 55 m off the truth on ArduCopter SITL, with GNSS then blocked."""
         verdict = self.gnss_check.add_vision(fix)
         blocked = self.pipeline.gnss_blocked == "gnss_vs_vision"
         if verdict is True:
             if not blocked:
                 event(log, "gnss_vision_disagree", logging.WARNING, t_s=fix.t_s,
                       d2=self.gnss_check.last_d2)
-                if item is not None and item.d2 > self.crosscheck.threshold:
-                    self.pipeline.reposition(item.offset_ne_m, item.cov_ne_m2, "gnss_vs_vision")
-                    self._sync_resets()
             self.pipeline.block_gnss("gnss_vs_vision")
         elif verdict is False and blocked:
             event(log, "gnss_vision_agree", t_s=fix.t_s, d2=self.gnss_check.last_d2)
@@ -457,8 +456,7 @@ class Service:
             "vision_nofix": sum(v for k, v in p.counters.items()
                                 if k.startswith("vision_nofix")),
             "queue_drops": self.link.counters["queue_drops"],
-            "vision_repositions": p.counters["reposition_vision"]
-            + p.counters["reposition_gnss_vs_vision"],
+            "vision_repositions": p.counters["reposition_vision"],
             "gnss_blocked": p.counters["gnss_blocked"],
         }
         if self.worker is not None:

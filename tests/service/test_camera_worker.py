@@ -233,25 +233,34 @@ def test_gnss_vision_check_flags_a_ramp_not_noise():
     rng = np.random.default_rng(5)
     m_per_deg = 111_200.0
 
-    def run(rate_mps: float) -> list:
-        check = GnssVisionCheck(window=10)
+    def run(rate_mps: float, map_sigma_m: float = 0.0, map_offset_m: float = 0.0,
+            gnss_sigma_m: float = 3.0) -> list:
+        check = GnssVisionCheck(window=10, map_sigma_m=map_sigma_m)
         verdicts = []
         for k in range(60):
             t = k * 0.5
             offset = rate_mps * t  # GNSS pulled north at rate_mps
-            g = GnssFix(t, 47.0 + (offset + rng.normal(0, 3.0)) / m_per_deg, -99.0, 1250.0,
-                        np.array([0.0, 0.0, np.nan]), sigma_h_m=3.0)
+            g = GnssFix(t, 47.0 + (offset + rng.normal(0, gnss_sigma_m)) / m_per_deg, -99.0,
+                        1250.0, np.array([0.0, 0.0, np.nan]), sigma_h_m=gnss_sigma_m)
             check.add_gnss(g)
-            v = VisionFix(t_s=t + 0.05, ok=True, lat_deg=47.0 + rng.normal(0, 2.0) / m_per_deg,
+            v = VisionFix(t_s=t + 0.05, ok=True,
+                          lat_deg=47.0 + (map_offset_m + rng.normal(0, 2.0)) / m_per_deg,
                           lon_deg=-99.0, cov_neh=np.diag([4.0, 4.0, 1e-4]))
             verdicts.append(check.add_vision(v))
         return verdicts
 
+    def first_flag_s(verdicts: list) -> float:
+        return next(i for i, v in enumerate(verdicts) if v) * 0.5
+
     clean = run(0.0)
     assert clean[:9] == [None] * 9 and not any(v for v in clean[9:])
-    ramp = run(1.0)
-    first = next(i for i, v in enumerate(ramp) if v)
-    assert first * 0.5 <= 15.0  # 1 m/s seen within 15 s by GNSS-vs-map alone
+    assert first_flag_s(run(1.0)) <= 15.0  # 1 m/s seen within 15 s by GNSS-vs-map alone
+    # the map 5 m off the receiver's frame (2 sigma of NAIP's statement), the receiver claiming
+    # 0.1 m as SITL's does: a spoofer to a check that averages the map's error away, not to one
+    # that knows every fix shares it; the ramp is still caught, about 10 m off
+    assert any(run(0.0, map_offset_m=5.0, gnss_sigma_m=0.1))
+    assert not any(run(0.0, map_sigma_m=2.45, map_offset_m=5.0, gnss_sigma_m=0.1))
+    assert first_flag_s(run(1.0, map_sigma_m=2.45)) <= 20.0
 
 
 def test_gnss_vision_check_does_not_take_the_receivers_word_for_its_sigma():
