@@ -79,6 +79,9 @@ class LoopbackPlan:
     spoof: bool = True
     spoof_start_s: float | None = None  # default: 62.5 % of the flight
     jumps: tuple[sensors.GnssJump, ...] = ()
+    # the receiver's white error north, east, down (m), which it also reports; None: Table 1's
+    # (ArduPilot SITL's receiver claims 0.1-0.3 m)
+    gnss_sigma_ned_m: tuple[float, float, float] | None = None
     ekf_source_switch: bool = False  # health.ekf_source_switch: EKF source set follows GNSS
 
     @property
@@ -111,8 +114,10 @@ def racetrack(plan: LoopbackPlan) -> Flight:
 
 def sensor_data(plan: LoopbackPlan, params: NavParams) -> SensorData:
     """Truth and sensor errors for the plan (seeded)."""
+    receiver = {} if plan.gnss_sigma_ned_m is None else {"pos_sigma_ned_m": plan.gnss_sigma_ned_m}
     gnss = sensors.GnssConfig.from_params(
         params,
+        **receiver,
         outages=(plan.denied_s,) if plan.denied_s else (),
         jumps=plan.jumps,
         spoof=sensors.SpoofRamp(plan.spoof_s[0], SPOOF_RATE_NED_MPS, plan.spoof_s[1])

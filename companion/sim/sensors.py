@@ -129,8 +129,9 @@ class GnssConfig:
 
     @classmethod
     def from_params(cls, p: NavParams, **overrides) -> GnssConfig:
-        return cls(pos_sigma_ned_m=tuple(math.sqrt(v) for v in p.gnss_pos_var_ned_m2),
-                   vel_sigma_mps=math.sqrt(p.gnss_vel_var_m2ps2), **overrides)
+        base = {"pos_sigma_ned_m": tuple(math.sqrt(v) for v in p.gnss_pos_var_ned_m2),
+                "vel_sigma_mps": math.sqrt(p.gnss_vel_var_m2ps2)}
+        return cls(**{**base, **overrides})
 
 
 @dataclass

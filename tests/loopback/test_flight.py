@@ -55,6 +55,23 @@ def test_short_flight_with_camera():
     assert run.result["vision_ground_point_median_err_m"] < 5.0
 
 
+@pytest.mark.skipif(not (MAP_DIR.is_dir() and SIM_IMAGE_DIR.is_dir()),
+                    reason="shipped maps missing")
+def test_a_receiver_claiming_decimetres_is_not_taken_for_a_spoofer_by_the_map():
+    """ArduCopter SITL's receiver claims 0.1 m; the map is a few metres off its frame (the 2017
+    frames against the 2020 map: 2-3 m). Read as white noise over ten fixes that offset was a
+    GNSS-vs-map disagreement: GNSS blocked at a landing, a false match then moved the solution
+    55 m. The map's error is shared by every fix (``vision.map_accuracy_m``): no block."""
+    plan = LoopbackPlan(duration_s=40.0, speedup=4.0, camera=True, denied=False, spoof=False,
+                        camera_prerender=True, gnss_sigma_ned_m=(0.1, 0.1, 0.2), agl_m=200.0,
+                        speed_mps=8.0)
+    run = fly_loopback(plan, None)
+    counters = run.service.pipeline.counters
+    assert run.service.worker.counters["matched"] > 20
+    assert counters["gnss_block_gnss_vs_vision"] == 0 and counters["reposition_vision"] == 0
+    assert run.service.gnss_check.last_d2 < run.service.gnss_check.threshold
+
+
 def test_gnss_jump_rejected():
     jump = sensors.GnssJump(14.0, 16.0, (50.0, 0.0, 0.0))
     plan = LoopbackPlan(duration_s=24.0, speedup=6.0, camera=False, denied=False, spoof=False,
