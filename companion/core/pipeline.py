@@ -46,9 +46,6 @@ class PipelineOptions:
     use_gnss: bool = True
     diverged_sigma_m: float = 1000.0
     record: bool = False
-    # the map's georeferencing 1-sigma (m): how far GNSS's frame may be from a solution vision
-    # alone has held, told to the filter when the service finds the two consistent again
-    vision_map_sigma_m: float = 0.0
 
 
 @dataclass
@@ -238,7 +235,7 @@ class Pipeline:
             self.gnss_blocked = ""
             self.counters[f"gnss_unblock_{reason}"] += 1
             if self.filter is not None:
-                self.filter.confirm_gnss(self.options.vision_map_sigma_m)
+                self.filter.confirm_gnss()
 
     def _gnss_agrees(self, fix: GnssFix) -> bool:
         """While blocked: count fixes within the chi-square bound of the solution."""

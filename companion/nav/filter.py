@@ -466,19 +466,10 @@ class NavFilter:
         self._correct(dx)
         self._count("baro_realigned")
 
-    def confirm_gnss(self, map_sigma_m: float = 0.0) -> None:
+    def confirm_gnss(self) -> None:
         """An independent check (vision against GNSS directly) finds GNSS consistent again; the
-        integrity monitor may re-admit it after a consistent run (``GnssIntegrity``).
-
-        A solution held by the map alone is in the map's frame, which GNSS's may differ from by
-        the map's georeferencing error: each horizontal variance is raised to ``map_sigma_m``^2
-        if below (white noise added once, the other states untouched). Without it a receiver
-        claiming 0.3 m, 5 m from a map-held solution of 1.6 m sigma, was refused after the
-        spoofer stopped until the landing (ArduCopter SITL, docs/sitl.md)."""
+        integrity monitor may re-admit it after a consistent run (``GnssIntegrity``)."""
         self.integrity.confirm_independent()
-        var_m2 = map_sigma_m * map_sigma_m
-        for i in (0, 1):
-            self.p[i, i] += max(0.0, var_m2 - self.p[i, i])
 
     def update_vision(self, fix: VisionFix) -> UpdateResult:
         """Fuse a map-matching fix (north, east and heading when finite) at ``fix.t_s``."""

@@ -124,8 +124,7 @@ class Service:
                                        max_offset_m=cfg.link.origin_max_distance_m))
         vision_on = cfg.vision.enabled and frame_source is not None
         self.pipeline = Pipeline(cfg.nav, cfg.init, PipelineOptions(
-            use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record,
-            vision_map_sigma_m=cfg.vision.map_accuracy_m))
+            use_vision=vision_on, diverged_sigma_m=cfg.health.diverged_sigma_m, record=record))
         self.health = HealthMonitor(cfg.health, cfg.vision.stale_s, vision_on)
         self.history = StateHistory(HISTORY_S)
         self.crosscheck = VisionCrossCheck()

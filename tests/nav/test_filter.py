@@ -283,23 +283,6 @@ def test_late_vision_fix_equals_on_time_fusion(flight_120s) -> None:
     assert cb["vision_delayed"] == 1 and cb["gnss_accepted"] == ca["gnss_accepted"]
 
 
-def test_gnss_confirmed_by_the_map_opens_the_position_to_the_maps_error(flight_120s) -> None:
-    """Vision found GNSS consistent again: a position held by the map alone is in the map's
-    frame, so each horizontal variance goes up to the map's; one already larger is left."""
-    f = start(flight_120s)
-    fly(f, flight_120s, 0, 2000, np.random.default_rng(4))
-    p0 = f.p.copy()
-    assert max(p0[0, 0], p0[1, 1]) < 2.45**2
-    f.confirm_gnss(2.45)
-    assert f.p[0, 0] == pytest.approx(2.45**2) and f.p[1, 1] == pytest.approx(2.45**2)
-    untouched = np.ones_like(p0, dtype=bool)
-    untouched[0, 0] = untouched[1, 1] = False
-    assert np.array_equal(f.p[untouched], p0[untouched])  # white noise: no cross terms
-    f.p[0, 0] = 50.0
-    f.confirm_gnss(2.45)
-    assert f.p[0, 0] == 50.0
-
-
 def test_reduced_rate_covariance_matches_every_sample(flight_120s) -> None:
     """P propagated every 50 ms from the interval's mean specific force vs every sample."""
     sig = []
