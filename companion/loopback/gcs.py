@@ -17,7 +17,9 @@ window follows an autopilot clock that runs slower than the wall under load).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +29,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from companion.loopback.sitl import SitlUnavailable
 from companion.mavlink._pymavlink import MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, mavlink, mavutil
 from companion.mavlink.timesync import ArrivalSync
 from companion.nav.earth import offset_ne_m
@@ -34,6 +37,9 @@ from companion.service.service import Service
 
 TRUTH = {"SIMSTATE": ("lat", "lng"), "HIL_STATE_QUATERNION": ("lat", "lon")}
 BOOT_WINDOW = 250  # messages with a boot time: a few seconds of the streams asked for
+
+
+MISSION_REPLIES = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
 
 
 class SitlTimeout(RuntimeError):
@@ -70,6 +76,17 @@ def truth_pose(msg: Any, t_s: float) -> Pose | None:
         # scipy's extrinsic xyz equals the intrinsic z-y-x (yaw, pitch, roll) aerospace order
         return Pose(t_s, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, roll, pitch, yaw)
     return None
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One mission item, its position relative to home's altitude (item 0, home, is ignored)."""
+
+    command: int
+    lat_deg: float = 0.0
+    lon_deg: float = 0.0
+    alt_m: float = 0.0
+    params: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -110,6 +127,7 @@ class Gcs:
         self.latest: dict[str, Any] = {}
         self.texts: list[tuple[float, str]] = []
         self.acks: list[tuple[int, int]] = []
+        self.mission_replies: list[Any] = []  # MISSION_REQUEST(_INT) and MISSION_ACK
         self.recording = False
         self.on_pose = on_pose
         self.boot = ArrivalSync(BOOT_WINDOW)
@@ -150,6 +168,8 @@ class Gcs:
                 self.texts.append((t_s, msg.text))
             elif name == "COMMAND_ACK":
                 self.acks.append((msg.command, msg.result))
+            elif name in MISSION_REPLIES:
+                self.mission_replies.append(msg)
             elif name == "GLOBAL_POSITION_INT":
                 est = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt * 1e-3)
                 self.track.estimate = est
@@ -227,6 +247,36 @@ class Gcs:
             raise SitlTimeout(f"no COMMAND_ACK for {command}; said {self.last_texts()}")
         return result
 
+    def set_mode(self, custom_mode: int) -> None:
+        """MAV_CMD_DO_SET_MODE to the autopilot's ``custom_mode`` (its own mode numbers)."""
+        result = self.command(mavlink.MAV_CMD_DO_SET_MODE,
+                              mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise SitlTimeout(f"mode {custom_mode} refused ({result}): {self.last_texts(5)}")
+
+    def upload_mission(self, items: list[MissionItem], timeout_s: float = 20.0) -> None:
+        """The mission protocol: MISSION_COUNT, then each item the autopilot asks for, until
+        it acknowledges the whole mission (item 0 is home, as ArduPilot numbers them)."""
+        n = len(self.mission_replies)
+        self.conn.mav.mission_count_send(self.target, 1, len(items))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                replies, n = self.mission_replies[n:], len(self.mission_replies)
+            for msg in replies:
+                if msg.get_type() == "MISSION_ACK":
+                    if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+                        raise SitlTimeout(f"mission refused ({msg.type}): {self.last_texts(5)}")
+                    return
+                item = items[msg.seq]
+                frame = (mavlink.MAV_FRAME_GLOBAL if msg.seq == 0
+                         else mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+                self.conn.mav.mission_item_int_send(
+                    self.target, 1, msg.seq, frame, item.command, 0, 1, *item.params,
+                    round(item.lat_deg * 1e7), round(item.lon_deg * 1e7), item.alt_m)
+            time.sleep(0.02)
+        raise SitlTimeout(f"mission upload not acknowledged: {self.last_texts(5)}")
+
     def set_param(self, name: str, value: float) -> None:
         """PARAM_SET as a float (ArduPilot stores every parameter as one); not awaited."""
         self.conn.mav.param_set_send(self.target, 1, name.encode(), value,
@@ -261,6 +311,22 @@ class Gcs:
         result = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
         if result != mavlink.MAV_RESULT_ACCEPTED:
             raise SitlTimeout(f"message {msg_id} at {rate_hz:g} Hz refused ({result})")
+
+
+def connect_tcp(port: int, on_pose: Callable[[Pose], None] | None = None,
+                timeout_s: float = 20.0) -> Gcs:
+    """A ground station on ArduPilot SITL's SERIAL0, which listens only once the SITL has
+    started: the connection is retried (pymavlink prints its retries: to stderr, so stdout
+    keeps only a summary)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with contextlib.redirect_stdout(sys.stderr):
+                return Gcs(f"tcp:127.0.0.1:{port}", on_pose=on_pose)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise SitlUnavailable(f"ArduPilot SITL never listened on TCP {port}") from None
+            time.sleep(0.5)
 
 
 def error_m(gcs: Gcs) -> float:

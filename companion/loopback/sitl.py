@@ -83,6 +83,19 @@ def free_ardupilot_instance() -> int:
     raise SitlUnavailable("no free ArduPilot SITL instance ports")
 
 
+def ardupilot_argv(sitl: Path, model: str, parm_name: str, params: dict[str, float],
+                   work: Path, instance: int, home: str, serial1: str) -> list[str]:
+    """ArduPilot SITL's command line: real time, its ``model``, the parameter file beside the
+    binary (``parm_name``, ArduPilot's autotest defaults) plus ``params`` written to ``work``,
+    instance ``-I instance``, ``home`` (LAT,LON,ALT_M,HEADING_DEG), SERIAL1 on ``serial1``."""
+    extra = work / "companion.parm"
+    extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+    parms = sitl.parent / parm_name
+    defaults = f"{parms},{extra}" if parms.is_file() else str(extra)
+    return [str(sitl), "--model", model, "--speedup", "1", "--defaults", defaults,
+            "-I", str(instance), "--home", home, "--serial1", serial1]
+
+
 def free_px4_instance() -> int:
     """A PX4 instance whose onboard port (14540 + i) and GCS port (18570 + i) are free."""
     for i in range(1, 10):

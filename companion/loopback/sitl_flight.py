@@ -2,48 +2,92 @@
 SITL flying it instead of the simulated autopilot.
 
 The service under test is the same ``Service`` as ``companion run`` (on the wall clock: the
-SITL runs in real time), on SERIAL1 of ArduPilot SITL, with its EKF3 set up as an integrator
-would (source set 1 GNSS, set 2 ExternalNav, companion switching with
+SITL runs in real time), on SERIAL1 of ArduPilot SITL (ArduCopter or ArduPlane), with its EKF3
+set up as an integrator would (source set 1 GNSS, set 2 ExternalNav, companion switching with
 MAV_CMD_SET_EKF_SOURCE_SET on its GNSS verdict). The camera renders frames at the simulator's
 true pose over the shipped map's area (SITL home at its centre). The mission and the GNSS
-attack are ``companion.loopback.sitl_mission``'s, the scoring ``companion.loopback.sitl_score``'s.
+attack are ``companion.loopback.sitl_mission``'s (flown as ``sitl_copter`` or ``sitl_plane``
+says), the scoring ``companion.loopback.sitl_score``'s.
 """
 
 from __future__ import annotations
 
-import contextlib
-import sys
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
 from companion.loopback.autopilot import free_udp_port
 from companion.loopback.flight import MAP_DIR, SIM_CALIBRATION, SIM_IMAGE_DIR, ServiceLog
-from companion.loopback.gcs import Gcs, ServiceThread, error_m
-from companion.loopback.sitl import SitlUnavailable, binary, free_ardupilot_instance, started
+from companion.loopback.gcs import Gcs, ServiceThread, connect_tcp, error_m
+from companion.loopback.sitl import (
+    SitlUnavailable,
+    ardupilot_argv,
+    binary,
+    free_ardupilot_instance,
+    started,
+)
 from companion.loopback.sitl_camera import TruthCamera
-from companion.loopback.sitl_mission import HOME_AMSL_M, MissionPlan, fly_copter_mission
+from companion.loopback.sitl_copter import fly_copter
+from companion.loopback.sitl_mission import HOME_AMSL_M, Flying, MissionPlan, fly_mission
+from companion.loopback.sitl_plane import PLANE_MISSION, fly_plane
 from companion.loopback.sitl_score import score
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
 
 KINDS = ("builtin", "ardupilot", "px4")
-# the integrator's EKF3 setup (docs/sitl.md): set 1 GNSS, set 2 companion; mission speeds
-ARDUCOPTER_PARAMS = {
+# the integrator's EKF3 setup (docs/sitl.md): set 1 GNSS, set 2 companion
+EKF3_SOURCE_SETS = {
     "VISO_TYPE": 1, "VISO_DELAY_MS": 10,
     "EK3_SRC1_POSXY": 3, "EK3_SRC1_VELXY": 3, "EK3_SRC1_POSZ": 1, "EK3_SRC1_YAW": 1,
     "EK3_SRC2_POSXY": 6, "EK3_SRC2_VELXY": 0, "EK3_SRC2_POSZ": 1, "EK3_SRC2_YAW": 1,
-    "WPNAV_SPEED": 1000, "WPNAV_SPEED_UP": 500, "WPNAV_SPEED_DN": 400,
 }
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """An ArduPilot vehicle the mission is flown on: its SITL and how it flies the mission."""
+
+    name: str
+    env_var: str  # the user's own build
+    shared_relpath: str  # else ../shared/sitl's
+    model: str  # SITL --model
+    parm_name: str  # ArduPilot's autotest defaults, beside the binary
+    mav_type: int  # what its HEARTBEAT says it is
+    params: dict[str, float]
+    mission: MissionPlan
+    fly: Callable[[Flying], None]
+
+
+ARDUCOPTER = Vehicle("ArduCopter", "COMPANION_ARDUCOPTER", "ardupilot/arducopter", "+",
+                     "copter.parm", mavlink.MAV_TYPE_QUADROTOR,
+                     {**EKF3_SOURCE_SETS, "WPNAV_SPEED": 1000, "WPNAV_SPEED_UP": 500,
+                      "WPNAV_SPEED_DN": 400}, MissionPlan(), fly_copter)
+# a camera looking down sees the ground in the turns: bank at most 35 deg (plane.parm: 65),
+# circles of 120 m at 22 m/s (22 deg of bank); a 100 Hz loop sends the IMU at 50 Hz (at
+# plane.parm's 50 Hz, 25 Hz: ArduPilot denies a stream as fast as its loop); a mission with a
+# landing (DO_LAND_START) arms only with RTL_AUTOLAND set (2: RTL flies the landing); EKF3
+# alone (plane.parm also runs EKF2, which would fuse companion's output too)
+ARDUPLANE = Vehicle("ArduPlane", "COMPANION_ARDUPLANE", "ardupilot/arduplane", "plane",
+                    "plane.parm", mavlink.MAV_TYPE_FIXED_WING,
+                    {**EKF3_SOURCE_SETS, "ROLL_LIMIT_DEG": 35, "WP_LOITER_RAD": 120,
+                     "SCHED_LOOP_RATE": 100, "RTL_AUTOLAND": 2, "EK2_ENABLE": 0},
+                    PLANE_MISSION, fly_plane)
+
+
+def vehicle_for(path: str) -> Vehicle:
+    """ArduPlane for a binary named arduplane*, else ArduCopter (``ardupilot:`` alone too)."""
+    return ARDUPLANE if Path(path).name.startswith("arduplane") else ARDUCOPTER
 
 
 @dataclass(frozen=True)
 class AutopilotSpec:
     """``builtin``, ``ardupilot:PATH`` or ``px4:PATH`` (PATH may be empty: the environment's
-    COMPANION_ARDUCOPTER / COMPANION_PX4, else ../shared/sitl)."""
+    COMPANION_ARDUCOPTER / COMPANION_PX4, else ../shared/sitl; a PATH naming arduplane* flies
+    ArduPlane)."""
 
     kind: str
     path: str = ""
@@ -66,7 +110,7 @@ class SitlPlan:
     camera: bool = True
     camera_fps: float = 2.0
     seed: int = 1
-    mission: MissionPlan = field(default_factory=MissionPlan)
+    mission: MissionPlan | None = None  # None: the vehicle's own
 
 
 def service_config(plan: SitlPlan, port: int) -> ServiceConfig:
@@ -89,30 +133,28 @@ def run_sitl_flight(plan: SitlPlan, progress: TextIO | None = None) -> dict[str,
     keys plus the autopilot's). Raises SitlUnavailable when the stack cannot be started and
     SitlTimeout when the flight could not be completed."""
     if plan.autopilot.kind != "ardupilot":
-        raise SitlUnavailable(f"--autopilot {plan.autopilot.kind}: only ardupilot (copter) is "
-                              "flown on a real stack so far")
-    copter = binary("COMPANION_ARDUCOPTER", "ardupilot/arducopter", plan.autopilot.path or None)
+        raise SitlUnavailable(f"--autopilot {plan.autopilot.kind}: only ardupilot (ArduCopter, "
+                              "ArduPlane) is flown on a real stack so far")
+    vehicle = vehicle_for(plan.autopilot.path)
+    sitl = binary(vehicle.env_var, vehicle.shared_relpath, plan.autopilot.path or None)
     # the render process is forked before any thread starts
     camera = (TruthCamera(str(SIM_CALIBRATION), str(SIM_IMAGE_DIR), HOME_AMSL_M,
                           plan.camera_fps, plan.seed) if plan.camera else None)
     try:
         with tempfile.TemporaryDirectory(prefix="companion-sitl-") as work:
-            return _fly_arducopter(plan, copter, Path(work), camera, progress)
+            return _fly_ardupilot(plan, vehicle, sitl, Path(work), camera, progress)
     finally:
         if camera is not None:
             camera.close()
 
 
-def _fly_arducopter(plan: SitlPlan, copter: Path, work: Path, camera: TruthCamera | None,
-                    progress: TextIO | None) -> dict[str, Any]:
-    extra = work / "companion.parm"
-    extra.write_text("".join(f"{k} {v}\n" for k, v in ARDUCOPTER_PARAMS.items()))
-    parms = copter.parent / "copter.parm"
-    defaults = f"{parms},{extra}" if parms.is_file() else str(extra)
+def _fly_ardupilot(plan: SitlPlan, vehicle: Vehicle, sitl: Path, work: Path,
+                   camera: TruthCamera | None, progress: TextIO | None) -> dict[str, Any]:
+    mission = plan.mission or vehicle.mission
     instance, port = free_ardupilot_instance(), free_udp_port()
-    home = f"{plan.mission.home_lat_deg},{plan.mission.home_lon_deg},{HOME_AMSL_M},0"
-    argv = [str(copter), "--model", "+", "--speedup", "1", "--defaults", defaults,
-            "-I", str(instance), "--home", home, "--serial1", f"udpclient:127.0.0.1:{port}"]
+    home = f"{mission.home_lat_deg},{mission.home_lon_deg},{HOME_AMSL_M},0"
+    argv = ardupilot_argv(sitl, vehicle.model, vehicle.parm_name, vehicle.params, work,
+                          instance, home, f"udpclient:127.0.0.1:{port}")
     observed = ServiceLog()
     service = Service(service_config(plan, port), frame_source=camera, observer=observed,
                       record=True)
@@ -121,16 +163,16 @@ def _fly_arducopter(plan: SitlPlan, copter: Path, work: Path, camera: TruthCamer
         runner = ServiceThread(service)
         gcs = None
         try:
-            gcs = _connect(5760 + 10 * instance, camera)
-            _ready(service, gcs, progress)
-            _say(progress, "flying the mission")
-            log = fly_copter_mission(gcs, service, plan.mission,
-                                     (lambda text: _say(progress, text)) if progress else None)
+            gcs = connect_tcp(5760 + 10 * instance, camera.on_pose if camera else None)
+            _ready(service, gcs, vehicle, progress)
+            _say(progress, f"flying the mission ({vehicle.name})")
+            log = fly_mission(gcs, service, mission, vehicle.fly,
+                              (lambda text: _say(progress, text)) if progress else None)
         finally:
             if gcs is not None:
                 gcs.close()
             runner.stop()
-    return score(str(plan.autopilot), plan.mission, log, gcs.track, gcs.texts, service,
+    return score(str(plan.autopilot), mission, log, gcs.track, gcs.texts, service,
                  observed, time.monotonic() - wall0)
 
 
@@ -140,24 +182,14 @@ def _say(progress: TextIO | None, text: str) -> None:
         progress.flush()
 
 
-def _connect(port: int, camera: TruthCamera | None) -> Gcs:
-    """SITL listens on SERIAL0 only once it has started: retry the TCP connection (pymavlink
-    prints its retries: to stderr, so stdout keeps only the summary)."""
-    deadline = time.monotonic() + 20.0
-    while True:
-        try:
-            with contextlib.redirect_stdout(sys.stderr):
-                return Gcs(f"tcp:127.0.0.1:{port}",
-                           on_pose=camera.on_pose if camera is not None else None)
-        except OSError:
-            if time.monotonic() > deadline:
-                raise SitlUnavailable(f"ArduPilot SITL never listened on TCP {port}") from None
-            time.sleep(0.5)
-
-
-def _ready(service: Service, gcs: Gcs, progress: TextIO | None) -> None:
-    """Truth streaming, the service navigating and sending, EKF3 agreeing with truth."""
+def _ready(service: Service, gcs: Gcs, vehicle: Vehicle, progress: TextIO | None) -> None:
+    """The vehicle expected, truth streaming, the service navigating and sending, EKF3
+    agreeing with truth."""
     gcs.wait("ArduPilot's HEARTBEAT", lambda: gcs.get("HEARTBEAT") is not None, 30.0)
+    if gcs.get("HEARTBEAT").type != vehicle.mav_type:
+        raise SitlUnavailable(f"the SITL is MAV_TYPE {gcs.get('HEARTBEAT').type}, not "
+                              f"{vehicle.name} ({vehicle.mav_type}): name an ArduPlane binary "
+                              "arduplane*")
     for msg_id in (mavlink.MAVLINK_MSG_ID_SIMSTATE, mavlink.MAVLINK_MSG_ID_SIM_STATE,
                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
         gcs.stream(msg_id, 25.0)

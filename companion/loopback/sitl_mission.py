@@ -1,10 +1,12 @@
-"""The jammed-and-spoofed mission a real autopilot SITL flies on companion.
+"""The jammed-and-spoofed mission a real autopilot SITL flies on companion: what every vehicle
+shares (the plan, the GNSS attack, the log, the ticking while it flies).
 
-Takeoff over home to ``agl_m``, a closed rectangle of legs (DO_REPOSITION, GUIDED), hover until
-the GNSS attack is over, land on the planned point. The attack runs on the time since the
-first leg began: GNSS jammed (``SIM_GPS1_ENABLE`` 0; ArduPilot 4.7's name for the old
-``SIM_GPS_DISABLE``), then spoofed with a slow ramp (``SIM_GPS1_GLTCH_X/Y``, degrees of latitude
-and longitude, stepped once a second), cleared when the landing begins.
+Takeoff over home to ``agl_m``, a closed circuit of legs, until the GNSS attack is over, a
+landing on the planned point; how a vehicle flies that is its own module's
+(``companion.loopback.sitl_copter``, ``companion.loopback.sitl_plane``). The attack runs on
+the time since the first leg began: GNSS jammed (``SIM_GPS1_ENABLE`` 0; ArduPilot 4.7's name
+for the old ``SIM_GPS_DISABLE``), then spoofed with a slow ramp (``SIM_GPS1_GLTCH_X/Y``,
+degrees of latitude and longitude, stepped once a second), cleared when the landing begins.
 """
 
 from __future__ import annotations
@@ -20,8 +22,6 @@ from companion.mavlink._pymavlink import mavlink
 from companion.nav.earth import offset_geodetic
 from companion.service.service import Service
 
-COPTER_GUIDED = 4
-ARRIVED_M = 5.0  # a leg ends when the autopilot thinks it is this close to its end point
 TICK_S = 0.2
 MAP_RADIUS_M = 1800.0  # truth this far from home: off the shipped map, the flight is ended
 TOUCHDOWN_M = 0.5  # the autopilot's height above home at touchdown
@@ -124,14 +124,62 @@ def status_line(gcs: Gcs, service: Service) -> str:
             f"set={service.health.source_set}")
 
 
-def fly_copter_mission(gcs: Gcs, service: Service, plan: MissionPlan,
-                       progress: Callable[[str], None] | None = None,
-                       progress_every_s: float = 10.0) -> MissionLog:
-    """The mission (``_fly``) and its log; one that could not be flown to the end is logged up
-    to there, with ``failure`` saying why."""
+class Flying:
+    """What every vehicle's mission does while it flies: the attack on its schedule from the
+    first leg, the service's EKF source set commands logged, progress told, the flight ended
+    if the vehicle leaves the map."""
+
+    def __init__(self, gcs: Gcs, service: Service, plan: MissionPlan, log: MissionLog,
+                 progress: Callable[[str], None] | None, progress_every_s: float) -> None:
+        self.gcs, self.service, self.plan, self.log = gcs, service, plan, log
+        self.attack = GnssAttack(gcs, plan, log)
+        self.progress, self.progress_every_s = progress, progress_every_s
+        self._next_progress_s = -math.inf
+
+    def arm(self) -> None:
+        """Arm (the ground station records the error against truth from here to touchdown)."""
+        self.gcs.recording = True
+        self.gcs.arm()
+        self.log.armed_s = time.monotonic()
+
+    def tick(self) -> float:
+        """One step of the attack and the log, then a short sleep; seconds since the first leg
+        (the attack waits for ``log.first_leg_s``)."""
+        now_s = time.monotonic()
+        t_s = now_s - self.log.first_leg_s
+        if self.progress is not None and now_s >= self._next_progress_s:
+            self._next_progress_s = now_s + self.progress_every_s
+            self.progress(f"t={t_s:6.1f} s  {status_line(self.gcs, self.service)}")
+        if math.isfinite(t_s):
+            self.attack.tick(t_s, now_s)
+        source_set = self.service.health.source_set
+        if not self.log.source_sets or self.log.source_sets[-1][1] != source_set:
+            self.log.source_sets.append((now_s, source_set))
+        if horizontal_m(*self.gcs.track.truth, self.plan.home_lat_deg,
+                        self.plan.home_lon_deg) > MAP_RADIUS_M:
+            raise SitlTimeout(f"the vehicle left the map ({MAP_RADIUS_M:g} m from home)")
+        time.sleep(TICK_S)
+        return t_s
+
+    def until_touchdown(self, timeout_s: float) -> None:
+        """Tick until the autopilot's height above home says it is down (or it disarmed);
+        truth there is the landing point."""
+        while armed(self.gcs) and self.gcs.track.estimate[2] > TOUCHDOWN_M:
+            self.tick()
+            if time.monotonic() - self.log.land_s > timeout_s:
+                raise SitlTimeout(f"no touchdown: {self.gcs.last_texts(5)}")
+        self.log.landed_s = time.monotonic()
+        self.log.landing_point = self.gcs.track.truth
+
+
+def fly_mission(gcs: Gcs, service: Service, plan: MissionPlan, fly: Callable[[Flying], None],
+                progress: Callable[[str], None] | None = None,
+                progress_every_s: float = 10.0) -> MissionLog:
+    """The vehicle's mission ``fly`` and its log; one that could not be flown to the end is
+    logged up to there, with ``failure`` saying why."""
     log = MissionLog()
     try:
-        _fly(gcs, service, plan, log, progress, progress_every_s)
+        fly(Flying(gcs, service, plan, log, progress, progress_every_s))
     except SitlTimeout as exc:
         log.failure = str(exc)
     now_s = time.monotonic()
@@ -141,66 +189,7 @@ def fly_copter_mission(gcs: Gcs, service: Service, plan: MissionPlan,
     return log
 
 
-def _fly(gcs: Gcs, service: Service, plan: MissionPlan, log: MissionLog,
-         progress: Callable[[str], None] | None, progress_every_s: float) -> None:
-    """GUIDED: arm, take off, the legs under attack, hover until it ends, land; the service's
-    EKF source set commands are logged on the way, ``progress`` told how it goes. The ground
-    station records the autopilot's error against truth from arming to touchdown."""
-    next_progress_s = -math.inf
-    attack = GnssAttack(gcs, plan, log)
-    if gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                   COPTER_GUIDED) != mavlink.MAV_RESULT_ACCEPTED:
-        raise SitlTimeout(f"GUIDED refused: {gcs.last_texts(5)}")
-    gcs.recording = True
-    gcs.arm()
-    log.armed_s = time.monotonic()
-    home_amsl_m = gcs.get("GLOBAL_POSITION_INT").alt * 1e-3
-    if gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0,
-                   plan.agl_m) != mavlink.MAV_RESULT_ACCEPTED:
-        raise SitlTimeout(f"takeoff refused: {gcs.last_texts(5)}")
-    climb_s = plan.agl_m / 2.0 + 60.0
-    gcs.wait(f"{plan.agl_m:g} m up", lambda: gcs.track.estimate[2] > plan.agl_m - 3.0, climb_s)
-    log.first_leg_s = time.monotonic()
-
-    def tick() -> float:
-        nonlocal next_progress_s
-        now_s = time.monotonic()
-        if progress is not None and now_s >= next_progress_s:
-            next_progress_s = now_s + progress_every_s
-            progress(f"t={now_s - log.first_leg_s:6.1f} s  {status_line(gcs, service)}")
-        attack.tick(now_s - log.first_leg_s, now_s)
-        source_set = service.health.source_set
-        if not log.source_sets or log.source_sets[-1][1] != source_set:
-            log.source_sets.append((now_s, source_set))
-        if horizontal_m(*gcs.track.truth, plan.home_lat_deg, plan.home_lon_deg) > MAP_RADIUS_M:
-            raise SitlTimeout(f"the vehicle left the map ({MAP_RADIUS_M:g} m from home)")
-        time.sleep(TICK_S)
-        return now_s - log.first_leg_s
-
-    for ne_m in plan.legs_ne_m:
-        target = plan.point(ne_m)
-        gcs.goto(*target, home_amsl_m + plan.agl_m)
-        leg_s = time.monotonic()
-        while horizontal_m(*gcs.track.estimate[:2], *target) > ARRIVED_M:
-            tick()
-            if time.monotonic() - leg_s > 300.0:
-                raise SitlTimeout(f"leg to {ne_m} not flown in 300 s: {gcs.last_texts(5)}")
-    while not attack.done(tick()):
-        pass
-    attack.clear(time.monotonic())
-    gcs.land()
-    log.land_s = time.monotonic()
-    while _armed(gcs) and gcs.track.estimate[2] > TOUCHDOWN_M:
-        tick()
-        if time.monotonic() - log.land_s > plan.agl_m / 1.0 + 60.0:
-            raise SitlTimeout(f"no touchdown: {gcs.last_texts(5)}")
-    log.landed_s = time.monotonic()
-    log.landing_point = gcs.track.truth
-    if _armed(gcs):  # ArduCopter disarms a few seconds after it lands; no need to wait
-        gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-
-
-def _armed(gcs: Gcs) -> bool:
+def armed(gcs: Gcs) -> bool:
     hb = gcs.get("HEARTBEAT")
     return hb is not None and bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 

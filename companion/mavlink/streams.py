@@ -4,6 +4,11 @@ COMMAND_ACK names only the command, not the message id, so requests are serialis
 one goes out after the previous is acknowledged or timed out. A refused IMU message (PX4 answers
 FAILED for RAW_IMU) moves on to the next candidate. Pure state: the link sends what ``due``
 returns and feeds acknowledgements back.
+
+ArduPilot answers DENIED for a message it cannot send that fast ("Requested rate ... too fast.
+Increase SCHED_LOOP_RATE": ArduPlane's default 50 Hz loop sends an IMU message below 50 Hz
+only), so a denied IMU stream is asked again at half the rate, down to ``imu_min_rate_hz``,
+before the next candidate.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ class StreamPlan:
     system_time_rate_hz: float = 1.0
     imu_candidates: tuple[str, ...] = IMU_CANDIDATES
     baro_rate_hz: float = 0.0  # 0: not asked for
+    imu_min_rate_hz: float = 20.0  # the strapdown's floor (NavParams.strapdown_min_rate_hz)
     ack_timeout_s: float = 1.0
     max_attempts: int = 3
     status: dict[str, StreamStatus] = field(default_factory=dict)
@@ -112,6 +118,10 @@ class StreamPlan:
             return None
         if result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and st.attempts < self.max_attempts:
             return None  # stays pending, asked again
+        if (name == self.imu_requested and result == mavlink.MAV_RESULT_DENIED
+                and st.rate_hz / 2.0 >= self.imu_min_rate_hz):
+            self.status[name] = StreamStatus(name, st.rate_hz / 2.0)  # asked again, slower
+            return name
         st.state = "refused"
         if name == self.imu_requested:
             self.imu_index += 1

@@ -9,8 +9,11 @@ import pytest
 
 from companion.cli import main
 from companion.loopback.gcs import Track, horizontal_m
-from companion.loopback.sitl_flight import AutopilotSpec
+from companion.loopback.sitl_flight import ARDUCOPTER, ARDUPLANE, AutopilotSpec, vehicle_for
 from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
+from companion.loopback.sitl_plane import PLANE_MISSION, mission_items
+from companion.mavlink._pymavlink import mavlink
+from companion.nav.earth import offset_ne_m
 
 
 def test_autopilot_spec_parses_the_three_kinds():
@@ -87,6 +90,33 @@ def test_mission_is_at_least_a_kilometre_inside_the_map():
         lat, lon = plan.point(ne_m)
         assert 47.0041 + 0.002 < lat < 47.0366 - 0.002
         assert -99.1856 + 0.003 < lon < -99.1241 - 0.003
+
+
+def test_the_binary_name_picks_the_vehicle():
+    assert vehicle_for("/build/sitl/bin/arduplane") is ARDUPLANE
+    assert vehicle_for("") is ARDUCOPTER  # ardupilot: alone, as before
+    assert vehicle_for("/opt/arducopter") is ARDUCOPTER
+
+
+def test_plane_mission_is_a_kilometre_at_400_m_with_its_circles_inside_the_map():
+    """Every waypoint and circle of the plane's mission (takeoff, climb, legs, loiter, descent,
+    approach, landing), widened by the loiter radius and the camera's level footprint at 400 m
+    (60 x 46 deg: 231 x 170 m half-widths), stays inside the shipped map (3.6 x 4.7 km about
+    home: 1.81 km to the north and south, 2.33 km to the east and west)."""
+    plan = PLANE_MISSION
+    assert plan.path_m() >= 1000.0 and plan.agl_m >= 400.0
+    margin_m = ARDUPLANE.params["WP_LOITER_RAD"] + math.hypot(231.0, 170.0)
+    items = mission_items(plan)
+    placed = [i for i in items[1:] if i.command != mavlink.MAV_CMD_DO_LAND_START]
+    for item in placed:
+        north_m, east_m = offset_ne_m(item.lat_deg, item.lon_deg, plan.home_lat_deg,
+                                         plan.home_lon_deg, 0.0)
+        assert abs(north_m) + margin_m < 1810.0 and abs(east_m) + margin_m < 2330.0
+    assert [i.alt_m for i in items if i.command == mavlink.MAV_CMD_NAV_WAYPOINT][1:5] == [
+        400.0] * 4
+    land = items[-1]
+    assert land.command == mavlink.MAV_CMD_NAV_LAND
+    assert (land.lat_deg, land.lon_deg) == plan.point(plan.legs_ne_m[-1])
 
 
 def test_track_truth_is_interpolated_in_time_and_none_outside():

@@ -129,6 +129,26 @@ def test_stream_plan_px4_fallback_and_restart():
     assert plan.due(5.0) == (MSG_IDS["RAW_IMU"], 5000)
 
 
+def test_stream_plan_halves_a_denied_imu_rate_down_to_the_floor():
+    """ArduPlane's 50 Hz loop DENIES RAW_IMU at 200, 100 and 50 Hz and sends it at 25 Hz."""
+    plan = StreamPlan(imu_rate_hz=200, imu_min_rate_hz=20)
+    asked = []
+    for _ in range(3):
+        asked.append(plan.due(len(asked)))
+        assert plan.on_ack(mavlink.MAV_RESULT_DENIED) == "RAW_IMU"
+    assert plan.due(5.0) == (MSG_IDS["RAW_IMU"], 40_000)
+    plan.on_ack(mavlink.MAV_RESULT_ACCEPTED)
+    assert asked == [(MSG_IDS["RAW_IMU"], 5000), (MSG_IDS["RAW_IMU"], 10_000),
+                     (MSG_IDS["RAW_IMU"], 20_000)]
+    assert plan.status["RAW_IMU"].state == "accepted" and plan.imu_requested == "RAW_IMU"
+    # below the floor the next candidate is asked for, at the full rate
+    plan = StreamPlan(imu_rate_hz=30, imu_min_rate_hz=20)
+    plan.due(0.0)
+    plan.on_ack(mavlink.MAV_RESULT_DENIED)
+    assert plan.imu_requested == "HIGHRES_IMU"
+    assert plan.status["HIGHRES_IMU"].rate_hz == 30
+
+
 def test_stream_plan_gives_up_after_timeouts_and_all_imu_refused():
     plan = StreamPlan(ack_timeout_s=1.0, max_attempts=2, imu_candidates=("SCALED_IMU",))
     assert plan.due(0.0)[0] == MSG_IDS["SCALED_IMU"]

@@ -9,36 +9,27 @@ the origin and gives velocity), so the autopilot's position following truth is c
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 
-from companion.loopback.autopilot import free_udp_port
-from companion.loopback.gcs import Gcs, error_m, fly_beside
-from companion.loopback.sitl import binary, free_ardupilot_instance, started
+from companion.loopback.gcs import Gcs, error_m
+from companion.loopback.sitl_copter import COPTER_GUIDED
+from companion.loopback.sitl_flight import ARDUCOPTER, EKF3_SOURCE_SETS
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
+from sitl.ardupilot import run_ardupilot, sending
 from sitl.legs import fly_leg
-from sitl.stacks import or_skip
 
 pytestmark = pytest.mark.timeout(180)
-HOME = "-35.363261,149.165230,584,0"  # ArduPilot's own test site (CMAC)
 PARAMS = {"VISO_TYPE": 1, "VISO_DELAY_MS": 10, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 0,
           "EK3_SRC1_POSZ": 1, "EK3_SRC1_YAW": 1}
-# the integrator's setup for GNSS loss: set 1 GNSS, set 2 companion (docs/sitl.md)
-SOURCE_SET_PARAMS = {"VISO_TYPE": 1, "VISO_DELAY_MS": 10, "EK3_SRC1_POSXY": 3,
-                     "EK3_SRC1_VELXY": 3, "EK3_SRC1_POSZ": 1, "EK3_SRC1_YAW": 1,
-                     "EK3_SRC2_POSXY": 6, "EK3_SRC2_VELXY": 0, "EK3_SRC2_POSZ": 1,
-                     "EK3_SRC2_YAW": 1}
 LEG_NE_M = (30.0, 20.0)
-COPTER_GUIDED = 4
 
 
 def test_arducopter_flies_on_companion(tmp_path):
-    run_copter(tmp_path, PARAMS, ServiceConfig(), fly)
+    run_ardupilot(tmp_path, ARDUCOPTER, PARAMS, ServiceConfig(), fly)
 
 
 def test_arducopter_source_set_follows_the_gnss_verdict(tmp_path):
@@ -47,49 +38,11 @@ def test_arducopter_source_set_follows_the_gnss_verdict(tmp_path):
     back once GNSS is good again."""
     cfg = ServiceConfig()
     cfg = replace(cfg, health=replace(cfg.health, ekf_source_switch=True, ekf_switch_back_s=5.0))
-    run_copter(tmp_path, SOURCE_SET_PARAMS, cfg, jam)
-
-
-def run_copter(tmp_path: Path, params: dict[str, float], cfg: ServiceConfig,
-               fly: Callable[[Service, Gcs], None]) -> None:
-    """ArduCopter SITL (its parameters plus ``params``) with the service on SERIAL1 and a
-    ground station on SERIAL0, ``fly(service, gcs)``."""
-    copter = or_skip(binary, "COMPANION_ARDUCOPTER", "ardupilot/arducopter")
-    parms = copter.parent / "copter.parm"
-    extra = tmp_path / "companion.parm"
-    extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
-    defaults = f"{parms},{extra}" if parms.is_file() else str(extra)
-    instance, port = or_skip(free_ardupilot_instance), free_udp_port()
-    argv = [str(copter), "--model", "+", "--speedup", "1", "--defaults", defaults,
-            "-I", str(instance), "--home", HOME, "--serial1", f"udpclient:127.0.0.1:{port}"]
-    cfg = replace(cfg, link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}"),
-                  logging=replace(cfg.logging, status_s=1e9))
-    with started(argv, tmp_path):
-        fly_beside(Service(cfg), lambda: _connect(f"tcp:127.0.0.1:{5760 + 10 * instance}"), fly)
-
-
-def _connect(url: str) -> Gcs:
-    """SITL listens on SERIAL0 only once it has started: retry the TCP connection."""
-    deadline = time.monotonic() + 20.0
-    while True:
-        try:
-            return Gcs(url)
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.5)
-
-
-def _sending(service: Service, gcs: Gcs) -> None:
-    gcs.wait("ArduPilot's HEARTBEAT", lambda: gcs.get("HEARTBEAT") is not None, 30.0)
-    for msg_id in (mavlink.MAVLINK_MSG_ID_SIMSTATE, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
-        gcs.stream(msg_id, 25.0)
-    gcs.wait("the service to see ArduPilot", lambda: service.link.connected, 30.0)
-    gcs.wait("the service sending", lambda: service.output.sent > 0, 60.0)
+    run_ardupilot(tmp_path, ARDUCOPTER, EKF3_SOURCE_SETS, cfg, jam)
 
 
 def jam(service: Service, gcs: Gcs) -> None:
-    _sending(service, gcs)
+    sending(service, gcs)
     gcs.wait("GNSS judged good", lambda: service.health.current.gnss == "good", 30.0)
     assert service.health.source_set == 1
     assert gcs.said("is using external nav") is None
@@ -111,12 +64,11 @@ def jam(service: Service, gcs: Gcs) -> None:
 
 
 def fly(service: Service, gcs: Gcs) -> None:
-    _sending(service, gcs)
+    sending(service, gcs)
     gcs.wait("EKF3 using external nav", lambda: gcs.said("is using external nav") is not None,
              60.0)
     gcs.wait("EKF3 settled on the vision position", lambda: error_m(gcs) < 1.5, 30.0)
-    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                       COPTER_GUIDED) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.set_mode(COPTER_GUIDED)
 
     def takeoff(home_amsl_m: float) -> None:  # ArduCopter in GUIDED takes it above home
         assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0,

@@ -1,0 +1,86 @@
+"""The mission as ArduPlane flies it: an AUTO mission uploaded before arming.
+
+A fixed wing cannot climb on the spot or hover: it takes off along the runway (NAV_TAKEOFF),
+climbs in circles over home (NAV_LOITER_TO_ALT), flies the legs as waypoints, circles over the
+last one (NAV_LOITER_UNLIM) until the attack is over, and then lands (MAV_CMD_DO_LAND_START):
+it circles down south of home, turns onto a straight final approach and lands on the planned
+point (NAV_LAND, whose aim point ArduPlane moves short by the flare's length).
+"""
+
+from __future__ import annotations
+
+import time
+
+from companion.loopback.gcs import MissionItem, SitlTimeout
+from companion.loopback.sitl_mission import Flying, MissionPlan, armed
+from companion.mavlink._pymavlink import mavlink
+
+PLANE_AUTO = 10
+TAKEOFF_AGL_M = 50.0  # then the climb in circles over home
+TAKEOFF_PITCH_DEG = 15.0
+# a 1 km x 800 m rectangle centred on home, back to home: 3.9 km, 180 s at 22 m/s
+PLANE_MISSION = MissionPlan(agl_m=400.0, legs_ne_m=((500.0, -400.0), (500.0, 400.0),
+                                                    (-500.0, 400.0), (-500.0, -400.0),
+                                                    (0.0, 0.0)))
+# the landing: down in circles to the approach height, final approach from the south
+DESCENT_NE_M = (-1100.0, 0.0)
+APPROACH_NE_M = (-600.0, 0.0)
+APPROACH_AGL_M = 40.0
+FIRST_LEG_SEQ = 3  # home, takeoff, climb, then the legs
+STOPPED_MPS = 1.0
+
+
+def mission_items(plan: MissionPlan) -> list[MissionItem]:
+    """The whole flight as ArduPlane's mission (item 0 home; heights above home)."""
+    cmd = mavlink
+    home = (plan.home_lat_deg, plan.home_lon_deg)
+    legs = [MissionItem(cmd.MAV_CMD_NAV_WAYPOINT, *plan.point(ne_m), plan.agl_m)
+            for ne_m in plan.legs_ne_m]
+    landing_point = plan.point(plan.legs_ne_m[-1])
+    return [
+        MissionItem(cmd.MAV_CMD_NAV_WAYPOINT, *home, 0.0),
+        MissionItem(cmd.MAV_CMD_NAV_TAKEOFF, *home, TAKEOFF_AGL_M,
+                    (TAKEOFF_PITCH_DEG, 0.0, 0.0, 0.0)),
+        MissionItem(cmd.MAV_CMD_NAV_LOITER_TO_ALT, *home, plan.agl_m),
+        *legs,
+        MissionItem(cmd.MAV_CMD_NAV_LOITER_UNLIM, *landing_point, plan.agl_m),
+        MissionItem(cmd.MAV_CMD_DO_LAND_START, *landing_point, 0.0),
+        MissionItem(cmd.MAV_CMD_NAV_LOITER_TO_ALT, *plan.point(DESCENT_NE_M), APPROACH_AGL_M),
+        MissionItem(cmd.MAV_CMD_NAV_WAYPOINT, *plan.point(APPROACH_NE_M), APPROACH_AGL_M),
+        MissionItem(cmd.MAV_CMD_NAV_LAND, *landing_point, 0.0),
+    ]
+
+
+def fly_plane(f: Flying) -> None:
+    """ArduPlane in AUTO: upload, arm, take off and climb; the legs under attack; circle until
+    it ends; land, roll to a stop and disarm."""
+    gcs, plan, log = f.gcs, f.plan, f.log
+    items = mission_items(plan)
+    gcs.upload_mission(items)
+    f.arm()
+    gcs.set_mode(PLANE_AUTO)
+    climb_s = plan.agl_m / 2.0 + 120.0
+    while _seq(f) < FIRST_LEG_SEQ:
+        f.tick()
+        if time.monotonic() - log.armed_s > climb_s:
+            raise SitlTimeout(f"not {plan.agl_m:g} m up in {climb_s:g} s: {gcs.last_texts(5)}")
+    log.first_leg_s = time.monotonic()
+    loiter_seq = FIRST_LEG_SEQ + len(plan.legs_ne_m)
+    while not (f.attack.done(f.tick()) and _seq(f) >= loiter_seq):
+        if time.monotonic() - log.first_leg_s > 900.0:
+            raise SitlTimeout(f"legs not flown in 900 s: {gcs.last_texts(5)}")
+    f.attack.clear(time.monotonic())
+    if gcs.command(mavlink.MAV_CMD_DO_LAND_START) != mavlink.MAV_RESULT_ACCEPTED:
+        raise SitlTimeout(f"DO_LAND_START refused: {gcs.last_texts(5)}")
+    log.land_s = time.monotonic()
+    f.until_touchdown(plan.agl_m / 2.0 + 240.0)
+    stop_s = time.monotonic()
+    while gcs.get("VFR_HUD").groundspeed > STOPPED_MPS and time.monotonic() - stop_s < 60.0:
+        f.tick()
+    if armed(gcs):
+        gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+
+
+def _seq(f: Flying) -> int:
+    current = f.gcs.get("MISSION_CURRENT")
+    return -1 if current is None else current.seq
