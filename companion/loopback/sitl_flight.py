@@ -39,6 +39,9 @@ from companion.service.config import ServiceConfig
 from companion.service.service import Service
 
 KINDS = ("builtin", "ardupilot", "px4")
+# ArduPilot SITL's simulated receiver delivers each fix SIM_GPS1_LAG_MS (100, read back on
+# 4.7-dev) after it was taken, and GPS_RAW_INT is stamped on delivery
+SITL_GNSS_LAG_S = 0.1
 # the integrator's EKF3 setup (docs/sitl.md): set 1 GNSS, set 2 companion
 EKF3_SOURCE_SETS = {
     "VISO_TYPE": 1, "VISO_DELAY_MS": 10,
@@ -114,12 +117,12 @@ class SitlPlan:
 
 
 def service_config(plan: SitlPlan, port: int) -> ServiceConfig:
-    """``companion run``'s defaults on the SITL's SERIAL1, the camera and map of ``companion
-    sim``, the EKF source set switch on."""
+    """``companion run``'s defaults on the SITL's SERIAL1 with its receiver's lag, the camera
+    and map of ``companion sim``, the EKF source set switch on."""
     cfg = ServiceConfig()
     return replace(
         cfg,
-        link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}"),
+        link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", gnss_lag_s=SITL_GNSS_LAG_S),
         camera=replace(cfg.camera, source="sim" if plan.camera else "none",
                        fps=plan.camera_fps, calibration=str(SIM_CALIBRATION)),
         vision=replace(cfg.vision, map=str(MAP_DIR), ground_height_m=HOME_AMSL_M),

@@ -64,6 +64,7 @@ class MissionLog:
     spoof_s: list[float] = field(default_factory=list)  # first step, cleared
     source_sets: list[tuple[float, int]] = field(default_factory=list)  # the service's commands
     landing_point: tuple[float, float] | None = None  # truth at touchdown
+    stop_point: tuple[float, float] | None = None  # truth where it came to rest (a plane rolls on)
     failure: str = ""  # why the mission did not end on the ground, if it did not
 
 
@@ -169,7 +170,7 @@ class Flying:
             if time.monotonic() - self.log.land_s > timeout_s:
                 raise SitlTimeout(f"no touchdown: {self.gcs.last_texts(5)}")
         self.log.landed_s = time.monotonic()
-        self.log.landing_point = self.gcs.track.truth
+        self.log.landing_point = self.log.stop_point = self.gcs.track.truth
 
 
 def fly_mission(gcs: Gcs, service: Service, plan: MissionPlan, fly: Callable[[Flying], None],
@@ -194,9 +195,9 @@ def armed(gcs: Gcs) -> bool:
     return hb is not None and bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-def landing_error_m(plan: MissionPlan, log: MissionLog) -> float:
-    """Truth at touchdown from the planned landing point (the last leg's end)."""
-    if log.landing_point is None:
+def from_landing_point_m(plan: MissionPlan, point: tuple[float, float] | None) -> float:
+    """A point (truth at touchdown, at rest) from the planned landing point (the last leg's
+    end)."""
+    if point is None:
         return math.nan
-    lat, lon = plan.point(plan.legs_ne_m[-1])
-    return horizontal_m(*log.landing_point, lat, lon)
+    return horizontal_m(*point, *plan.point(plan.legs_ne_m[-1]))

@@ -28,6 +28,7 @@ APPROACH_NE_M = (-600.0, 0.0)
 APPROACH_AGL_M = 40.0
 FIRST_LEG_SEQ = 3  # home, takeoff, climb, then the legs
 STOPPED_MPS = 1.0
+SIM_TOUCHDOWN = "SIM Hit ground"  # ArduPilot SITL's text when the airframe meets the ground
 
 
 def mission_items(plan: MissionPlan) -> list[MissionItem]:
@@ -53,7 +54,8 @@ def mission_items(plan: MissionPlan) -> list[MissionItem]:
 
 def fly_plane(f: Flying) -> None:
     """ArduPlane in AUTO: upload, arm, take off and climb; the legs under attack; circle until
-    it ends; land, roll to a stop and disarm."""
+    it ends; land, roll to a stop and disarm. The landing point is truth when the simulator
+    says the wheels touched; where it came to rest is logged too."""
     gcs, plan, log = f.gcs, f.plan, f.log
     items = mission_items(plan)
     gcs.upload_mission(items)
@@ -74,9 +76,14 @@ def fly_plane(f: Flying) -> None:
         raise SitlTimeout(f"DO_LAND_START refused: {gcs.last_texts(5)}")
     log.land_s = time.monotonic()
     f.until_touchdown(plan.agl_m / 2.0 + 240.0)
+    # the simulator says when the wheels touch: truth then, not when the autopilot's height
+    # above home (0.8 m off at the flare, seen on 4.7-dev) reads zero
+    hit_s = gcs.said(SIM_TOUCHDOWN, after_s=log.land_s)
+    log.landing_point = gcs.track.truth_at(hit_s) if hit_s is not None else log.landing_point
     stop_s = time.monotonic()
     while gcs.get("VFR_HUD").groundspeed > STOPPED_MPS and time.monotonic() - stop_s < 60.0:
         f.tick()
+    log.stop_point = gcs.track.truth
     if armed(gcs):
         gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
 

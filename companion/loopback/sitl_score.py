@@ -18,7 +18,7 @@ import numpy as np
 from companion.core.pipeline import PipelineOptions
 from companion.loopback.flight import ServiceLog, in_window, offline_errors, recorded_inputs, rms
 from companion.loopback.gcs import Track, horizontal_m
-from companion.loopback.sitl_mission import MissionLog, MissionPlan, landing_error_m
+from companion.loopback.sitl_mission import MissionLog, MissionPlan, from_landing_point_m
 from companion.service.service import Service
 
 NOT_GOOD = ("lost", "spoof_suspected")
@@ -130,5 +130,6 @@ def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track,
         "autopilot_denied_pos_max_m": worst(e_ap[in_window(t_ap, jam)]),
         "autopilot_spoof_pos_max_m": worst(e_ap[in_window(t_ap, spoof)]),
         "ekf_source_switches": source_switches(observed, log, texts),
-        "landing_error_m": landing_error_m(plan, log),
+        "landing_error_m": from_landing_point_m(plan, log.landing_point),
+        "landing_stop_error_m": from_landing_point_m(plan, log.stop_point),
     }

@@ -551,7 +551,7 @@ class MavlinkLink:
             return
         self._last_gps_key = key
         fix = decode_gps_raw_int(msg, self._gnss_options)
-        fix.t_s = self._gps_time(msg.time_usec, now)
+        fix.t_s = self._gps_time(msg.time_usec, now) - self.options.gnss_lag_s
         if self.origin is None and self.origin_gate.position is None:
             self._next_origin_req_s = now  # an origin refused as unverified can be judged now
         self.origin_gate.position = (fix.lat_deg, fix.lon_deg)

@@ -41,6 +41,11 @@ class LinkOptions:
     geoid_undulation_m: float = option(
         0.0, "geoid height N (m): ellipsoidal height = GPS_RAW_INT MSL altitude + N"
     )
+    gnss_lag_s: float = option(
+        0.0, "receiver latency: a GPS_RAW_INT fix is of this long before its time_usec "
+             "(ArduPilot stamps a fix when the receiver delivers it; its own EKF allows for that "
+             "with GPS1_DELAY_MS, 0 = the driver's lag); at flying speed an uncorrected lag is an "
+             "along-track error and, in turns, a GNSS/INS disagreement (s)", min=0, max=1.0)
     signing_key_file: str = option("", "file with a 32-byte MAVLink 2 signing key (hex or raw); "
                                        "empty = unsigned")
     origin_max_distance_m: float = option(

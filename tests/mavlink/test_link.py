@@ -288,6 +288,19 @@ async def test_px4_gps_raw_int_without_time_is_stamped_on_arrival(udp_port):
         assert np.min(np.abs(imu_t - fix_t[-1])) < 1.0  # on the IMU's time axis, not at boot
 
 
+@pytest.mark.parametrize("lag_s", [0.0, 0.3025])  # off the 5 ms IMU grid
+@run_async
+async def test_gnss_lag_dates_each_fix_back_from_its_stamp(udp_port, lag_s):
+    """``gnss_lag_s``: a fix is of that long before its time_usec (ArduPilot stamps it when the
+    receiver delivers it), on the time axis of the IMU samples stamped like it."""
+    async with linked(udp_port, gnss_lag_s=lag_s) as (link, _):
+        items = await collect(link, lambda it: count(it, GnssFix) >= 3)
+        imu_t = np.array([i.t_s for i in items if isinstance(i, ImuSample)])
+        fix_t = np.array([i.t_s for i in items if isinstance(i, GnssFix)])
+        gap_s = [np.min(np.abs(imu_t - (t + lag_s))) for t in fix_t if t + lag_s < imu_t[-1]]
+        assert gap_s and max(gap_s) < 0.001  # the IMU sample of the fix's stamp, lag_s later
+
+
 @run_async
 async def test_px4_origin_through_set_gps_global_origin(udp_port):
     """PX4 refuses the COMMAND_INT DO_SET_GLOBAL_ORIGIN with result 9 (named, not pymavlink's
