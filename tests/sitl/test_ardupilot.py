@@ -8,9 +8,6 @@ the origin and gives velocity), so the autopilot's position following truth is c
 
 from __future__ import annotations
 
-import time
-from dataclasses import replace
-
 import pytest
 
 from companion.loopback.gcs import Gcs, error_m
@@ -19,7 +16,7 @@ from companion.loopback.sitl_flight import ARDUCOPTER, EKF3_SOURCE_SETS
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
-from sitl.ardupilot import run_ardupilot, sending
+from sitl.ardupilot import SWITCHING, jam_on_the_ground, run_ardupilot, sending
 from sitl.legs import fly_leg
 
 pytestmark = pytest.mark.timeout(180)
@@ -36,31 +33,7 @@ def test_arducopter_source_set_follows_the_gnss_verdict(tmp_path):
     """EK3_SRC1 GPS, EK3_SRC2 ExternalNav: GNSS jammed on the ground (SIM_GPS1_ENABLE=0; 4.7
     renamed SIM_GPS_DISABLE), the service's verdict switches EKF3 to companion within 5 s, and
     back once GNSS is good again."""
-    cfg = ServiceConfig()
-    cfg = replace(cfg, health=replace(cfg.health, ekf_source_switch=True, ekf_switch_back_s=5.0))
-    run_ardupilot(tmp_path, ARDUCOPTER, EKF3_SOURCE_SETS, cfg, jam)
-
-
-def jam(service: Service, gcs: Gcs) -> None:
-    sending(service, gcs)
-    gcs.wait("GNSS judged good", lambda: service.health.current.gnss == "good", 30.0)
-    assert service.health.source_set == 1
-    assert gcs.said("is using external nav") is None
-    gcs.set_param("SIM_GPS1_ENABLE", 0)
-    t_jam_s = time.monotonic()
-    gcs.wait("GNSS judged lost", lambda: service.health.current.gnss == "lost", 30.0)
-    t_verdict_s = time.monotonic()
-    gcs.wait("EKF3 on external nav", lambda: gcs.said("is using external nav") is not None,
-             20.0)
-    switch_s = time.monotonic() - t_verdict_s
-    assert service.health.source_set == 2
-    gcs.set_param("SIM_GPS1_ENABLE", 1)
-    t_unjam_s = time.monotonic()
-    gcs.wait("the switch back to GNSS", lambda: service.health.source_set == 1, 60.0)
-    print(f"ArduCopter: GNSS judged lost {t_verdict_s - t_jam_s:.1f} s after the jam, EKF3 on "
-          f"companion {switch_s:.1f} s after that verdict, back on GNSS "
-          f"{time.monotonic() - t_unjam_s:.1f} s after GNSS returned")
-    assert switch_s < 5.0
+    run_ardupilot(tmp_path, ARDUCOPTER, EKF3_SOURCE_SETS, SWITCHING, jam_on_the_ground)
 
 
 def fly(service: Service, gcs: Gcs) -> None:

@@ -21,7 +21,7 @@ from companion.mavlink._pymavlink import mavlink
 from companion.nav.earth import offset_geodetic
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
-from sitl.ardupilot import run_ardupilot, sending
+from sitl.ardupilot import SWITCHING, jam_on_the_ground, run_ardupilot, sending
 
 pytestmark = pytest.mark.timeout(180)
 PARAMS = {**ARDUPLANE.params, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 0}
@@ -32,6 +32,11 @@ FLIGHT_S = 45.0  # from arming: the takeoff run, the climb, the leg and the turn
 
 def test_arduplane_flies_on_companion(tmp_path):
     run_ardupilot(tmp_path, ARDUPLANE, PARAMS, ServiceConfig(), fly)
+
+
+def test_arduplane_source_set_follows_the_gnss_verdict(tmp_path):
+    """As for the copter: ArduPlane takes MAV_CMD_SET_EKF_SOURCE_SET from the service."""
+    run_ardupilot(tmp_path, ARDUPLANE, ARDUPLANE.params, SWITCHING, jam_on_the_ground)
 
 
 def fly(service: Service, gcs: Gcs) -> None:
