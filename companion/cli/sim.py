@@ -84,8 +84,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-camera", action="store_true", help="fly without the simulated camera")
     p.add_argument("--autopilot", default="builtin", metavar="SPEC",
                    help="builtin (the simulated autopilot), or a real SITL flying the jammed "
-                   "and spoofed mission: ardupilot:PATH-TO-arducopter (PATH empty: "
-                   "$COMPANION_ARDUCOPTER or ../shared/sitl); real time, see docs/sitl.md")
+                   "and spoofed mission: ardupilot:PATH-TO-arducopter or PATH-TO-arduplane "
+                   "(PATH empty: $COMPANION_ARDUCOPTER or ../shared/sitl); real time, see "
+                   "docs/sitl.md")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     add_telemetry_options(p)
     p.set_defaults(func=handler)

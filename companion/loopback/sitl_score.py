@@ -1,6 +1,7 @@
 """Scoring a real-SITL flight against the simulator's truth: the autopilot's own estimate
 (GLOBAL_POSITION_INT) and what companion sent, with the keys of ``companion sim`` plus
-``autopilot``, ``ekf_source_switches`` and ``landing_error_m``.
+``autopilot``, ``ekf_source_switches``, ``landing_error_m`` (touchdown) and ``landing_stop_error_m``
+(at rest).
 
 Truth is the simulator's position as it arrived at the ground station (SIMSTATE, PX4's
 HIL_STATE_QUATERNION), on the monotonic clock the service also runs on; an estimate of time
