@@ -13,13 +13,16 @@ Dialects (see /work/shared/notes/autopilot-interfaces.md):
   sends TIMESYNC requests at 10 Hz, GPS_RAW_INT with ``time_usec`` 0 (PX4 sends the
   receiver's UTC time there, which its SIH simulator leaves 0) and refuses the COMMAND_INT
   MAV_CMD_DO_SET_GLOBAL_ORIGIN (result COMMAND_UNSUPPORTED_MAV_FRAME) but takes the
-  SET_GPS_GLOBAL_ORIGIN message: both checked on PX4 SITL SIH.
+  SET_GPS_GLOBAL_ORIGIN message: both checked on PX4 SITL SIH. It has no EKF source sets
+  (MAV_CMD_SET_EKF_SOURCE_SET → UNSUPPORTED) and takes PARAM_SET, INT32 parameters in its
+  bytewise encoding, echoed as PARAM_VALUE (how companion switches EKF2_GPS_CTRL).
 """
 
 from __future__ import annotations
 
 import math
 import socket
+import struct
 import threading
 import time
 from collections import Counter
@@ -195,6 +198,7 @@ class SimAutopilotState:
     companion_status: list[tuple[float, int, int]] = field(default_factory=list)  # t, comp, state
     interval_requests: list[tuple[float, int, float]] = field(default_factory=list)
     timesync_replies: int = 0
+    params: dict[str, float] = field(default_factory=dict)  # PARAM_SET (px4: INT32 decoded)
     messages: list[object] = field(default_factory=list)  # every other message received
 
 
@@ -411,12 +415,25 @@ class SimAutopilot:
                                                   msg.altitude * 1e-3 + self.geoid_undulation_m))
             elif name == "VISION_POSITION_ESTIMATE":
                 self._record_vpe(msg)
+            elif name == "PARAM_SET" and self.dialect == "px4":
+                self._param_set(msg)
             elif name != "BAD_DATA":
                 self.state.messages.append(msg)
 
+    def _param_set(self, msg: object) -> None:
+        """Store and echo, as PX4 does; an INT32 arrives as its bytes in the float field."""
+        value = msg.param_value
+        if msg.param_type == mavlink.MAV_PARAM_TYPE_INT32:
+            value = struct.unpack("<i", struct.pack("<f", value))[0]
+        self.state.params[msg.param_id] = value
+        self._send(mavlink.MAVLink_param_value_message(msg.param_id.encode(), msg.param_value,
+                                                       msg.param_type, 0, 0))
+
     def _command(self, command: int, params: tuple[float, ...]) -> None:
         self.state.commands.append((command, params))
-        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+        if command == mavlink.MAV_CMD_SET_EKF_SOURCE_SET and self.dialect == "px4":
+            self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED)  # as the real PX4 answers
+        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(params[0]), params[1]
             self.state.interval_requests.append((self.clock.now(), msg_id, interval_us))
             supported = set(DEFAULT_INTERVAL_S)

@@ -11,6 +11,7 @@ NavState.cov is the filter's 15×15 error covariance ordered as paper eq. 5: pos
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -262,6 +263,18 @@ def ekf_source_set_command(source_set: int, target: tuple[int, int]) -> object:
     )
 
 
+def px4_gps_ctrl_message(gps_ctrl: int, target: tuple[int, int]) -> object:
+    """PARAM_SET EKF2_GPS_CTRL: PX4 has no EKF source sets (it answers
+    MAV_CMD_SET_EKF_SOURCE_SET with UNSUPPORTED); 0 takes GNSS out of EKF2, which then keeps
+    to external vision, and the integrator's mask puts it back. An INT32 parameter, sent in
+    PX4's bytewise encoding (the int's four bytes in the float field)."""
+    if not 0 <= gps_ctrl <= 15:
+        raise ValueError(f"EKF2_GPS_CTRL is a 4-bit mask, not {gps_ctrl}")
+    value = struct.unpack("<f", struct.pack("<i", gps_ctrl))[0]
+    return mavlink.MAVLink_param_set_message(target[0], target[1], b"EKF2_GPS_CTRL", value,
+                                             mavlink.MAV_PARAM_TYPE_INT32)
+
+
 def statustext_messages(text: str, severity: int, text_id: int) -> list[object]:
     """STATUSTEXT, split into 50-byte chunks sharing ``text_id`` (MAVLink 2) when longer."""
     data = text.encode("utf-8", errors="replace")
@@ -377,8 +390,13 @@ class AutopilotOutput:
         for msg in set_origin_messages(origin, self.link.geoid_undulation_m, self.link.target()):
             self.link.send(msg)
 
-    def set_ekf_source_set(self, source_set: int) -> None:
-        self.link.send(ekf_source_set_command(source_set, self.link.target()))
+    def set_ekf_source_set(self, source_set: int, px4_gps_ctrl: int) -> None:
+        """ArduPilot: MAV_CMD_SET_EKF_SOURCE_SET ``source_set``; PX4: EKF2_GPS_CTRL
+        ``px4_gps_ctrl`` (its way to the same end)."""
+        if self.link.autopilot_kind() == "px4":
+            self.link.send(px4_gps_ctrl_message(px4_gps_ctrl, self.link.target()))
+        else:
+            self.link.send(ekf_source_set_command(source_set, self.link.target()))
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         self._text_id = self._text_id % 65535 + 1

@@ -93,10 +93,13 @@ class HealthConfig:
     named_value_rate_hz: float = option(1.0, "NAMED_VALUE_FLOAT health values per second", gt=0)
     statustext: bool = option(True, "send a STATUSTEXT on every health change")
     ekf_source_switch: bool = option(
-        False, "switch ArduPilot's EKF source set when GNSS is judged lost/spoofed, and back"
+        False, "switch the autopilot's EKF source when GNSS is judged lost/spoofed, and back "
+        "(ArduPilot: source set; PX4: EKF2_GPS_CTRL)"
     )
     ekf_source_set_gnss: int = option(1, "source set using GNSS", min=1, max=3)
     ekf_source_set_vision: int = option(2, "source set using external navigation", min=1, max=3)
+    px4_gps_ctrl: int = option(7, "PX4: EKF2_GPS_CTRL put back with GNSS (0 while on vision)",
+                               min=1, max=15)
     ekf_switch_back_s: float = option(10.0, "GNSS must be good this long before switching back",
                                       gt=0)
     diverged_sigma_m: float = option(1000.0, "filter horizontal 1-sigma above this: diverged",

@@ -428,7 +428,9 @@ class Service:
         wanted = self.health.wanted_source_set(t_s)
         if wanted is not None and self.output is not None:
             event(log, "ekf_source_set", logging.WARNING, source_set=wanted, gnss=h.gnss)
-            self.output.set_ekf_source_set(wanted)
+            hc = self.cfg.health
+            self.output.set_ekf_source_set(
+                wanted, 0 if wanted == hc.ekf_source_set_vision else hc.px4_gps_ctrl)
             self.output.statustext(f"companion: EKF source set {wanted}",
                                    mavlink.MAV_SEVERITY_WARNING)
             self._publish_event("source_switched", f"EKF source set {wanted} (gnss {h.gnss})",

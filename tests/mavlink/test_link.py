@@ -20,7 +20,7 @@ from companion.mavlink._pymavlink import mavlink
 from companion.mavlink.decode import AutopilotAttitude, GlobalOrigin
 from companion.mavlink.link import LinkClosed, LinkEvent, LinkItem, MavlinkLink
 from companion.mavlink.options import LinkOptions
-from companion.mavlink.output import AutopilotOutput
+from companion.mavlink.output import AutopilotOutput, ekf_source_set_command
 from companion.nav.earth import G0_MPS2
 from companion.nav.rotations import euler_to_quat
 from companion.types import GnssFix, ImuSample, NavState
@@ -316,6 +316,26 @@ async def test_px4_origin_through_set_gps_global_origin(udp_port):
 
 
 @run_async
+async def test_px4_ekf_source_switch_is_a_param_set_of_ekf2_gps_ctrl(udp_port):
+    """PX4 has no EKF source sets (PX4 SIH answers MAV_CMD_SET_EKF_SOURCE_SET with
+    UNSUPPORTED, as the simulated PX4 now does): the output sets EKF2_GPS_CTRL instead, an
+    INT32 in PX4's bytewise encoding, which the autopilot decodes to the mask sent."""
+    async with linked(udp_port, "px4") as (link, ap):
+        await collect(link, lambda it: count(it, ImuSample) >= 20)
+        out = AutopilotOutput(link)
+        out.set_ekf_source_set(2, 0)
+        await collect(link, lambda it: "EKF2_GPS_CTRL" in ap.state.params)
+        assert ap.state.params == {"EKF2_GPS_CTRL": 0}
+        out.set_ekf_source_set(1, 7)
+        await collect(link, lambda it: ap.state.params["EKF2_GPS_CTRL"] == 7)
+        assert mavlink.MAV_CMD_SET_EKF_SOURCE_SET not in {c for c, _ in ap.state.commands}
+        link.send(ekf_source_set_command(2, link.target()))
+        items = await collect(link, lambda it: bool(events(it, "command_ack")))
+        assert [e.detail for e in events(items, "command_ack")] == \
+            ["MAV_CMD_SET_EKF_SOURCE_SET MAV_RESULT_UNSUPPORTED"]
+
+
+@run_async
 async def test_faster_than_real_time_with_a_shared_sim_clock(udp_port):
     async with linked(udp_port, "px4", clock=ScaledClock(speedup=4.0), seed=1) as (link, _):
         items = await collect(link, lambda it: count(it, ImuSample) >= 800)
@@ -421,7 +441,7 @@ async def test_origin_set_by_us_then_every_output_form_reaches_the_autopilot(udp
             other = AutopilotOutput(link, form)
             state.t_s += 0.1
             assert other.send(state), other.rejected
-        out.set_ekf_source_set(2)
+        out.set_ekf_source_set(2, 0)
         out.statustext("companion: GNSS lost, vision aiding")
         out.named_value("nav_sig_m", 1.25)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from companion.mavlink.output import (
     gps_input_message,
     gps_week_ms,
     named_value_float_message,
+    px4_gps_ctrl_message,
     statustext_messages,
 )
 from companion.nav.rotations import euler_to_quat
@@ -147,6 +149,11 @@ def test_small_senders():
     assert ekf_source_set_command(2, (1, 1)).param1 == 2
     with pytest.raises(ValueError):
         ekf_source_set_command(4, (1, 1))
+    px4 = px4_gps_ctrl_message(7, (1, 1))
+    assert px4.param_id == "EKF2_GPS_CTRL" and px4.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.pack("<f", px4.param_value) == struct.pack("<i", 7)  # bytewise, not 7.0
+    with pytest.raises(ValueError):
+        px4_gps_ctrl_message(16, (1, 1))
     text = "x" * 120
     chunks = statustext_messages(text, mavlink.MAV_SEVERITY_WARNING, 7)
     assert [c.chunk_seq for c in chunks] == [0, 1, 2] and {c.id for c in chunks} == {7}
