@@ -235,6 +235,9 @@ class MavlinkLink:
             if conn is None:
                 self.counters["send_no_connection"] += 1
                 return
+            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+                # before sending: the I/O thread may read the answer before send() returns
+                self._awaiting_ack[msg.command] = self.clock()
             try:
                 conn.mav.send(msg)
             except OSError as exc:
@@ -243,8 +246,6 @@ class MavlinkLink:
                 return
             if self.raw_tap is not None:
                 self.raw_tap(msg.get_msgbuf(), self.clock(), False)
-            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
-                self._awaiting_ack[msg.command] = self.clock()
 
     # ----- I/O thread -------------------------------------------------------------------
     def _emit(self, item: LinkItem) -> None:
