@@ -11,6 +11,7 @@ import socket
 import time
 import tty
 from collections.abc import AsyncIterator, Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -288,17 +289,25 @@ async def test_px4_gps_raw_int_without_time_is_stamped_on_arrival(udp_port):
         assert np.min(np.abs(imu_t - fix_t[-1])) < 1.0  # on the IMU's time axis, not at boot
 
 
-@pytest.mark.parametrize("lag_s", [0.0, 0.3025])  # off the 5 ms IMU grid
 @run_async
-async def test_gnss_lag_dates_each_fix_back_from_its_stamp(udp_port, lag_s):
+async def test_gnss_lag_dates_each_fix_back_from_its_stamp(udp_port):
     """``gnss_lag_s``: a fix is of that long before its time_usec (ArduPilot stamps it when the
-    receiver delivers it), on the time axis of the IMU samples stamped like it."""
-    async with linked(udp_port, gnss_lag_s=lag_s) as (link, _):
-        items = await collect(link, lambda it: count(it, GnssFix) >= 3)
-        imu_t = np.array([i.t_s for i in items if isinstance(i, ImuSample)])
-        fix_t = np.array([i.t_s for i in items if isinstance(i, GnssFix)])
-        gap_s = [np.min(np.abs(imu_t - (t + lag_s))) for t in fix_t if t + lag_s < imu_t[-1]]
-        assert gap_s and max(gap_s) < 0.001  # the IMU sample of the fix's stamp, lag_s later
+    receiver delivers it). Set mid-stream, the fix interval across the change is the 0.2 s of
+    a 5 Hz receiver less the lag, the others 0.2 s: a comparison that the run's own epoch-to-
+    boot offset (SYSTEM_TIME's millisecond boot time, up to 2.5 ms) cannot blur."""
+    lag_s = 0.0725
+    async with linked(udp_port) as (link, _):
+        before = await collect(link, lambda it: count(it, GnssFix) >= 4)
+        link.options = replace(link.options, gnss_lag_s=lag_s)
+        after = await collect(link, lambda it: count(it, GnssFix) >= 4)
+    fix_t = np.array([i.t_s for i in before + after if isinstance(i, GnssFix)])
+    steps = np.diff(fix_t)
+    # the interval across the change (a fix already queued when the option changed is stamped
+    # without the lag: the change shows one interval later)
+    k = int(np.argmin(steps))
+    assert count(before, GnssFix) - 1 <= k <= count(before, GnssFix)
+    assert steps[k] == pytest.approx(0.2 - lag_s, abs=0.01)  # the sender jitters by ~2 ms
+    assert np.delete(steps, k) == pytest.approx(np.full(len(steps) - 1, 0.2), abs=0.01)
 
 
 @run_async
