@@ -158,11 +158,12 @@ def _real_autopilot(args: argparse.Namespace, autopilot: object) -> int:
     from companion.loopback.sitl import SitlUnavailable
     from companion.loopback.sitl_flight import SitlPlan, run_sitl_flight
 
-    if args.speedup not in (None, 1.0) or args.mqtt or args.record:
-        print("companion sim: --autopilot flies in real time without --speedup, --mqtt or "
-              "--record", file=sys.stderr)
+    if args.speedup not in (None, 1.0) or args.mqtt:
+        print("companion sim: --autopilot flies in real time without --speedup or --mqtt",
+              file=sys.stderr)
         return 2
-    plan = SitlPlan(autopilot, camera=not args.no_camera, seed=args.seed)
+    plan = SitlPlan(autopilot, camera=not args.no_camera, seed=args.seed,
+                    record_dir=args.record)
     # SIGTERM unwinds like Ctrl-C, so the SITL's process group and the renderer are stopped
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     try:

@@ -114,14 +114,19 @@ class SitlPlan:
     camera_fps: float = 2.0
     seed: int = 1
     mission: MissionPlan | None = None  # None: the vehicle's own
+    record_dir: str | None = None  # record the service's inputs there (``--record``)
 
 
 def service_config(plan: SitlPlan, port: int) -> ServiceConfig:
     """``companion run``'s defaults on the SITL's SERIAL1 with its receiver's lag, the camera
-    and map of ``companion sim``, the EKF source set switch on."""
+    and map of ``companion sim``, the EKF source set switch on, the recorder on with
+    ``record_dir`` (what showed why two landings failed, docs/sitl.md)."""
     cfg = ServiceConfig()
+    recorder = cfg.recorder if plan.record_dir is None else replace(
+        cfg.recorder, enabled=True, directory=plan.record_dir)
     return replace(
         cfg,
+        recorder=recorder,
         link=replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", gnss_lag_s=SITL_GNSS_LAG_S),
         camera=replace(cfg.camera, source="sim" if plan.camera else "none",
                        fps=plan.camera_fps, calibration=str(SIM_CALIBRATION)),
@@ -175,8 +180,11 @@ def _fly_ardupilot(plan: SitlPlan, vehicle: Vehicle, sitl: Path, work: Path,
             if gcs is not None:
                 gcs.close()
             runner.stop()
-    return score(str(plan.autopilot), mission, log, gcs.track, gcs.texts, service,
-                 observed, time.monotonic() - wall0)
+    result = score(str(plan.autopilot), mission, log, gcs.track, gcs.texts, service,
+                   observed, time.monotonic() - wall0)
+    if service.recorder is not None:
+        result["recording"] = str(service.recorder.session_dir or service.recorder.status)
+    return result
 
 
 def _say(progress: TextIO | None, text: str) -> None:

@@ -9,11 +9,19 @@ import pytest
 
 from companion.cli import main
 from companion.loopback.gcs import Track, horizontal_m
-from companion.loopback.sitl_flight import ARDUCOPTER, ARDUPLANE, AutopilotSpec, vehicle_for
+from companion.loopback.sitl_flight import (
+    ARDUCOPTER,
+    ARDUPLANE,
+    AutopilotSpec,
+    SitlPlan,
+    service_config,
+    vehicle_for,
+)
 from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
 from companion.loopback.sitl_plane import PLANE_MISSION, mission_items
 from companion.mavlink._pymavlink import mavlink
 from companion.nav.earth import offset_ne_m
+from companion.service.config import ServiceConfig
 
 
 def test_autopilot_spec_parses_the_three_kinds():
@@ -39,6 +47,13 @@ def test_autopilot_spec_refuses_the_unknown(spec):
 def test_sim_autopilot_refusals_exit_2_with_a_reason(argv, says, capsys):
     assert main(["sim", *argv]) == 2
     assert says in capsys.readouterr().err
+
+
+def test_record_turns_the_services_recorder_on_for_a_real_stack(tmp_path):
+    spec = AutopilotSpec.parse("ardupilot:")
+    cfg = service_config(SitlPlan(spec, record_dir=str(tmp_path)), 14551)
+    assert cfg.recorder.enabled and cfg.recorder.directory == str(tmp_path)
+    assert service_config(SitlPlan(spec), 14551).recorder == ServiceConfig().recorder
 
 
 class Params:
