@@ -27,8 +27,12 @@ OUTPUT_PERIOD_S = 1.0 / 20.0  # the default output.rate_hz
 
 
 def mqtt(url: str, vehicle: str) -> MqttConfig:
+    # a connect that meets the broker mid-restart can hang until its timeout: 1 s, not the 5 s
+    # default, keeps the reconnection inside these few seconds of flight (a clean-clone CI run
+    # once ended the outage flight still "Operation timed out", reconnects 0)
     return MqttConfig.from_dict({"url": url, "vehicle": vehicle, "backoff_min_s": 0.05,
-                                 "backoff_max_s": 0.4, "keepalive_s": 5})
+                                 "backoff_max_s": 0.4, "keepalive_s": 5,
+                                 "connect_timeout_s": 1.0})
 
 
 @pytest.mark.skipif(not (MAP_DIR.is_dir() and SIM_IMAGE_DIR.is_dir()),
@@ -58,7 +62,7 @@ def test_loopback_publishes_schema_valid_telemetry(broker, collector):
 
 
 def test_broker_outage_does_not_touch_navigation(broker, collector):
-    plan = LoopbackPlan(duration_s=24.0, speedup=4.0, camera=False, denied=False, spoof=False,
+    plan = LoopbackPlan(duration_s=32.0, speedup=4.0, camera=False, denied=False, spoof=False,
                         seed=3)
     outage: dict[str, float] = {}
 
