@@ -46,10 +46,6 @@ class SitlTimeout(RuntimeError):
     """What was awaited from the autopilot did not come (its last texts in the message)."""
 
 
-def horizontal_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
-    return horizontal_distance_m(lat2_deg, lon2_deg, lat1_deg, lon1_deg)
-
-
 @dataclass(frozen=True)
 class Pose:
     """The simulator's true pose at ``t_s`` (monotonic): what a camera on the vehicle sees."""
@@ -174,7 +170,7 @@ class Gcs:
                 est = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt * 1e-3)
                 self.track.estimate = est
                 if self.recording and self.track.truth is not None:
-                    self.track.errors_m.append(horizontal_m(*self.track.truth, *est[:2]))
+                    self.track.errors_m.append(horizontal_distance_m(*self.track.truth, *est[:2]))
                     self.track.times_s.append(t_s)
             if name in TRUTH:
                 lat_key, lon_key = TRUTH[name]
@@ -332,7 +328,7 @@ def connect_tcp(port: int, on_pose: Callable[[Pose], None] | None = None,
 def error_m(gcs: Gcs) -> float:
     """Autopilot estimate vs truth now (inf before both arrived)."""
     t, e = gcs.track.truth, gcs.track.estimate
-    return math.inf if t is None or e is None else horizontal_m(*t, *e[:2])
+    return math.inf if t is None or e is None else horizontal_distance_m(*t, *e[:2])
 
 
 def fly_beside(service: Service, gcs: Callable[[], Gcs],

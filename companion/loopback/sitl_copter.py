@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import time
 
-from companion.loopback.gcs import SitlTimeout, horizontal_m
+from companion.loopback.gcs import SitlTimeout
 from companion.loopback.sitl_mission import Flying, armed
 from companion.mavlink._pymavlink import mavlink
+from companion.nav.earth import horizontal_distance_m
 
 COPTER_GUIDED = 4
 ARRIVED_M = 5.0  # a leg ends when the autopilot thinks it is this close to its end point
@@ -30,7 +31,7 @@ def fly_copter(f: Flying) -> None:
         target = plan.point(ne_m)
         gcs.goto(*target, home_amsl_m + plan.agl_m)
         leg_s = time.monotonic()
-        while horizontal_m(*gcs.track.estimate[:2], *target) > ARRIVED_M:
+        while horizontal_distance_m(*gcs.track.estimate[:2], *target) > ARRIVED_M:
             f.tick()
             if time.monotonic() - leg_s > 300.0:
                 raise SitlTimeout(f"leg to {ne_m} not flown in 300 s: {gcs.last_texts(5)}")

@@ -17,9 +17,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from companion.loopback.gcs import Gcs, SitlTimeout, error_m, horizontal_m
+from companion.loopback.gcs import Gcs, SitlTimeout, error_m
 from companion.mavlink._pymavlink import mavlink
-from companion.nav.earth import offset_geodetic
+from companion.nav.earth import horizontal_distance_m, offset_geodetic
 from companion.service.service import Service
 
 TICK_S = 0.2
@@ -117,7 +117,7 @@ def status_line(gcs: Gcs, service: Service) -> str:
     summary = service.summary()
     state = service.last_state
     truth = gcs.track.truth_at(state.t_s) if state is not None else None
-    ours_m = horizontal_m(*truth, state.lat_deg, state.lon_deg) if truth else math.nan
+    ours_m = horizontal_distance_m(*truth, state.lat_deg, state.lon_deg) if truth else math.nan
     return (f"alt={est[2] if est else math.nan:5.0f} m  autopilot err={error_m(gcs):6.1f} m  "
             f"companion err={ours_m:6.1f} m  "
             f"gnss={h.gnss:<15} vision={h.vision:<5} fixes={summary['vision_accepted']} "
@@ -156,7 +156,7 @@ class Flying:
         source_set = self.service.health.source_set
         if not self.log.source_sets or self.log.source_sets[-1][1] != source_set:
             self.log.source_sets.append((now_s, source_set))
-        if horizontal_m(*self.gcs.track.truth, self.plan.home_lat_deg,
+        if horizontal_distance_m(*self.gcs.track.truth, self.plan.home_lat_deg,
                         self.plan.home_lon_deg) > MAP_RADIUS_M:
             raise SitlTimeout(f"the vehicle left the map ({MAP_RADIUS_M:g} m from home)")
         time.sleep(TICK_S)
@@ -200,4 +200,4 @@ def from_landing_point_m(plan: MissionPlan, point: tuple[float, float] | None) -
     end)."""
     if point is None:
         return math.nan
-    return horizontal_m(*point, *plan.point(plan.legs_ne_m[-1]))
+    return horizontal_distance_m(*point, *plan.point(plan.legs_ne_m[-1]))

@@ -18,8 +18,9 @@ import numpy as np
 
 from companion.core.pipeline import PipelineOptions
 from companion.loopback.flight import ServiceLog, in_window, offline_errors, recorded_inputs, rms
-from companion.loopback.gcs import Track, horizontal_m
+from companion.loopback.gcs import Track
 from companion.loopback.sitl_mission import MissionLog, MissionPlan, from_landing_point_m
+from companion.nav.earth import horizontal_distance_m
 from companion.service.service import Service
 
 NOT_GOOD = ("lost", "spoof_suspected")
@@ -35,7 +36,7 @@ class TrackTruth:
         truth = self.track.truth_at(t_s)
         if truth is None or not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
             return math.nan
-        return horizontal_m(*truth, lat_deg, lon_deg)
+        return horizontal_distance_m(*truth, lat_deg, lon_deg)
 
 
 def _window(times: list[float]) -> tuple[float, float] | None:

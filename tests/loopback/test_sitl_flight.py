@@ -8,7 +8,7 @@ import math
 import pytest
 
 from companion.cli import main
-from companion.loopback.gcs import Track, horizontal_m
+from companion.loopback.gcs import Track
 from companion.loopback.sitl_flight import (
     ARDUCOPTER,
     ARDUPLANE,
@@ -20,7 +20,7 @@ from companion.loopback.sitl_flight import (
 from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
 from companion.loopback.sitl_plane import PLANE_MISSION, mission_items
 from companion.mavlink._pymavlink import mavlink
-from companion.nav.earth import offset_ne_m
+from companion.nav.earth import horizontal_distance_m, offset_ne_m
 from companion.service.config import ServiceConfig
 
 
@@ -84,7 +84,7 @@ def test_gnss_attack_jams_then_ramps_the_glitch_at_the_planned_rate():
 
     def offset_m(t_s: float) -> float:  # the glitch (degrees) as metres on the ground
         v = seen[t_s]
-        return horizontal_m(plan.home_lat_deg, plan.home_lon_deg,
+        return horizontal_distance_m(plan.home_lat_deg, plan.home_lon_deg,
                             plan.home_lat_deg + v["SIM_GPS1_GLTCH_X"],
                             plan.home_lon_deg + v["SIM_GPS1_GLTCH_Y"])
 
@@ -139,4 +139,4 @@ def test_track_truth_is_interpolated_in_time_and_none_outside():
     lat, lon = track.truth_at(10.25)
     assert lat == pytest.approx(47.00025) and lon == pytest.approx(-99.0005)
     assert track.truth_at(9.9) is None and track.truth_at(11.5) is None
-    assert math.isfinite(horizontal_m(47.0, -99.0, lat, lon))
+    assert math.isfinite(horizontal_distance_m(47.0, -99.0, lat, lon))

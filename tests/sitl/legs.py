@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.loopback.gcs import Gcs, horizontal_m
-from companion.nav.earth import offset_geodetic
+from companion.loopback.gcs import Gcs
+from companion.nav.earth import horizontal_distance_m, offset_geodetic
 
 
 @dataclass
@@ -41,11 +41,12 @@ def fly_leg(gcs: Gcs, takeoff: Callable[[float], None], leg_ne_m: tuple[float, f
     lat, lon, _ = offset_geodetic(math.radians(lat0), math.radians(lon0), 0.0, (*leg_ne_m, 0.0))
     target = (math.degrees(lat), math.degrees(lon))
     gcs.goto(*target, home_amsl_m + alt_m)
-    gcs.wait("the end of the leg", lambda: horizontal_m(*gcs.track.truth, *target) < 2.0, 40.0)
+    gcs.wait("the end of the leg",
+             lambda: horizontal_distance_m(*gcs.track.truth, *target) < 2.0, 40.0)
     gcs.land()
     gcs.wait("touchdown", lambda: gcs.track.estimate[2] < 0.5, 40.0)
     gcs.recording = False
     errors = gcs.track.errors_m
     assert errors, "no estimate against truth was recorded"
     return Flight(gcs.track.rms_m(), float(np.percentile(errors, 95)), max(errors), len(errors),
-                  horizontal_m(*gcs.track.truth, *target))
+                  horizontal_distance_m(*gcs.track.truth, *target))

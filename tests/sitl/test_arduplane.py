@@ -14,11 +14,11 @@ import math
 import numpy as np
 import pytest
 
-from companion.loopback.gcs import Gcs, MissionItem, horizontal_m
+from companion.loopback.gcs import Gcs, MissionItem
 from companion.loopback.sitl_flight import ARDUPLANE
 from companion.loopback.sitl_plane import PLANE_AUTO
 from companion.mavlink._pymavlink import mavlink
-from companion.nav.earth import offset_geodetic
+from companion.nav.earth import horizontal_distance_m, offset_geodetic
 from companion.service.config import ServiceConfig
 from companion.service.service import Service
 from sitl.ardupilot import SWITCHING, jam_on_the_ground, run_ardupilot, sending
@@ -59,10 +59,10 @@ def fly(service: Service, gcs: Gcs) -> None:
     gcs.arm()
     gcs.set_mode(PLANE_AUTO)
     gcs.wait("the flight", lambda: False if gcs.track.estimate[2] < ALT_M - 5.0 else
-             horizontal_m(*gcs.track.truth, *target) < 150.0, FLIGHT_S + 30.0)
+             horizontal_distance_m(*gcs.track.truth, *target) < 150.0, FLIGHT_S + 30.0)
     gcs.recording = False
     errors = np.array(gcs.track.errors_m)
-    flown_m = horizontal_m(lat0, lon0, *gcs.track.truth)
+    flown_m = horizontal_distance_m(lat0, lon0, *gcs.track.truth)
     rms_m = float(np.sqrt(np.mean(errors ** 2)))
     print(f"ArduPlane: EKF3 on companion's position over {flown_m:.0f} m: {rms_m:.2f} m RMS, "
           f"95 % {np.percentile(errors, 95):.2f} m, max {errors.max():.2f} m over "
