@@ -42,6 +42,14 @@ the INS) that finds GNSS consistent again ends the step memory (``confirm_indepe
 memory exists because a coasting INS covariance can grow to hide a continuing spoof, and a test
 without the INS cannot be hidden that way. Without it GNSS would stay out for tens of minutes
 after a long spoof had ended (the clipped NIS of every spoofed epoch must first be diluted).
+Once confirmed, what still fails a gate is the INS's own error (the map already said GNSS is
+right): after ``integrity_recover_epochs`` epochs with no self-contradiction GNSS is re-admitted
+with P scaled by that epoch's lambda (as for drift), or, beyond ``integrity_max_inflation``,
+followed with the INS re-aligned. On ArduCopter SITL a map-held INS whose velocity was 0.7 m/s
+off (stated 0.25 m/s) refused the true fixes after a long spoof for good, vision stopped
+matching in the descent and the landing was flown on the free INS, 364 m from the point
+(docs/sitl.md). The confirmation counts for ``2 * integrity_recover_epochs`` epochs without a
+self-contradiction (the receiver's jump back off the spoofed track is one).
 
 **Return** (``evidence.SpoofedTrack``): the step memory cannot tell a spoof that ended from one
 hidden under the coasting covariance, so a transient burst of forged fixes interleaved with real
@@ -117,6 +125,7 @@ class GnssIntegrity:
         self._track = SpoofedTrack(params)  # where the self-contradicting rejected fixes went
         self._returned_run = 0  # consecutive epochs in their gates and off the spoofed track
         self.returns = 0  # re-admissions because GNSS came back to the INS's track
+        self._confirmed_epochs = -1  # epochs since an independent confirmation (-1: none)
 
     def set_time(self, t_s: float) -> None:
         self._now = t_s
@@ -148,6 +157,7 @@ class GnssIntegrity:
         ``integrity_recover_epochs`` consistent epochs re-admits it (see the module docstring)."""
         if self._suspected:
             self._since_flag = [0.0, 0]
+            self._confirmed_epochs = 0
             self.confirmations += 1
 
     def _threshold(self, total_dof: int) -> float:
@@ -217,6 +227,17 @@ class GnssIntegrity:
             if (self._consistent_run >= self.params.integrity_recover_epochs
                     and total <= self._threshold(total_dof)):
                 return self._readmit(t_s, 1.0)
+            if self._confirmed_epochs >= 0 and not gnss_doubts:
+                self._confirmed_epochs += 1
+                if self._confirmed_epochs > 2 * self.params.integrity_recover_epochs:
+                    self._confirmed_epochs = -1  # the confirmation has expired
+                elif (self._confirmed_epochs >= self.params.integrity_recover_epochs
+                      and math.isfinite(scale)):
+                    if scale <= self.params.integrity_max_inflation:
+                        return self._readmit(t_s, scale, "confirmed by the map; the INS was off")
+                    self._suspected = False
+                    return self._follow(t_s, "confirmed by the map, the INS far off",
+                                        ["its disagreement beyond integrity_max_inflation"])
             if (self._episode == "drift" and not self._independent_support
                     and self._epochs_suspected >= self.params.integrity_recover_epochs
                     and scale <= self.params.integrity_max_inflation):
@@ -279,6 +300,7 @@ class GnssIntegrity:
         self._consecutive_rejects = 0
         self._consistent_run = 0
         self.inconsistencies += 1
+        self._confirmed_epochs = -1
         self.realign = True
         return True
 
@@ -291,6 +313,7 @@ class GnssIntegrity:
         self._window.clear()
         self._consecutive_rejects = 0
         self.readmissions += 1
+        self._confirmed_epochs = -1
         self.readmitted = True
         self.inflation = scale
         return True

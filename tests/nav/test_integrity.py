@@ -13,6 +13,7 @@ from companion.nav.params import NavParams
 from companion.nav.rotations import quat_mult, rotvec_to_quat
 
 GNSS_EVERY = 20  # 5 Hz GNSS with the 100 Hz test IMU
+DV_EAST_MPS = 1.0  # an INS velocity error outside its covariance
 
 
 def _start(flight, params: NavParams | None = None) -> NavFilter:
@@ -156,3 +157,31 @@ def test_independent_confirmation_ends_a_long_step_suspicion() -> None:
         assert mon.confirmations == int(confirm)
     assert readmitted_at[0] is None  # memory alone: still out after two minutes
     assert readmitted_at[1] == NavParams().integrity_recover_epochs - 1
+
+
+@pytest.mark.parametrize("confirm", [False, True])
+def test_a_map_confirmation_readmits_gnss_an_overconfident_ins_disagrees_with(
+        flight_120s, confirm: bool) -> None:
+    """ArduCopter SITL (docs/sitl.md, runs 2 and 4): after a long spoof the map-held INS was 5 m
+    from the true fixes but 0.7 m/s off their velocity with a stated 0.25 m/s, so the velocity
+    gate refused every fix for good and the landing was flown on the free INS. Once the
+    GNSS-vs-map check confirms GNSS, the INS's disagreement is the INS's error: GNSS comes back
+    with P inflated and the error returns to metres; without the confirmation it stays out."""
+    rng = np.random.default_rng(24)
+    f = _start(flight_120s)
+    _fly(f, flight_120s, 0, 2000, rng)
+    _fly(f, flight_120s, 2000, 2300, rng, offset_ned_m=np.array([30.0, 0.0, 0.0]))
+    assert f.integrity.suspected and f.integrity.episode == "step"
+    _fly(f, flight_120s, 2300, 2600, rng)  # the spoof is over, the check not yet agreed
+    assert f.integrity.suspected
+    f.ins.v = [f.ins.v[0], f.ins.v[1] + DV_EAST_MPS, f.ins.v[2]]  # P unchanged: overconfident
+    if confirm:
+        f.confirm_gnss()
+    statuses: list[str] = []
+    _fly(f, flight_120s, 2600, 4000, rng, statuses)
+    if confirm:
+        assert f.counters["gnss_readmitted_inflated"] == 1
+        assert statuses[-50:].count("spoof_suspected") == 0
+        assert _horizontal_error_m(f, flight_120s) < 3.0
+    else:
+        assert statuses[-1] == "spoof_suspected" and f.integrity.readmissions == 0
