@@ -32,7 +32,7 @@ from companion.loopback.sitl import (
 from companion.loopback.sitl_camera import TruthCamera
 from companion.loopback.sitl_copter import fly_copter
 from companion.loopback.sitl_mission import HOME_AMSL_M, Flying, MissionPlan, fly_mission
-from companion.loopback.sitl_plane import PLANE_MISSION, fly_plane
+from companion.loopback.sitl_plane import LANDING_PARAMS, PLANE_MISSION, fly_plane
 from companion.loopback.sitl_score import score
 from companion.mavlink._pymavlink import mavlink
 from companion.service.config import ServiceConfig
@@ -73,11 +73,13 @@ ARDUCOPTER = Vehicle("ArduCopter", "COMPANION_ARDUCOPTER", "ardupilot/arducopter
 # circles of 120 m at 22 m/s (22 deg of bank); a 100 Hz loop sends the IMU at 50 Hz (at
 # plane.parm's 50 Hz, 25 Hz: ArduPilot denies a stream as fast as its loop); a mission with a
 # landing (DO_LAND_START) arms only with RTL_AUTOLAND set (2: RTL flies the landing); EKF3
-# alone (plane.parm also runs EKF2, which would fuse companion's output too)
+# alone (plane.parm also runs EKF2, which would fuse companion's output too); the flare
+# set to put the touchdown on the NAV_LAND point (sitl_plane.LANDING_PARAMS)
 ARDUPLANE = Vehicle("ArduPlane", "COMPANION_ARDUPLANE", "ardupilot/arduplane", "plane",
                     "plane.parm", mavlink.MAV_TYPE_FIXED_WING,
                     {**EKF3_SOURCE_SETS, "ROLL_LIMIT_DEG": 35, "WP_LOITER_RAD": 120,
-                     "SCHED_LOOP_RATE": 100, "RTL_AUTOLAND": 2, "EK2_ENABLE": 0},
+                     "SCHED_LOOP_RATE": 100, "RTL_AUTOLAND": 2, "EK2_ENABLE": 0,
+                     **LANDING_PARAMS},
                     PLANE_MISSION, fly_plane)
 
 

@@ -10,8 +10,9 @@ point (NAV_LAND, whose aim point ArduPlane moves short by the flare's length).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
-from companion.loopback.gcs import MissionItem, SitlTimeout
+from companion.loopback.gcs import Gcs, MissionItem, SitlTimeout
 from companion.loopback.sitl_mission import Flying, MissionPlan, armed
 from companion.mavlink._pymavlink import mavlink
 
@@ -28,6 +29,18 @@ APPROACH_NE_M = (-600.0, 0.0)
 APPROACH_AGL_M = 40.0
 FIRST_LEG_SEQ = 3  # home, takeoff, climb, then the legs
 STOPPED_MPS = 1.0
+# where ArduPlane puts the touchdown (libraries/AP_Landing/AP_Landing_Slope.cpp): the glide
+# slope aims at a point LAND_FLARE_SEC x the slope's sink rate above the ground, short of the
+# NAV_LAND point by the distance the flare is expected to take: that height over a mean flare
+# sink rate, LAND_FLARE_AIM % of the way from the slope's to TECS_LAND_SINK (0.25 m/s). This
+# SITL airframe barely slows its descent in the flare (1.12 m/s on the slope, 0.8-1.1 m/s at
+# touchdown), so with plane.parm's 3 s and the default 50 % ArduPlane planned an 83 m flare,
+# flew 38 m of it and touched down 45-51 m short. LAND_FLARE_AIM 0: the flare keeps the slope's
+# sink rate (50 m planned; 10.5 m short in a landing alone); LAND_FLARE_SEC 1.5 (ArduPilot's
+# default is 2): a 25 m flare from 1.7 m, 0.4 m short; LAND_FLARE_ALT 1 (default 3), below that
+# aim height, so the flare starts by LAND_FLARE_SEC as ArduPilot's documentation prefers
+# (measured with tools/plane_landing.py, docs/sitl.md)
+LANDING_PARAMS = {"LAND_FLARE_AIM": 0, "LAND_FLARE_SEC": 1.5, "LAND_FLARE_ALT": 1.0}
 SIM_TOUCHDOWN = "SIM Hit ground"  # ArduPilot SITL's text when the airframe meets the ground
 
 
@@ -37,14 +50,29 @@ def mission_items(plan: MissionPlan) -> list[MissionItem]:
     home = (plan.home_lat_deg, plan.home_lon_deg)
     legs = [MissionItem(cmd.MAV_CMD_NAV_WAYPOINT, *plan.point(ne_m), plan.agl_m)
             for ne_m in plan.legs_ne_m]
-    landing_point = plan.point(plan.legs_ne_m[-1])
     return [
-        MissionItem(cmd.MAV_CMD_NAV_WAYPOINT, *home, 0.0),
-        MissionItem(cmd.MAV_CMD_NAV_TAKEOFF, *home, TAKEOFF_AGL_M,
-                    (TAKEOFF_PITCH_DEG, 0.0, 0.0, 0.0)),
+        *takeoff_items(plan),
         MissionItem(cmd.MAV_CMD_NAV_LOITER_TO_ALT, *home, plan.agl_m),
         *legs,
-        MissionItem(cmd.MAV_CMD_NAV_LOITER_UNLIM, *landing_point, plan.agl_m),
+        MissionItem(cmd.MAV_CMD_NAV_LOITER_UNLIM, *plan.point(plan.legs_ne_m[-1]), plan.agl_m),
+        *landing_items(plan),
+    ]
+
+
+def takeoff_items(plan: MissionPlan) -> list[MissionItem]:
+    """Home (item 0) and the takeoff along the runway to ``TAKEOFF_AGL_M``."""
+    home = (plan.home_lat_deg, plan.home_lon_deg)
+    return [MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, *home, 0.0),
+            MissionItem(mavlink.MAV_CMD_NAV_TAKEOFF, *home, TAKEOFF_AGL_M,
+                        (TAKEOFF_PITCH_DEG, 0.0, 0.0, 0.0))]
+
+
+def landing_items(plan: MissionPlan) -> list[MissionItem]:
+    """The landing from DO_LAND_START: down in circles south of home, the final approach,
+    NAV_LAND on the planned point (the last leg's end)."""
+    cmd = mavlink
+    landing_point = plan.point(plan.legs_ne_m[-1])
+    return [
         MissionItem(cmd.MAV_CMD_DO_LAND_START, *landing_point, 0.0),
         MissionItem(cmd.MAV_CMD_NAV_LOITER_TO_ALT, *plan.point(DESCENT_NE_M), APPROACH_AGL_M),
         MissionItem(cmd.MAV_CMD_NAV_WAYPOINT, *plan.point(APPROACH_NE_M), APPROACH_AGL_M),
@@ -76,16 +104,24 @@ def fly_plane(f: Flying) -> None:
         raise SitlTimeout(f"DO_LAND_START refused: {gcs.last_texts(5)}")
     log.land_s = time.monotonic()
     f.until_touchdown(plan.agl_m / 2.0 + 240.0)
-    # the simulator says when the wheels touch: truth then, not when the autopilot's height
-    # above home (0.8 m off at the flare, seen on 4.7-dev) reads zero
-    hit_s = gcs.said(SIM_TOUCHDOWN, after_s=log.land_s)
-    log.landing_point = gcs.track.truth_at(hit_s) if hit_s is not None else log.landing_point
-    stop_s = time.monotonic()
-    while gcs.get("VFR_HUD").groundspeed > STOPPED_MPS and time.monotonic() - stop_s < 60.0:
-        f.tick()
-    log.stop_point = gcs.track.truth
+    touchdown, log.stop_point = touchdown_and_rest(gcs, log.land_s, f.tick)
+    log.landing_point = touchdown or log.landing_point
     if armed(gcs):
         gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+
+
+def touchdown_and_rest(gcs: Gcs, land_s: float, tick: Callable[[], object]
+                       ) -> tuple[tuple[float, float] | None, tuple[float, float]]:
+    """Truth (lat, lon deg) where the wheels first touched after ``land_s`` (None if the
+    simulator has not said so) and where the plane came to rest, ticking ``tick`` while it
+    rolls (60 s at most). The simulator says when the wheels touch: truth then, not when the
+    autopilot's height above home (0.8 m off at the flare, seen on 4.7-dev) reads zero."""
+    hit_s = gcs.said(SIM_TOUCHDOWN, after_s=land_s)
+    touchdown = gcs.track.truth_at(hit_s) if hit_s is not None else None
+    stop_s = time.monotonic()
+    while gcs.get("VFR_HUD").groundspeed > STOPPED_MPS and time.monotonic() - stop_s < 60.0:
+        tick()
+    return touchdown, gcs.track.truth
 
 
 def _seq(f: Flying) -> int:
