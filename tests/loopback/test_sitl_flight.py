@@ -9,6 +9,7 @@ import pytest
 
 from companion.cli import main
 from companion.loopback.gcs import Track
+from companion.loopback.sitl import SHARED_SITL
 from companion.loopback.sitl_flight import (
     ARDUCOPTER,
     ARDUPLANE,
@@ -18,7 +19,12 @@ from companion.loopback.sitl_flight import (
     vehicle_for,
 )
 from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
-from companion.loopback.sitl_plane import PLANE_MISSION, mission_items
+from companion.loopback.sitl_plane import (
+    APPROACH_AGL_M,
+    APPROACH_NE_M,
+    PLANE_MISSION,
+    mission_items,
+)
 from companion.mavlink._pymavlink import mavlink
 from companion.nav.earth import horizontal_distance_m, offset_ne_m
 from companion.service.config import ServiceConfig
@@ -132,6 +138,26 @@ def test_plane_mission_is_a_kilometre_at_400_m_with_its_circles_inside_the_map()
     land = items[-1]
     assert land.command == mavlink.MAV_CMD_NAV_LAND
     assert (land.lat_deg, land.lon_deg) == plan.point(plan.legs_ne_m[-1])
+
+
+def test_the_plane_flares_by_time_from_below_the_height_its_glide_slope_aims_at():
+    """ArduPlane flares at LAND_FLARE_ALT or LAND_FLARE_SEC x the sink rate above the ground,
+    whichever comes first, and aims its glide slope at the second (capped at twice the first):
+    with LAND_FLARE_ALT above that aim height the flare starts early and the touchdown moves
+    short (plane.parm's LAND_FLARE_ALT 3 m with a 1.5 s flare: 60 m out, 18 m short). The sink
+    rate is the final approach's: 40 m over 600 m at ArduPlane's landing airspeed (without
+    TECS_LAND_ARSPD, midway between plane.parm's AIRSPEED_CRUISE and AIRSPEED_MIN)."""
+    parm = (SHARED_SITL / ARDUPLANE.shared_relpath).parent / ARDUPLANE.parm_name
+    if not parm.is_file():
+        pytest.skip(f"{parm} absent")
+    defaults = dict(line.split()[:2] for line in parm.read_text().splitlines()
+                    if line.strip() and not line.startswith("#"))
+    params = {**{k: float(v) for k, v in defaults.items()}, **ARDUPLANE.params}
+    land_airspeed_mps = 0.5 * (params["AIRSPEED_CRUISE"] + params["AIRSPEED_MIN"])
+    assert "TECS_LAND_ARSPD" not in params
+    sink_mps = land_airspeed_mps * APPROACH_AGL_M / math.hypot(*APPROACH_NE_M)
+    aim_height_m = params["LAND_FLARE_SEC"] * sink_mps
+    assert params["LAND_FLARE_ALT"] < aim_height_m < 2.0 * params["LAND_FLARE_ALT"]
 
 
 def test_track_truth_is_interpolated_in_time_and_none_outside():
