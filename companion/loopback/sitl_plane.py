@@ -37,7 +37,7 @@ STOPPED_MPS = 1.0
 # touchdown), so with plane.parm's 3 s and the default 50 % ArduPlane planned an 83 m flare,
 # flew 38 m of it and touched down 45-51 m short. LAND_FLARE_AIM 0: the flare keeps the slope's
 # sink rate (50 m planned; 10.5 m short in a landing alone); LAND_FLARE_SEC 1.5 (ArduPilot's
-# default is 2): a 25 m flare from 1.7 m, 0.4 m short; LAND_FLARE_ALT 1 (default 3), below that
+# default is 2): a 24 m flare from 1.6 m, 0.4 m short; LAND_FLARE_ALT 1 (default 3), below that
 # aim height, so the flare starts by LAND_FLARE_SEC as ArduPilot's documentation prefers
 # (measured with tools/plane_landing.py, docs/sitl.md)
 LANDING_PARAMS = {"LAND_FLARE_AIM": 0, "LAND_FLARE_SEC": 1.5, "LAND_FLARE_ALT": 1.0}
