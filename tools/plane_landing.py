@@ -78,14 +78,15 @@ def fly_landing(gcs: Gcs) -> dict[str, Any]:
     touchdown, rest = touchdown_and_rest(gcs, t0_s, lambda: time.sleep(0.2))
     flare_s, hit_s = gcs.said("Flare", after_s=t0_s), gcs.said(SIM_TOUCHDOWN, after_s=t0_s)
     texts = [text for t, text in gcs.texts if t > t0_s and text.startswith(LANDING_TEXTS)]
+    touchdown_ne_m, rest_ne_m = from_point_ne_m(touchdown), from_point_ne_m(rest)
     return {
         "texts": texts,
         "flare_to_touchdown_s": (round(hit_s - flare_s, 2)
                                  if flare_s is not None and hit_s is not None else None),
-        "touchdown_ne_m": from_point_ne_m(touchdown),
-        "rest_ne_m": from_point_ne_m(rest),
-        "touchdown_m": round(math.hypot(*from_point_ne_m(touchdown)), 1) if touchdown else None,
-        "rest_m": round(math.hypot(*from_point_ne_m(rest)), 1),
+        "touchdown_ne_m": touchdown_ne_m,
+        "rest_ne_m": rest_ne_m,
+        "touchdown_m": round(math.hypot(*touchdown_ne_m), 1) if touchdown_ne_m else None,
+        "rest_m": round(math.hypot(*rest_ne_m), 1),
     }
 
 
