@@ -85,12 +85,14 @@ class GnssVisionCheck:
 
     Each ok vision fix is paired with the GNSS fix nearest in time (within ``max_dt_s``, moved by
     its own ground velocity to the fix's time); over the last ``window`` pairs the mean difference
-    ``m`` is tested against its covariance, ``d² = mᵀ (S̄ / n + σ_map² I)⁻¹ m`` with ``S̄`` the
-    mean of ``R_gnss + R_vision`` (the vision covariance already carries the tilt term) and
-    ``σ_map`` the map's georeferencing error (``map_sigma_m``): one error all the fixes share, so
-    averaging n of them does not shrink it. Without that term a 5 m offset between the map and
-    the receiver, 2 sigma of a NAIP map, read as a spoofed receiver once the receiver claimed
-    0.1 m (ArduCopter SITL, the landing of the jammed and spoofed mission). A slow spoofing
+    ``m`` is tested against its covariance, ``d² = mᵀ (S̄ / n + Ā + σ_map² I)⁻¹ m`` with ``S̄``
+    the mean of ``R_gnss + R_vision``, ``Ā`` the mean of the fixes' attitude terms
+    (``shared_cov_ne_m2``, ``vision_worker.attitude_cov_ne_m2``) and ``σ_map`` the map's
+    georeferencing error (``map_sigma_m``). The last two are errors the fixes of a window share
+    (the INS attitude error changes over tens of seconds, the map's not at all), so averaging n
+    of them does not shrink them. Without the map term a 5 m offset between the map and the
+    receiver, 2 sigma of a NAIP map, read as a spoofed receiver once the receiver claimed 0.1 m
+    (ArduCopter SITL, the landing of the jammed and spoofed mission). A slow spoofing
     ramp that drags the whole solution along shows up here, while the filter (following the
     GNSS) would still accept it. ``add_vision`` returns True (inconsistent), False (a full
     consistent window) or None (not enough pairs).
@@ -109,7 +111,7 @@ class GnssVisionCheck:
         self.max_dt_s = max_dt_s
         self.default_sigma_m = default_sigma_m
         self._gnss: deque[GnssFix] = deque(maxlen=32)
-        self._pairs: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=window)
+        self._pairs: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=window)
         self.last_d2 = math.nan
 
     def add_gnss(self, fix: GnssFix) -> None:
@@ -117,6 +119,8 @@ class GnssVisionCheck:
             self._gnss.append(fix)
 
     def _pair(self, fix: VisionFix) -> tuple[np.ndarray, np.ndarray] | None:
+        """(GNSS minus vision, their independent covariance), or None without a GNSS fix
+        near enough in time."""
         near = min(self._gnss, key=lambda g: abs(g.t_s - fix.t_s), default=None)
         if near is None or abs(near.t_s - fix.t_s) > self.max_dt_s:
             return None
@@ -129,18 +133,25 @@ class GnssVisionCheck:
                     self.max_sigma_m)
         return d, np.eye(2) * sigma**2 + np.asarray(fix.cov_neh[:2, :2], dtype=float)
 
-    def add_vision(self, fix: VisionFix) -> bool | None:
-        if not fix.ok or not np.all(np.isfinite(fix.cov_neh[:2, :2])):
+    def add_vision(self, fix: VisionFix, shared_cov_ne_m2: np.ndarray | None = None
+                   ) -> bool | None:
+        """Pair the fix with GNSS and test the window; ``shared_cov_ne_m2``: the part of the
+        fix's error the window's fixes share (the attitude term), not averaged."""
+        shared = np.zeros((2, 2)) if shared_cov_ne_m2 is None else np.asarray(shared_cov_ne_m2)
+        if not (fix.ok and np.all(np.isfinite(fix.cov_neh[:2, :2]))
+                and np.all(np.isfinite(shared))):
             return None
         pair = self._pair(fix)
         if pair is None:
             return None
-        self._pairs.append(pair)
+        self._pairs.append((*pair, shared))
         if len(self._pairs) < self.window:
             return None
         n = len(self._pairs)
-        mean = np.mean([d for d, _ in self._pairs], axis=0)
-        s_mean = np.mean([s for _, s in self._pairs], axis=0) / n + self.map_var_m2 * np.eye(2)
+        mean = np.mean([d for d, _, _ in self._pairs], axis=0)
+        s_mean = (np.mean([s for _, s, _ in self._pairs], axis=0) / n
+                  + np.mean([a for _, _, a in self._pairs], axis=0)
+                  + self.map_var_m2 * np.eye(2))
         self.last_d2 = float(mean @ np.linalg.solve(s_mean, mean))
         return self.last_d2 > self.threshold
 

@@ -31,6 +31,8 @@ import time
 from collections import Counter
 from typing import Any
 
+import numpy as np
+
 from companion import __version__
 from companion.config import section_values
 from companion.core.pipeline import Pipeline, PipelineOptions
@@ -56,9 +58,10 @@ from companion.service.vision_worker import (
     Matcher,
     StateHistory,
     VisionWorker,
+    attitude_cov_ne_m2,
     build_matcher,
     ground_height_m,
-    with_tilt_uncertainty,
+    with_added_cov_ne,
 )
 from companion.telemetry.bridge import TelemetryObserver
 from companion.telemetry.config import MqttConfig
@@ -317,10 +320,11 @@ class Service:
         matcher used."""
         accepted = self.pipeline.vision(fix)
         self.observer.vision(fix, accepted)
-        checked = with_tilt_uncertainty(fix, prior, prior.height_m - ground_height_m(self.cfg),
-                                        self._tilt_floor_rad2)
+        attitude_cov = attitude_cov_ne_m2(fix, prior, prior.height_m - ground_height_m(self.cfg),
+                                          self._tilt_floor_rad2)
+        checked = with_added_cov_ne(fix, attitude_cov)
         item = fix_offset(checked, prior)
-        self._check_gnss_against_vision(checked)
+        self._check_gnss_against_vision(fix, attitude_cov)
         alarm = self.crosscheck.add(item) if item is not None else None
         if alarm is None:
             return
@@ -333,12 +337,12 @@ class Service:
             self.pipeline.block_gnss("vision_disagrees")
         self._sync_resets()
 
-    def _check_gnss_against_vision(self, fix: VisionFix) -> None:
+    def _check_gnss_against_vision(self, fix: VisionFix, attitude_cov_ne_m2: np.ndarray) -> None:
         """GNSS vs vision directly: block GNSS while they disagree, unblock after a consistent
         window. A solution GNSS dragged off the map is moved back by the vision cross-check,
         on five consistent fixes, not here on the latest one: a false match at the moment of
         the verdict moved it 55 m off the truth on ArduCopter SITL, with GNSS then blocked."""
-        verdict = self.gnss_check.add_vision(fix)
+        verdict = self.gnss_check.add_vision(fix, attitude_cov_ne_m2)
         blocked = self.pipeline.gnss_blocked == "gnss_vs_vision"
         if verdict is True:
             if not blocked:

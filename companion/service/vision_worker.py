@@ -9,7 +9,7 @@ so the loop keeps running while a frame is matched.
 
 Beside the worker, the glue between the service and the matcher: ``StateHistory`` (the priors, by
 time), ``build_matcher`` (the matcher ``[vision]``/``[camera]`` describe) and
-``with_tilt_uncertainty`` (the fix's covariance as the service's consistency checks see it).
+``attitude_cov_ne_m2`` (the fix's attitude error as the service's consistency checks see it).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.nav.rotations import skew
 from companion.service.camera import CaptureThread, Clock
 from companion.service.config import ServiceConfig
 from companion.service.logsetup import event
@@ -202,26 +203,39 @@ def build_matcher(cfg: ServiceConfig) -> Matcher:
     return match
 
 
-def with_tilt_uncertainty(fix: VisionFix, prior: NavState, agl_m: float,
-                          floor_rad2: float = 0.0) -> VisionFix:
-    """A copy of the fix whose north/east covariance includes the prior's tilt uncertainty.
+def attitude_cov_ne_m2(fix: VisionFix, prior: NavState, agl_m: float,
+                       floor_rad2: float = 0.0) -> np.ndarray:
+    """North/east covariance (m^2) the prior's attitude uncertainty gives the camera position.
 
-    The matcher orthorectifies with the INS attitude; a tilt error phi = (phi_N, phi_E) moves
-    the ground point under a down-looking camera by agl * (phi_E, -phi_N) (small angles), an
-    error the matcher's own covariance cannot see: at 750 m, 1 deg is 13 m. The filter models
-    it through its measurement matrix (``companion.nav.aiding.optical``); the service's consistency
-    checks, which compare the fix with the prior or with GNSS directly, add it here as noise
-    (J P_att J^T, tilt variances floored at ``floor_rad2``).
-    """
-    fix = replace(fix)
-    if not fix.ok or not np.all(np.isfinite(fix.cov_neh)):
-        return fix
-    j = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]) * agl_m
+    The matcher orthorectifies with the INS attitude, so an attitude error phi (C_true = (I +
+    [phi x]) C_est) turns the line of sight l (camera to ground, NED m, ``fix.los_ned_m``) into
+    l + phi x l and moves the flat-ground intersection by d o = d l_h - l_h d l_d / l_d, i.e.
+    J = [I_2, -l_h / l_d] (-[l x]) (the optical sensitivity the filter's H carries,
+    ``companion.nav.aiding.optical``). Looking straight down at ``agl_m`` this is agl * (phi_E,
+    -phi_N): 13 m per degree at 750 m; in a 35 deg bank the roll term grows by sec^2 = 1.5 and
+    the heading error moves the fix by the line of sight's horizontal length (280 m at 400 m),
+    terms a nadir model misses. The matcher's own covariance cannot see any of it. The tilt
+    variances are floored at ``floor_rad2``. Without a line of sight: straight down."""
+    los = np.asarray(fix.los_ned_m, dtype=float)
+    if not (np.all(np.isfinite(los)) and los[2] > 0.0):
+        los = np.array([0.0, 0.0, agl_m])
+    a = np.array([[1.0, 0.0, -los[0] / los[2]], [0.0, 1.0, -los[1] / los[2]]])
+    j = a @ -skew(los)
     p_att = np.array(prior.cov[6:9, 6:9], dtype=float)
     for i in (0, 1):
         p_att[i, i] = max(p_att[i, i], floor_rad2)
+    return j @ p_att @ j.T
+
+
+def with_added_cov_ne(fix: VisionFix, cov_ne_m2: np.ndarray) -> VisionFix:
+    """A copy of the fix with ``cov_ne_m2`` added to its north/east covariance (the attitude
+    term, ``attitude_cov_ne_m2``, for the service's checks that compare the fix with the prior;
+    the filter models the attitude through its H instead)."""
+    fix = replace(fix)
+    if not fix.ok or not np.all(np.isfinite(fix.cov_neh)):
+        return fix
     cov = fix.cov_neh.copy()
-    cov[:2, :2] += j @ p_att @ j.T
+    cov[:2, :2] += cov_ne_m2
     fix.cov_neh = cov
     return fix
 

@@ -263,6 +263,63 @@ def test_gnss_vision_check_flags_a_ramp_not_noise():
     assert first_flag_s(run(1.0, map_sigma_m=2.45)) <= 20.0
 
 
+def test_attitude_term_follows_the_line_of_sight():
+    """J P_att Jᵀ against a finite difference of the flat-ground intersection: straight down it
+    is agl x tilt; in a 35 deg right bank the roll term grows by sec² and the heading error
+    moves the fix along the line of sight's horizontal length, which a nadir model misses."""
+    from scipy.spatial.transform import Rotation
+
+    from companion.service.vision_worker import attitude_cov_ne_m2
+
+    agl = 400.0
+
+    def ground_ne(los: np.ndarray) -> np.ndarray:
+        return los[:2] * agl / los[2]
+
+    for bank_deg in (0.0, 35.0):
+        los = agl * np.array([0.0, math.tan(math.radians(bank_deg)), 1.0])
+        fix = VisionFix(t_s=0.0, ok=True, los_ned_m=los)
+        for axis in range(3):
+            sigma = math.radians(0.5)
+            cov = np.zeros((15, 15))
+            cov[6 + axis, 6 + axis] = sigma**2
+            prior = NavState(0.0, 47.0, -99.0, 1650.0, np.zeros(3), np.array([1.0, 0, 0, 0]),
+                             np.zeros(3), np.zeros(3), np.zeros(3), cov)
+            got = attitude_cov_ne_m2(fix, prior, agl)
+            phi = np.zeros(3)
+            phi[axis] = sigma
+            moved = ground_ne(Rotation.from_rotvec(phi).apply(los)) - ground_ne(los)
+            np.testing.assert_allclose(np.sqrt(np.diag(got)), np.abs(moved), rtol=0.02, atol=0.05)
+        if bank_deg:
+            assert math.isclose(math.sqrt(got[0, 0]), agl * math.tan(math.radians(35.0)) * sigma,
+                                rel_tol=1e-6)  # the heading term, 2.4 m at 0.5 deg
+
+
+def test_gnss_vision_check_shares_the_attitude_term_across_its_window():
+    """An 8 m offset between GNSS and every fix from one attitude error (3 m 1-sigma): within the
+    shared term; the same term averaged over ten fixes as if independent calls it a spoofer."""
+    from companion.service.crosscheck import GnssVisionCheck
+    from companion.types import GnssFix
+
+    m_per_deg = 111_200.0
+    attitude = np.eye(2) * 9.0
+    verdicts = {}
+    for shared in (True, False):
+        check = GnssVisionCheck(window=10)
+        for k in range(10):
+            t = k * 0.5
+            check.add_gnss(GnssFix(t, 47.0 + 8.0 / m_per_deg, -99.0, 1250.0,
+                                   np.array([0.0, 0.0, np.nan]), sigma_h_m=0.3))
+            own = np.diag([4.0, 4.0, 1e-4])
+            if not shared:
+                own[:2, :2] += attitude
+            verdict = check.add_vision(VisionFix(t_s=t + 0.05, ok=True, lat_deg=47.0,
+                                                 lon_deg=-99.0, cov_neh=own),
+                                       attitude if shared else None)
+        verdicts[shared] = verdict
+    assert verdicts == {True: False, False: True}
+
+
 def test_gnss_vision_check_does_not_take_the_receivers_word_for_its_sigma():
     """60 m off with a claimed 50 m sigma: judged with at most ``max_sigma_m`` (10 m), so it
     stays inconsistent (trusting the claim gave d2 = 14 < 18.4, a pass)."""
