@@ -53,7 +53,7 @@ ROWS = (
 # rows shown only with --mqtt / --record / after a signal
 OPTIONAL = ("telemetry_published", "recording", "stopped_by")
 EXIT_TOO_SLOW = 4
-# a real autopilot SITL flying (--autopilot ardupilot:PATH): its own estimate against truth
+# a real autopilot SITL flying (--autopilot ardupilot:PATH / px4:PATH): its own estimate vs truth
 SITL_ROWS = (
     ("autopilot", "autopilot", "{}"),
     ("mission_path_m", "mission path (m)", "{:.0f}"),
@@ -84,9 +84,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-camera", action="store_true", help="fly without the simulated camera")
     p.add_argument("--autopilot", default="builtin", metavar="SPEC",
                    help="builtin (the simulated autopilot), or a real SITL flying the jammed "
-                   "and spoofed mission: ardupilot:PATH-TO-arducopter or PATH-TO-arduplane "
-                   "(PATH empty: $COMPANION_ARDUCOPTER or ../shared/sitl); real time, see "
-                   "docs/sitl.md")
+                   "and spoofed mission: ardupilot:PATH-TO-arducopter or PATH-TO-arduplane, "
+                   "px4:PATH-TO-px4 (SIH quad; PATH empty: $COMPANION_ARDUCOPTER / "
+                   "$COMPANION_PX4 or ../shared/sitl); real time, see docs/sitl.md")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     add_telemetry_options(p)
     p.set_defaults(func=handler)

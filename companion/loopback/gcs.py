@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import struct
 import sys
 import threading
 import time
@@ -124,6 +125,7 @@ class Gcs:
         self.texts: list[tuple[float, str]] = []
         self.acks: list[tuple[int, int]] = []
         self.mission_replies: list[Any] = []  # MISSION_REQUEST(_INT) and MISSION_ACK
+        self.params: list[tuple[float, str, float]] = []  # PARAM_VALUE as decoded by param_value
         self.recording = False
         self.on_pose = on_pose
         self.boot = ArrivalSync(BOOT_WINDOW)
@@ -166,6 +168,8 @@ class Gcs:
                 self.acks.append((msg.command, msg.result))
             elif name in MISSION_REPLIES:
                 self.mission_replies.append(msg)
+            elif name == "PARAM_VALUE":
+                self.params.append((t_s, msg.param_id, param_value(msg)))
             elif name == "GLOBAL_POSITION_INT":
                 est = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt * 1e-3)
                 self.track.estimate = est
@@ -273,10 +277,21 @@ class Gcs:
             time.sleep(0.02)
         raise SitlTimeout(f"mission upload not acknowledged: {self.last_texts(5)}")
 
-    def set_param(self, name: str, value: float) -> None:
-        """PARAM_SET as a float (ArduPilot stores every parameter as one); not awaited."""
-        self.conn.mav.param_set_send(self.target, 1, name.encode(), value,
-                                     mavlink.MAV_PARAM_TYPE_REAL32)
+    def set_param(self, name: str, value: float, int32: bool = False) -> None:
+        """PARAM_SET, not awaited: as a float (ArduPilot stores every parameter as one), or
+        ``int32`` in PX4's bytewise encoding (the int's bytes in the float field)."""
+        kind = mavlink.MAV_PARAM_TYPE_INT32 if int32 else mavlink.MAV_PARAM_TYPE_REAL32
+        if int32:
+            value = struct.unpack("<f", struct.pack("<i", round(value)))[0]
+        self.conn.mav.param_set_send(self.target, 1, name.encode(), value, kind)
+
+    def param_said(self, name: str, after_s: float, wanted: Callable[[float], bool]
+                   ) -> float | None:
+        """When the autopilot first reported ``name`` with a ``wanted`` value after
+        ``after_s``."""
+        with self._lock:
+            return next((t for t, n, v in self.params if t > after_s and n == name
+                         and wanted(v)), None)
 
     def arm(self, timeout_s: float = 60.0) -> None:
         """Arm, retrying while the autopilot's pre-arm checks refuse."""
@@ -323,6 +338,13 @@ def connect_tcp(port: int, on_pose: Callable[[Pose], None] | None = None,
             if time.monotonic() > deadline:
                 raise SitlUnavailable(f"ArduPilot SITL never listened on TCP {port}") from None
             time.sleep(0.5)
+
+
+def param_value(msg: Any) -> float:
+    """PARAM_VALUE's value: an INT32 (PX4 sends it bytewise) decoded, else the float."""
+    if msg.param_type == mavlink.MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+    return float(msg.param_value)
 
 
 def error_m(gcs: Gcs) -> float:

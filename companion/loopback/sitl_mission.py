@@ -4,9 +4,9 @@ shares (the plan, the GNSS attack, the log, the ticking while it flies).
 Takeoff over home to ``agl_m``, a closed circuit of legs, until the GNSS attack is over, a
 landing on the planned point; how a vehicle flies that is its own module's
 (``companion.loopback.sitl_copter``, ``companion.loopback.sitl_plane``). The attack runs on
-the time since the first leg began: GNSS jammed (``SIM_GPS1_ENABLE`` 0; ArduPilot 4.7's name
-for the old ``SIM_GPS_DISABLE``), then spoofed with a slow ramp (``SIM_GPS1_GLTCH_X/Y``,
-degrees of latitude and longitude, stepped once a second), cleared when the landing begins.
+the time since the first leg began: GNSS jammed, then spoofed with a slow ramp (stepped once a
+second), cleared when the landing begins; how a stack's simulated receiver is jammed and
+offset is ``companion.loopback.sitl_stacks``'s.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from companion.loopback.gcs import Gcs, SitlTimeout, error_m
 from companion.mavlink._pymavlink import mavlink
@@ -68,11 +69,19 @@ class MissionLog:
     failure: str = ""  # why the mission did not end on the ground, if it did not
 
 
-class GnssAttack:
-    """Sets the SITL's GNSS parameters for the attack at each tick."""
+class GnssReceiver(Protocol):
+    """A stack's simulated receiver as the attacker drives it."""
 
-    def __init__(self, gcs: Gcs, plan: MissionPlan, log: MissionLog) -> None:
-        self.gcs, self.plan, self.log = gcs, plan, log
+    def jam(self, on: bool) -> None: ...
+
+    def offset(self, north_m: float, east_m: float) -> None: ...
+
+
+class GnssAttack:
+    """Drives the receiver through the attack at each tick."""
+
+    def __init__(self, receiver: GnssReceiver, plan: MissionPlan, log: MissionLog) -> None:
+        self.receiver, self.plan, self.log = receiver, plan, log
         self._jammed = False
         self._step = -1
 
@@ -81,31 +90,24 @@ class GnssAttack:
         jam = self.plan.jam_s[0] <= t_s < self.plan.jam_s[1]
         if jam != self._jammed:
             self._jammed = jam
-            self.gcs.set_param("SIM_GPS1_ENABLE", 0 if jam else 1)
+            self.receiver.jam(jam)
             self.log.jam_s.append(now_s)
         start, end = self.plan.spoof_s
         if t_s >= start:
             step = int(min(t_s, end) - start)
             if step != self._step:
                 self._step = step
-                self._glitch(step + 1.0)
+                ramp_s = step + 1.0  # one second's step at once
+                self.receiver.offset(*(r * ramp_s for r in self.plan.spoof_rate_ne_mps))
                 if not self.log.spoof_s:
                     self.log.spoof_s.append(now_s)
-
-    def _glitch(self, ramp_s: float) -> None:
-        """Offset the simulated receiver by the ramp after ``ramp_s`` seconds."""
-        north_m, east_m = (r * ramp_s for r in self.plan.spoof_rate_ne_mps)
-        lat, lon = self.plan.point((north_m, east_m))
-        self.gcs.set_param("SIM_GPS1_GLTCH_X", lat - self.plan.home_lat_deg)
-        self.gcs.set_param("SIM_GPS1_GLTCH_Y", lon - self.plan.home_lon_deg)
 
     def done(self, t_s: float) -> bool:
         return t_s >= max(self.plan.jam_s[1], self.plan.spoof_s[1])
 
     def clear(self, now_s: float) -> None:
-        self.gcs.set_param("SIM_GPS1_GLTCH_X", 0.0)
-        self.gcs.set_param("SIM_GPS1_GLTCH_Y", 0.0)
-        self.gcs.set_param("SIM_GPS1_ENABLE", 1)
+        self.receiver.offset(0.0, 0.0)
+        self.receiver.jam(False)
         if self.log.spoof_s:
             self.log.spoof_s.append(now_s)
 
@@ -116,7 +118,10 @@ def status_line(gcs: Gcs, service: Service) -> str:
     est = gcs.track.estimate
     summary = service.summary()
     state = service.last_state
-    truth = gcs.track.truth_at(state.t_s) if state is not None else None
+    # the service's newest state may be a little newer than the newest truth (PX4: its IMU is
+    # stamped by TIMESYNC, truth by the boot time of the message before it)
+    truth = (gcs.track.truth_at(min(state.t_s, gcs.track.truth_t_s[-1] - 1e-6))
+             if state is not None and gcs.track.truth_t_s else None)
     ours_m = horizontal_distance_m(*truth, state.lat_deg, state.lon_deg) if truth else math.nan
     return (f"alt={est[2] if est else math.nan:5.0f} m  autopilot err={error_m(gcs):6.1f} m  "
             f"companion err={ours_m:6.1f} m  "
@@ -131,9 +136,10 @@ class Flying:
     if the vehicle leaves the map."""
 
     def __init__(self, gcs: Gcs, service: Service, plan: MissionPlan, log: MissionLog,
-                 progress: Callable[[str], None] | None, progress_every_s: float) -> None:
+                 receiver: GnssReceiver, progress: Callable[[str], None] | None,
+                 progress_every_s: float) -> None:
         self.gcs, self.service, self.plan, self.log = gcs, service, plan, log
-        self.attack = GnssAttack(gcs, plan, log)
+        self.attack = GnssAttack(receiver, plan, log)
         self.progress, self.progress_every_s = progress, progress_every_s
         self._next_progress_s = -math.inf
 
@@ -174,13 +180,13 @@ class Flying:
 
 
 def fly_mission(gcs: Gcs, service: Service, plan: MissionPlan, fly: Callable[[Flying], None],
-                progress: Callable[[str], None] | None = None,
+                receiver: GnssReceiver, progress: Callable[[str], None] | None = None,
                 progress_every_s: float = 10.0) -> MissionLog:
-    """The vehicle's mission ``fly`` and its log; one that could not be flown to the end is
-    logged up to there, with ``failure`` saying why."""
+    """The vehicle's mission ``fly`` (the attack on ``receiver``) and its log; one that could
+    not be flown to the end is logged up to there, with ``failure`` saying why."""
     log = MissionLog()
     try:
-        fly(Flying(gcs, service, plan, log, progress, progress_every_s))
+        fly(Flying(gcs, service, plan, log, receiver, progress, progress_every_s))
     except SitlTimeout as exc:
         log.failure = str(exc)
     now_s = time.monotonic()

@@ -12,6 +12,7 @@ truth (the autopilot's, paired on arrival: up to one stream period apart).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -39,20 +40,28 @@ class TrackTruth:
         return horizontal_distance_m(*truth, lat_deg, lon_deg)
 
 
-def _window(times: list[float]) -> tuple[float, float] | None:
-    return (times[0], times[1]) if len(times) >= 2 else None
+def window(times: list[float], end_s: float) -> tuple[float, float] | None:
+    """(start, end) of an attack from its logged times; one still on when the mission ended
+    (it failed before clearing it) runs to ``end_s``."""
+    if not times:
+        return None
+    return times[0], times[1] if len(times) >= 2 else end_s
 
 
-def source_switches(observed: ServiceLog, log: MissionLog, track_texts: list[tuple[float, str]]
+Moved = Callable[[float, bool], float | None]  # (after_s, to_vision): when the autopilot said
+
+
+def source_switches(observed: ServiceLog, log: MissionLog, moved: Moved
                     ) -> list[dict[str, Any]]:
     """Each EKF source set the service commanded: when, after which GNSS verdict, and when the
-    autopilot said it moved (EKF3's "is using external nav" / "is using GPS")."""
+    autopilot said it moved (ArduPilot: EKF3's "is using external nav" / "is using GPS"; PX4:
+    EKF2_GPS_CTRL echoed 0 / back on)."""
     out = []
     for t_s, source_set in log.source_sets[1:]:
         verdicts = [(t, h.gnss) for t, h in observed.health_changes if t <= t_s]
         verdict_t, verdict = verdicts[-1] if verdicts else (math.nan, "")
-        said = "is using external nav" if verdict in NOT_GOOD else "is using GPS"
-        ack = next((t for t, text in track_texts if t >= t_s - 1.0 and said in text), math.nan)
+        ack = moved(t_s - 1.0, verdict in NOT_GOOD)
+        ack = math.nan if ack is None else ack
         out.append({"t_s": round(t_s - log.first_leg_s, 1), "source_set": source_set,
                     "gnss": verdict,
                     "after_verdict_s": round(t_s - verdict_t, 2),
@@ -60,13 +69,12 @@ def source_switches(observed: ServiceLog, log: MissionLog, track_texts: list[tup
     return out
 
 
-def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track,
-          texts: list[tuple[float, str]], service: Service, observed: ServiceLog,
-          wall_s: float) -> dict[str, Any]:
+def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track, moved: Moved,
+          service: Service, observed: ServiceLog, wall_s: float) -> dict[str, Any]:
     """The summary of one real-SITL flight (times relative to the first leg)."""
     truth = TrackTruth(track)
-    jam = _window(log.jam_s)
-    spoof = _window(log.spoof_s)
+    jam = window(log.jam_s, log.landed_s)
+    spoof = window(log.spoof_s, log.landed_s)
     sent = observed.states
     t_sent = np.array([s.t_s for s in sent])
     e_sent = np.array([truth.horizontal_error_m(s.t_s, s.lat_deg, s.lon_deg) for s in sent])
@@ -131,7 +139,7 @@ def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track,
         "autopilot_denied_pos_rms_m": rms(e_ap[in_window(t_ap, jam)]),
         "autopilot_denied_pos_max_m": worst(e_ap[in_window(t_ap, jam)]),
         "autopilot_spoof_pos_max_m": worst(e_ap[in_window(t_ap, spoof)]),
-        "ekf_source_switches": source_switches(observed, log, texts),
+        "ekf_source_switches": source_switches(observed, log, moved),
         "landing_error_m": from_landing_point_m(plan, log.landing_point),
         "landing_stop_error_m": from_landing_point_m(plan, log.stop_point),
     }

@@ -4,14 +4,18 @@ real-SITL flight itself is too long for CI: docs/sitl.md has the command and its
 from __future__ import annotations
 
 import math
+import socket
+import struct
 
 import pytest
 
 from companion.cli import main
-from companion.loopback.gcs import Track
+from companion.loopback.autopilot import free_udp_port
+from companion.loopback.gcs import Track, param_value
 from companion.loopback.sitl_flight import (
     ARDUCOPTER,
     ARDUPLANE,
+    PX4_QUAD,
     AutopilotSpec,
     SitlPlan,
     service_config,
@@ -19,6 +23,9 @@ from companion.loopback.sitl_flight import (
 )
 from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
 from companion.loopback.sitl_plane import PLANE_MISSION, mission_items
+from companion.loopback.sitl_score import window
+from companion.loopback.sitl_spoofer import SpoofingRelay
+from companion.loopback.sitl_stacks import ArduPilotGnss, Px4Gnss
 from companion.mavlink._pymavlink import mavlink
 from companion.nav.earth import horizontal_distance_m, offset_ne_m
 from companion.service.config import ServiceConfig
@@ -42,7 +49,7 @@ def test_autopilot_spec_refuses_the_unknown(spec):
     (["--autopilot", "inav:/x"], "expected builtin"),
     (["--autopilot", "ardupilot:/nonexistent/arducopter"], "absent or not executable"),
     (["--autopilot", "ardupilot:", "--speedup", "4"], "real time"),
-    (["--autopilot", "px4:/nonexistent/px4"], "only ardupilot"),
+    (["--autopilot", "px4:/nonexistent/px4"], "absent or not executable"),
 ])
 def test_sim_autopilot_refusals_exit_2_with_a_reason(argv, says, capsys):
     assert main(["sim", *argv]) == 2
@@ -61,16 +68,19 @@ class Params:
 
     def __init__(self) -> None:
         self.values: dict[str, float] = {}
+        self.int32: set[str] = set()
 
-    def set_param(self, name: str, value: float) -> None:
+    def set_param(self, name: str, value: float, int32: bool = False) -> None:
         self.values[name] = value
+        if int32:
+            self.int32.add(name)
 
 
 def test_gnss_attack_jams_then_ramps_the_glitch_at_the_planned_rate():
     plan = MissionPlan(jam_s=(5.0, 65.0), spoof_s=(95.0, 155.0),
                        spoof_rate_ne_mps=(0.3, 0.4))
     sitl, log = Params(), MissionLog()
-    attack = GnssAttack(sitl, plan, log)
+    attack = GnssAttack(ArduPilotGnss(sitl, plan), plan, log)
     seen = {}
     for k in range(0, 1700):
         t_s = 0.1 * k
@@ -107,10 +117,22 @@ def test_mission_is_at_least_a_kilometre_inside_the_map():
         assert -99.1856 + 0.003 < lon < -99.1241 - 0.003
 
 
-def test_the_binary_name_picks_the_vehicle():
-    assert vehicle_for("/build/sitl/bin/arduplane") is ARDUPLANE
-    assert vehicle_for("") is ARDUCOPTER  # ardupilot: alone, as before
-    assert vehicle_for("/opt/arducopter") is ARDUCOPTER
+def test_the_spec_picks_the_vehicle():
+    assert vehicle_for(AutopilotSpec.parse("ardupilot:/build/sitl/bin/arduplane")) is ARDUPLANE
+    assert vehicle_for(AutopilotSpec.parse("ardupilot:")) is ARDUCOPTER  # as before
+    assert vehicle_for(AutopilotSpec.parse("ardupilot:/opt/arducopter")) is ARDUCOPTER
+    assert vehicle_for(AutopilotSpec.parse("px4:")) is PX4_QUAD
+    assert vehicle_for(AutopilotSpec.parse("px4:/build/px4_sitl_default/bin/px4")) is PX4_QUAD
+
+
+def test_each_stack_sets_up_the_service_for_its_link():
+    """ArduPilot SITL's receiver lag (SIM_GPS1_LAG_MS 100); PX4 as config/px4.toml."""
+    ardupilot = service_config(SitlPlan(AutopilotSpec.parse("ardupilot:")), 14551)
+    px4 = service_config(SitlPlan(AutopilotSpec.parse("px4:")), 14551)
+    assert ardupilot.link.gnss_lag_s == 0.1 and px4.link.gnss_lag_s == 0.0
+    assert px4.link.imu_rate_hz == 100.0 and px4.output.rate_hz == 30.0
+    assert ardupilot.link.connect == px4.link.connect == "udpin:127.0.0.1:14551"
+    assert ardupilot.health.ekf_source_switch and px4.health.ekf_source_switch
 
 
 def test_plane_mission_is_a_kilometre_at_400_m_with_its_circles_inside_the_map():
@@ -140,3 +162,106 @@ def test_track_truth_is_interpolated_in_time_and_none_outside():
     assert lat == pytest.approx(47.00025) and lon == pytest.approx(-99.0005)
     assert track.truth_at(9.9) is None and track.truth_at(11.5) is None
     assert math.isfinite(horizontal_distance_m(47.0, -99.0, lat, lon))
+
+
+class Relay:
+    """What the attack asks of the spoofing relay."""
+
+    def __init__(self) -> None:
+        self.offsets: list[tuple[float, float]] = []
+
+    def offset(self, north_m: float, east_m: float) -> None:
+        self.offsets.append((north_m, east_m))
+
+
+def test_px4_attack_jams_with_sim_gps_used_and_spoofs_through_the_relay():
+    """PX4 SIH: SIM_GPS_USED 0 (INT32) jams, the relay's offset ramps, both cleared."""
+    plan = MissionPlan()
+    sitl, relay, log = Params(), Relay(), MissionLog()
+    attack = GnssAttack(Px4Gnss(sitl, relay), plan, log)
+    jammed = []
+    for k in range(0, 1700):
+        t_s = 0.1 * k
+        attack.tick(t_s, t_s)
+        jammed.append(sitl.values.get("SIM_GPS_USED", 10) == 0)
+    assert sitl.int32 == {"SIM_GPS_USED"}
+    assert jammed.index(True) == 50 and len(jammed) - jammed[::-1].index(True) == 650
+    assert len(relay.offsets) == 61  # one step a second, 95-155 s
+    rate_mps = math.hypot(*plan.spoof_rate_ne_mps)
+    assert math.hypot(*relay.offsets[0]) == pytest.approx(rate_mps)
+    assert math.hypot(*relay.offsets[-1]) == pytest.approx(rate_mps * 61)
+    attack.clear(200.0)
+    assert relay.offsets[-1] == (0.0, 0.0) and sitl.values["SIM_GPS_USED"] == 10
+
+
+def test_px4_params_keep_gnss_and_vision_both_in_ekf2():
+    assert PX4_QUAD.params["EKF2_GPS_CTRL"] == 7 and PX4_QUAD.params["EKF2_EV_CTRL"] & 1
+    assert PX4_QUAD.params["COM_RC_IN_MODE"] == 4
+
+
+def _udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(2.0)
+    return s
+
+
+def test_spoofing_relay_shifts_gps_raw_int_and_passes_the_rest_both_ways():
+    """Real sockets on 127.0.0.1: PX4's datagram (GPS_RAW_INT + HEARTBEAT in one, as PX4
+    batches them) reaches the service with only the fix moved by the offset; the service's
+    reply reaches PX4's address."""
+    px4, service = _udp(), _udp()
+    ap_port = free_udp_port()
+    relay = SpoofingRelay(ap_port, service.getsockname()[1])
+    mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
+    try:
+        def datagram() -> bytes:
+            gps = mavlink.MAVLink_gps_raw_int_message(0, 3, 470204000, -991548000, 520000,
+                                                      70, 110, 0, 0, 10)
+            hb = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
+            return gps.pack(mav) + hb.pack(mav)
+
+        parser = mavlink.MAVLink(None)
+
+        def through() -> list:
+            px4.sendto(datagram(), ("127.0.0.1", ap_port))
+            data, relay_addr[:] = service.recvfrom(65536)
+            return parser.parse_buffer(data)
+
+        relay_addr: list = []
+        plain = through()
+        assert [m.get_type() for m in plain] == ["GPS_RAW_INT", "HEARTBEAT"]
+        assert plain[0].lat == 470204000
+        relay.offset(30.0, -40.0)
+        moved = through()
+        assert [m.get_type() for m in moved] == ["GPS_RAW_INT", "HEARTBEAT"]
+        assert moved[0].get_srcSystem() == 2 and moved[0].alt == 520000
+        north_m, east_m = ((moved[0].lat - 470204000) * 1e-7 * math.pi / 180 * 6.3675e6,
+                           (moved[0].lon + 991548000) * 1e-7 * math.pi / 180 * 6.3675e6
+                           * math.cos(math.radians(47.0204)))
+        assert (north_m, east_m) == pytest.approx((30.0, -40.0), abs=0.3)
+        assert relay.shifter.rewritten == 1
+        service.sendto(b"reply", tuple(relay_addr))
+        assert px4.recvfrom(100)[0] == b"reply"
+    finally:
+        relay.close()
+        px4.close()
+        service.close()
+
+
+def test_param_value_reads_px4_int32_bytewise_and_floats_as_they_are():
+    """PX4 reports EKF2_GPS_CTRL's echo as the int's bytes (how the switch is seen to land)."""
+    as_bytes = struct.unpack("<f", struct.pack("<i", 7))[0]
+    px4 = mavlink.MAVLink_param_value_message(b"EKF2_GPS_CTRL", as_bytes,
+                                              mavlink.MAV_PARAM_TYPE_INT32, 1, 0)
+    real = mavlink.MAVLink_param_value_message(b"SIH_KDV", 0.25, mavlink.MAV_PARAM_TYPE_REAL32,
+                                               1, 0)
+    assert param_value(px4) == 7.0 and param_value(real) == 0.25
+
+
+def test_an_attack_still_on_when_the_mission_failed_is_scored_to_its_end():
+    """A flight that left the map during the spoof: the spoofing window runs to the end, so
+    its verdicts count as detections, not false alarms."""
+    assert window([100.0, 160.0], 300.0) == (100.0, 160.0)
+    assert window([100.0], 300.0) == (100.0, 300.0)
+    assert window([], 300.0) is None
