@@ -63,6 +63,8 @@ SITL_ROWS = (
     ("autopilot_denied_pos_rms_m", "  GNSS denied: RMS (m)", "{:.2f}"),
     ("autopilot_denied_pos_max_m", "  GNSS denied: max (m)", "{:.2f}"),
     ("autopilot_spoof_pos_max_m", "  GNSS spoofed: max (m)", "{:.2f}"),
+    ("tilt_rms_deg", "companion's tilt error vs truth, RMS (deg)", "{:.2f}"),
+    ("denied_tilt_rms_deg", "  GNSS denied (deg)", "{:.2f}"),
     ("landing_error_m", "landing from the planned point (m)", "{:.2f}"),
     ("landing_stop_error_m", "  at rest (a plane rolls on) (m)", "{:.2f}"),
     ("ekf_source_switches", "EKF source set (s after the leg began, verdict)", "{}"),

@@ -97,6 +97,7 @@ class Track:
     estimate: tuple[float, float, float] | None = None  # lat, lon deg, relative alt m
     truth_t_s: list[float] = field(default_factory=list)
     truth_latlon_deg: list[tuple[float, float]] = field(default_factory=list)
+    poses: list[Pose] = field(default_factory=list)  # every true pose, in time order
 
     def rms_m(self) -> float:
         return math.sqrt(sum(e * e for e in self.errors_m) / len(self.errors_m))
@@ -182,8 +183,11 @@ class Gcs:
                 self.track.truth = truth
                 self.track.truth_t_s.append(t_s)
                 self.track.truth_latlon_deg.append(truth)
-        if self.on_pose is not None and (pose := truth_pose(msg, t_s)) is not None:
-            self.on_pose(pose)
+        pose = truth_pose(msg, t_s)
+        if pose is not None:
+            self.track.poses.append(pose)
+            if self.on_pose is not None:
+                self.on_pose(pose)
 
     def get(self, name: str) -> Any | None:
         with self._lock:

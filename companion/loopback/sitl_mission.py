@@ -156,7 +156,8 @@ class Flying:
         t_s = now_s - self.log.first_leg_s
         if self.progress is not None and now_s >= self._next_progress_s:
             self._next_progress_s = now_s + self.progress_every_s
-            self.progress(f"t={t_s:6.1f} s  {status_line(self.gcs, self.service)}")
+            when = f"t={t_s:6.1f} s" if math.isfinite(t_s) else "climbing"
+            self.progress(f"{when}  {status_line(self.gcs, self.service)}")
         if math.isfinite(t_s):
             self.attack.tick(t_s, now_s)
         source_set = self.service.health.source_set

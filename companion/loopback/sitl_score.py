@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from companion.core.pipeline import PipelineOptions
 from companion.loopback.flight import ServiceLog, in_window, offline_errors, recorded_inputs, rms
@@ -25,6 +26,7 @@ from companion.nav.earth import horizontal_distance_m
 from companion.service.service import Service
 
 NOT_GOOD = ("lost", "spoof_suspected")
+MAX_POSE_GAP_S = 0.1  # a state further than this from a true pose is not scored for attitude
 
 
 class TrackTruth:
@@ -32,12 +34,34 @@ class TrackTruth:
 
     def __init__(self, track: Track) -> None:
         self.track = track
+        self._pose_t_s = np.array([p.t_s for p in track.poses])
+        self._rot_nb = (Rotation.from_euler("xyz", [(p.roll_rad, p.pitch_rad, p.yaw_rad)
+                                                    for p in track.poses])
+                        if track.poses else None)
 
     def horizontal_error_m(self, t_s: float, lat_deg: float, lon_deg: float) -> float:
         truth = self.track.truth_at(t_s)
         if truth is None or not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
             return math.nan
         return horizontal_distance_m(*truth, lat_deg, lon_deg)
+
+
+    def attitude_errors_deg(self, t_s: float, q_nb: np.ndarray) -> tuple[float, float]:
+        """(whole rotation, tilt) between the true attitude nearest ``t_s`` and ``q_nb``
+        (w, x, y, z, body to NED); the tilt is the angle between the two body z axes, what
+        moves a down-looking camera's ground point (by height x tan(tilt))."""
+        if self._rot_nb is None:
+            return math.nan, math.nan
+        k = int(np.clip(np.searchsorted(self._pose_t_s, t_s), 0, len(self._pose_t_s) - 1))
+        if k > 0 and t_s - self._pose_t_s[k - 1] < self._pose_t_s[k] - t_s:
+            k -= 1
+        if abs(self._pose_t_s[k] - t_s) > MAX_POSE_GAP_S:
+            return math.nan, math.nan
+        true_nb = self._rot_nb[k]
+        est_nb = Rotation.from_quat(np.asarray(q_nb)[[1, 2, 3, 0]])
+        z_true, z_est = true_nb.apply([0.0, 0.0, 1.0]), est_nb.apply([0.0, 0.0, 1.0])
+        tilt_rad = math.acos(float(np.clip(np.dot(z_true, z_est), -1.0, 1.0)))
+        return math.degrees((true_nb * est_nb.inv()).magnitude()), math.degrees(tilt_rad)
 
 
 def window(times: list[float], end_s: float) -> tuple[float, float] | None:
@@ -78,6 +102,7 @@ def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track, move
     sent = observed.states
     t_sent = np.array([s.t_s for s in sent])
     e_sent = np.array([truth.horizontal_error_m(s.t_s, s.lat_deg, s.lon_deg) for s in sent])
+    att_sent = np.array([truth.attitude_errors_deg(s.t_s, s.q_nb) for s in sent]).reshape(-1, 2)
     flying = in_window(t_sent, (log.armed_s, log.landed_s))
     t_ap, e_ap = np.array(track.times_s), np.array(track.errors_m)
     cfg = service.cfg
@@ -127,7 +152,9 @@ def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track, move
                              else math.nan),
         "spoof_false_alarms": sum(1 for t in spoof_flags if spoof is None or t < spoof[0]),
         "vel_rms_mps": None,
-        "att_rms_deg": None,
+        "att_rms_deg": rms(att_sent[flying, 0]),
+        "tilt_rms_deg": rms(att_sent[flying, 1]),
+        "denied_tilt_rms_deg": rms(att_sent[in_window(t_sent, jam), 1]),
         "resets": summary["resets"],
         "vision_repositions": summary["vision_repositions"],
         "gnss_rejected": sum(v for k, v in service.pipeline.counters.items()

@@ -7,11 +7,13 @@ import math
 import socket
 import struct
 
+import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from companion.cli import main
 from companion.loopback.autopilot import free_udp_port
-from companion.loopback.gcs import Track, param_value
+from companion.loopback.gcs import Pose, Track, param_value
 from companion.loopback.sitl_flight import (
     ARDUCOPTER,
     ARDUPLANE,
@@ -23,7 +25,7 @@ from companion.loopback.sitl_flight import (
 )
 from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
 from companion.loopback.sitl_plane import PLANE_MISSION, mission_items
-from companion.loopback.sitl_score import window
+from companion.loopback.sitl_score import TrackTruth, window
 from companion.loopback.sitl_spoofer import SpoofingRelay
 from companion.loopback.sitl_stacks import ArduPilotGnss, Px4Gnss
 from companion.mavlink._pymavlink import mavlink
@@ -265,3 +267,25 @@ def test_an_attack_still_on_when_the_mission_failed_is_scored_to_its_end():
     assert window([100.0, 160.0], 300.0) == (100.0, 160.0)
     assert window([100.0], 300.0) == (100.0, 300.0)
     assert window([], 300.0) is None
+
+
+def test_attitude_errors_against_the_nearest_true_pose_split_off_the_tilt():
+    """A 2 deg roll error is all tilt; a 5 deg yaw error swings the axis, pitched 3 deg, only
+    round the vertical (by 2 asin(sin 3 deg sin 2.5 deg) = 0.26 deg); no pose near, NaN."""
+    poses = [Pose(t, 47.0, -99.0, 820.0, 0.0, math.radians(3.0), math.radians(40.0))
+             for t in (10.0, 10.04, 10.08)]
+    truth = TrackTruth(Track(poses=poses))
+
+    def q_nb(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+        x, y, z, w = Rotation.from_euler("xyz", [roll_deg, pitch_deg, yaw_deg],
+                                         degrees=True).as_quat()
+        return np.array([w, x, y, z])
+
+    whole, tilt = truth.attitude_errors_deg(10.05, q_nb(2.0, 3.0, 40.0))
+    assert whole == pytest.approx(2.0, abs=1e-6) and tilt == pytest.approx(2.0, abs=1e-6)
+    whole, tilt = truth.attitude_errors_deg(10.0, q_nb(0.0, 3.0, 45.0))
+    swing_deg = math.degrees(2.0 * math.asin(math.sin(math.radians(3.0))
+                                             * math.sin(math.radians(2.5))))
+    assert whole == pytest.approx(5.0, abs=1e-6) and tilt == pytest.approx(swing_deg, abs=1e-6)
+    assert all(math.isnan(e) for e in truth.attitude_errors_deg(10.3, q_nb(0.0, 3.0, 40.0)))
+    assert all(math.isnan(e) for e in TrackTruth(Track()).attitude_errors_deg(10.0, q_nb(0, 0, 0)))
