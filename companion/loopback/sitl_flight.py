@@ -14,21 +14,28 @@ and the GNSS attack are ``companion.loopback.sitl_mission``'s (flown as ``sitl_c
 
 from __future__ import annotations
 
+import json
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, astuple, dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, TextIO
 
 from companion.loopback.autopilot import free_udp_port
 from companion.loopback.flight import MAP_DIR, SIM_CALIBRATION, SIM_IMAGE_DIR, ServiceLog
-from companion.loopback.gcs import Gcs, ServiceThread, error_m
+from companion.loopback.gcs import Gcs, ServiceThread, Track, error_m
 from companion.loopback.sitl import SitlUnavailable, binary
 from companion.loopback.sitl_camera import TruthCamera
 from companion.loopback.sitl_copter import fly_copter, px4_takeoff
-from companion.loopback.sitl_mission import HOME_AMSL_M, Flying, MissionPlan, fly_mission
+from companion.loopback.sitl_mission import (
+    HOME_AMSL_M,
+    Flying,
+    MissionLog,
+    MissionPlan,
+    fly_mission,
+)
 from companion.loopback.sitl_plane import PLANE_MISSION, fly_plane
 from companion.loopback.sitl_score import score
 from companion.loopback.sitl_stacks import STACKS, Stack
@@ -37,6 +44,7 @@ from companion.service.config import ServiceConfig
 from companion.service.service import Service
 
 KINDS = ("builtin", "ardupilot", "px4")
+TRUTH_FILE = "sitl_truth.json"  # beside a --record session
 # the integrator's EKF3 setup (docs/sitl.md): set 1 GNSS, set 2 companion
 EKF3_SOURCE_SETS = {
     "VISO_TYPE": 1, "VISO_DELAY_MS": 10,
@@ -195,7 +203,21 @@ def _fly(plan: SitlPlan, vehicle: Vehicle, sitl: Path, work: Path, camera: Truth
                    observed, time.monotonic() - wall0)
     if service.recorder is not None:
         result["recording"] = str(service.recorder.session_dir or service.recorder.status)
+        if service.recorder.session_dir is not None:
+            write_truth(Path(service.recorder.session_dir) / TRUTH_FILE, gcs.track, log)
     return result
+
+
+def write_truth(path: Path, track: Track, log: MissionLog) -> None:
+    """The simulator's truth beside the recording (positions, poses, the autopilot's error, the
+    mission's times; monotonic seconds, as the recording's): what an offline pass scores
+    against."""
+    path.write_text(json.dumps({
+        "truth_t_s": track.truth_t_s, "truth_latlon_deg": track.truth_latlon_deg,
+        "poses": [astuple(p) for p in track.poses],
+        "autopilot_t_s": track.times_s, "autopilot_err_m": track.errors_m,
+        "mission": asdict(log),
+    }))
 
 
 def _say(progress: TextIO | None, text: str) -> None:

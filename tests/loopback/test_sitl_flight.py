@@ -3,6 +3,7 @@ real-SITL flight itself is too long for CI: docs/sitl.md has the command and its
 
 from __future__ import annotations
 
+import json
 import math
 import socket
 import struct
@@ -22,6 +23,7 @@ from companion.loopback.sitl_flight import (
     SitlPlan,
     service_config,
     vehicle_for,
+    write_truth,
 )
 from companion.loopback.sitl_mission import GnssAttack, MissionLog, MissionPlan
 from companion.loopback.sitl_plane import PLANE_MISSION, mission_items
@@ -289,3 +291,15 @@ def test_attitude_errors_against_the_nearest_true_pose_split_off_the_tilt():
     assert whole == pytest.approx(5.0, abs=1e-6) and tilt == pytest.approx(swing_deg, abs=1e-6)
     assert all(math.isnan(e) for e in truth.attitude_errors_deg(10.3, q_nb(0.0, 3.0, 40.0)))
     assert all(math.isnan(e) for e in TrackTruth(Track()).attitude_errors_deg(10.0, q_nb(0, 0, 0)))
+
+
+def test_the_truth_written_beside_a_recording_reads_back(tmp_path):
+    track = Track(errors_m=[1.5], times_s=[10.02], truth_t_s=[10.0, 10.04],
+                  truth_latlon_deg=[(47.0, -99.0), (47.00001, -99.0)],
+                  poses=[Pose(10.0, 47.0, -99.0, 820.0, 0.01, 0.02, 0.3)])
+    log = MissionLog(armed_s=5.0, jam_s=[20.0, 80.0], source_sets=[(21.0, 2)])
+    write_truth(tmp_path / "t.json", track, log)
+    back = json.loads((tmp_path / "t.json").read_text())
+    assert back["truth_latlon_deg"][1] == [47.00001, -99.0]
+    assert back["poses"] == [[10.0, 47.0, -99.0, 820.0, 0.01, 0.02, 0.3]]
+    assert back["autopilot_err_m"] == [1.5] and back["mission"]["jam_s"] == [20.0, 80.0]
