@@ -204,15 +204,17 @@ def _fly(plan: SitlPlan, vehicle: Vehicle, sitl: Path, work: Path, camera: Truth
     if service.recorder is not None:
         result["recording"] = str(service.recorder.session_dir or service.recorder.status)
         if service.recorder.session_dir is not None:
-            write_truth(Path(service.recorder.session_dir) / TRUTH_FILE, gcs.track, log)
+            write_truth(Path(service.recorder.session_dir) / TRUTH_FILE, gcs.track, gcs.texts,
+                        log)
     return result
 
 
-def write_truth(path: Path, track: Track, log: MissionLog) -> None:
-    """The simulator's truth beside the recording (positions, poses, the autopilot's error, the
-    mission's times; monotonic seconds, as the recording's): what an offline pass scores
-    against."""
-    path.write_text(json.dumps({
+def write_truth(path: Path, track: Track, texts: list[tuple[float, str]],
+                log: MissionLog) -> None:
+    """The simulator's truth beside the recording (positions, poses, the autopilot's error and
+    texts, the mission's times; monotonic seconds, as the recording's): what an offline pass
+    scores against."""
+    path.write_text(json.dumps({"autopilot_texts": texts,
         "truth_t_s": track.truth_t_s, "truth_latlon_deg": track.truth_latlon_deg,
         "poses": [astuple(p) for p in track.poses],
         "autopilot_t_s": track.times_s, "autopilot_err_m": track.errors_m,

@@ -35,6 +35,7 @@ from companion.service.config import ServiceConfig
 # ArduPilot SITL's simulated receiver delivers each fix SIM_GPS1_LAG_MS (100, read back on
 # 4.7-dev) after it was taken, and GPS_RAW_INT is stamped on delivery
 ARDUPILOT_GNSS_LAG_S = 0.1
+PX4_SIH_IMU_RATE_HZ = 250.0  # IMU_INTEG_RATE of the SIH airframes (read back from the ULog)
 PX4_SATELLITES = 10  # SIM_GPS_USED default: below 4 the simulated receiver has no fix
 OnPose = Callable[[Pose], None] | None
 
@@ -158,9 +159,10 @@ class Px4Sih:
             relay.close()
 
     def configure(self, cfg: ServiceConfig) -> ServiceConfig:
-        """As config/px4.toml: PX4 streams HIGHRES_IMU at up to 100 Hz and wants external
-        vision at 30-50 Hz."""
-        return replace(cfg, link=replace(cfg.link, imu_rate_hz=100.0),
+        """HIGHRES_IMU at SIH's IMU_INTEG_RATE (each message is one vehicle_imu interval, 4 ms
+        under SIH: at 100 Hz companion integrated 4 ms of every 10); external vision at 30 Hz
+        (PX4 wants 30-50 Hz), as config/px4.toml."""
+        return replace(cfg, link=replace(cfg.link, imu_rate_hz=PX4_SIH_IMU_RATE_HZ),
                        output=replace(cfg.output, rate_hz=30.0))
 
     def settle(self, gcs: Gcs) -> None:

@@ -130,11 +130,12 @@ def test_the_spec_picks_the_vehicle():
 
 
 def test_each_stack_sets_up_the_service_for_its_link():
-    """ArduPilot SITL's receiver lag (SIM_GPS1_LAG_MS 100); PX4 as config/px4.toml."""
+    """ArduPilot SITL's receiver lag (SIM_GPS1_LAG_MS 100); PX4's IMU at SIH's integration
+    rate, its vision output at 30 Hz."""
     ardupilot = service_config(SitlPlan(AutopilotSpec.parse("ardupilot:")), 14551)
     px4 = service_config(SitlPlan(AutopilotSpec.parse("px4:")), 14551)
     assert ardupilot.link.gnss_lag_s == 0.1 and px4.link.gnss_lag_s == 0.0
-    assert px4.link.imu_rate_hz == 100.0 and px4.output.rate_hz == 30.0
+    assert px4.link.imu_rate_hz == 250.0 and px4.output.rate_hz == 30.0
     assert ardupilot.link.connect == px4.link.connect == "udpin:127.0.0.1:14551"
     assert ardupilot.health.ekf_source_switch and px4.health.ekf_source_switch
 
@@ -298,8 +299,9 @@ def test_the_truth_written_beside_a_recording_reads_back(tmp_path):
                   truth_latlon_deg=[(47.0, -99.0), (47.00001, -99.0)],
                   poses=[Pose(10.0, 47.0, -99.0, 820.0, 0.01, 0.02, 0.3)])
     log = MissionLog(armed_s=5.0, jam_s=[20.0, 80.0], source_sets=[(21.0, 2)])
-    write_truth(tmp_path / "t.json", track, log)
+    write_truth(tmp_path / "t.json", track, [(12.0, "Takeoff detected")], log)
     back = json.loads((tmp_path / "t.json").read_text())
     assert back["truth_latlon_deg"][1] == [47.00001, -99.0]
     assert back["poses"] == [[10.0, 47.0, -99.0, 820.0, 0.01, 0.02, 0.3]]
     assert back["autopilot_err_m"] == [1.5] and back["mission"]["jam_s"] == [20.0, 80.0]
+    assert back["autopilot_texts"] == [[12.0, "Takeoff detected"]]
