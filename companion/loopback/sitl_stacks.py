@@ -159,9 +159,10 @@ class Px4Sih:
             relay.close()
 
     def configure(self, cfg: ServiceConfig) -> ServiceConfig:
-        """HIGHRES_IMU at SIH's IMU_INTEG_RATE (each message is one vehicle_imu interval, 4 ms
-        under SIH: at 100 Hz companion integrated 4 ms of every 10); external vision at 30 Hz
-        (PX4 wants 30-50 Hz), as config/px4.toml."""
+        """HIGHRES_IMU at SIH's IMU_INTEG_RATE: each message is the mean of one vehicle_imu
+        interval (4 ms under SIH), so at 100 Hz companion took a 4 ms mean for each 10 ms and
+        the other 6 ms of motion and noise were never seen; external vision at 30 Hz (PX4 wants
+        30-50 Hz), as config/px4.toml."""
         return replace(cfg, link=replace(cfg.link, imu_rate_hz=PX4_SIH_IMU_RATE_HZ),
                        output=replace(cfg.output, rate_hz=30.0))
 
