@@ -88,12 +88,16 @@ ARDUPLANE = Vehicle("ArduPlane", "ardupilot", "COMPANION_ARDUPLANE", "ardupilot/
 # the integrator's EKF2 setup: GNSS and vision both enabled, companion takes GNSS out
 # (EKF2_GPS_CTRL 0) when it judges it bad; height from the barometer; mission speeds. SIH's
 # quad has a linear drag of SIH_KDV 1 N/(m/s) on 1 kg: it cruises 10 m/s pitched ~45 deg, the
-# down-looking camera then sees the horizon; 0.25 gives a real quad's ~14 deg
+# down-looking camera then sees the horizon; 0.25 gives a real quad's ~14 deg. Commander's
+# position-loss failsafe off (COM_POS_FS_EPH -1; by default it Descends once EKF2's eph
+# passes 2.5 x 5 m): the mission measures navigation, and without vision it flies to the end
+# on the INS, as on ArduPilot; a vehicle sets it to what its companion's accuracy supports
 PX4_GPS_CTRL = 7  # EKF2_GPS_CTRL default: lon/lat, altitude, 3D velocity (health.px4_gps_ctrl)
 PX4_QUAD = Vehicle("PX4 SIH quad", "px4", "COMPANION_PX4", "px4/bin/px4", "sihsim_quadx", "",
                    mavlink.MAV_TYPE_QUADROTOR,
                    {"EKF2_GPS_CTRL": PX4_GPS_CTRL, "EKF2_EV_CTRL": 1, "EKF2_EV_DELAY": 0,
-                    "EKF2_HGT_REF": 0, "COM_RC_IN_MODE": 4, "SIH_KDV": 0.25,
+                    "EKF2_HGT_REF": 0, "COM_RC_IN_MODE": 4, "COM_POS_FS_EPH": -1,
+                    "SIH_KDV": 0.25,
                     "MPC_XY_CRUISE": 10, "MPC_TKO_SPEED": 5, "MPC_Z_VEL_MAX_UP": 5,
                     "MPC_Z_V_AUTO_UP": 5, "MPC_Z_VEL_MAX_DN": 4, "MPC_Z_V_AUTO_DN": 4},
                    MissionPlan(), partial(fly_copter, takeoff=px4_takeoff))
