@@ -36,6 +36,7 @@ from companion.service.config import ServiceConfig
 # 4.7-dev) after it was taken, and GPS_RAW_INT is stamped on delivery
 ARDUPILOT_GNSS_LAG_S = 0.1
 PX4_SIH_IMU_RATE_HZ = 250.0  # IMU_INTEG_RATE of the SIH airframes (read back from the ULog)
+PX4_IMU_MESSAGES = ("SCALED_IMU", "HIGHRES_IMU")
 PX4_SATELLITES = 10  # SIM_GPS_USED default: below 4 the simulated receiver has no fix
 OnPose = Callable[[Pose], None] | None
 
@@ -159,11 +160,15 @@ class Px4Sih:
             relay.close()
 
     def configure(self, cfg: ServiceConfig) -> ServiceConfig:
-        """HIGHRES_IMU at SIH's IMU_INTEG_RATE: each message is the mean of one vehicle_imu
+        """The IMU at SIH's IMU_INTEG_RATE: each message is the mean of one vehicle_imu
         interval (4 ms under SIH), so at 100 Hz companion took a 4 ms mean for each 10 ms and
         the other 6 ms of motion and noise were never seen; external vision at 30 Hz (PX4 wants
-        30-50 Hz), as config/px4.toml."""
-        return replace(cfg, link=replace(cfg.link, imu_rate_hz=PX4_SIH_IMU_RATE_HZ),
+        30-50 Hz), as config/px4.toml. SCALED_IMU before HIGHRES_IMU: both are vehicle_imu,
+        but HIGHRES_IMU has EKF2's accelerometer and gyro bias estimates taken off (PX4's
+        HIGHRES_IMU stream), and EKF2 re-estimates them from what it fuses, companion's output
+        in the jam: the IMU companion integrates would carry its own errors back."""
+        return replace(cfg, link=replace(cfg.link, imu_rate_hz=PX4_SIH_IMU_RATE_HZ,
+                                         imu_candidates=PX4_IMU_MESSAGES),
                        output=replace(cfg.output, rate_hz=30.0))
 
     def settle(self, gcs: Gcs) -> None:

@@ -136,6 +136,8 @@ def test_each_stack_sets_up_the_service_for_its_link():
     px4 = service_config(SitlPlan(AutopilotSpec.parse("px4:")), 14551)
     assert ardupilot.link.gnss_lag_s == 0.1 and px4.link.gnss_lag_s == 0.0
     assert px4.link.imu_rate_hz == 250.0 and px4.output.rate_hz == 30.0
+    assert px4.link.imu_candidates[0] == "SCALED_IMU"  # not EKF2-corrected, as HIGHRES_IMU is
+    assert ardupilot.link.imu_candidates[0] == "RAW_IMU"
     assert ardupilot.link.connect == px4.link.connect == "udpin:127.0.0.1:14551"
     assert ardupilot.health.ekf_source_switch and px4.health.ekf_source_switch
 
