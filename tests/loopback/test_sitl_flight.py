@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from companion.cli import main
 from companion.loopback.autopilot import free_udp_port
-from companion.loopback.gcs import Pose, Track, param_value
+from companion.loopback.gcs import Pose, Track, param_value, truth_pose
 from companion.loopback.sitl_flight import (
     ARDUCOPTER,
     ARDUPLANE,
@@ -32,6 +32,7 @@ from companion.loopback.sitl_spoofer import SpoofingRelay
 from companion.loopback.sitl_stacks import ArduPilotGnss, Px4Gnss
 from companion.mavlink._pymavlink import mavlink
 from companion.nav.earth import horizontal_distance_m, offset_ne_m
+from companion.nav.rotations import euler_to_dcm, quat_to_dcm
 from companion.service.config import ServiceConfig
 
 
@@ -307,3 +308,22 @@ def test_the_truth_written_beside_a_recording_reads_back(tmp_path):
     assert back["poses"] == [[10.0, 47.0, -99.0, 820.0, 0.01, 0.02, 0.3]]
     assert back["autopilot_err_m"] == [1.5] and back["mission"]["jam_s"] == [20.0, 80.0]
     assert back["autopilot_texts"] == [[12.0, "Takeoff detected"]]
+
+
+def test_the_truth_quaternion_is_read_as_companions_body_to_ned_attitude():
+    """HIL_STATE_QUATERNION (w, x, y, z, body to NED, as PX4's vehicle_attitude_groundtruth):
+    the pose's roll, pitch, yaw rebuild companion's own DCM of the quaternion."""
+
+    class Msg:
+        def __init__(self, q: list[float]) -> None:
+            self.attitude_quaternion, self.lat, self.lon, self.alt = q, 470204000, -991548000, 0
+
+        def get_type(self) -> str:
+            return "HIL_STATE_QUATERNION"
+
+    rng = np.random.default_rng(11)
+    for q in rng.normal(size=(200, 4)):
+        q /= np.linalg.norm(q)
+        pose = truth_pose(Msg(list(q)), 0.0)
+        np.testing.assert_allclose(euler_to_dcm(pose.roll_rad, pose.pitch_rad, pose.yaw_rad),
+                                   quat_to_dcm(q), atol=1e-9)
