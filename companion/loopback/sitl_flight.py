@@ -92,7 +92,8 @@ ARDUPLANE = Vehicle("ArduPlane", "ardupilot", "COMPANION_ARDUPLANE", "ardupilot/
 # position-loss failsafe off (COM_POS_FS_EPH -1; by default it Descends once EKF2's eph
 # passes 2.5 x 5 m): the mission measures navigation, and without vision it flies to the end
 # on the INS, as on ArduPilot; a vehicle sets it to what its companion's accuracy supports
-PX4_GPS_CTRL = 7  # EKF2_GPS_CTRL default: lon/lat, altitude, 3D velocity (health.px4_gps_ctrl)
+# EKF2_GPS_CTRL as the service sets it back: lon/lat, altitude, 3D velocity (7)
+PX4_GPS_CTRL = ServiceConfig().health.px4_gps_ctrl
 PX4_QUAD = Vehicle("PX4 SIH quad", "px4", "COMPANION_PX4", "px4/bin/px4", "sihsim_quadx", "",
                    mavlink.MAV_TYPE_QUADROTOR,
                    {"EKF2_GPS_CTRL": PX4_GPS_CTRL, "EKF2_EV_CTRL": 1, "EKF2_EV_DELAY": 0,
