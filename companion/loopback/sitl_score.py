@@ -49,7 +49,7 @@ class TrackTruth:
     def attitude_errors_deg(self, t_s: float, q_nb: np.ndarray) -> tuple[float, float]:
         """(whole rotation, tilt) between the true attitude nearest ``t_s`` and ``q_nb``
         (w, x, y, z, body to NED); the tilt is the angle between the two body z axes, what
-        moves a down-looking camera's ground point (by height x tan(tilt))."""
+        moves a down-looking camera's fix, matched at that attitude, by height x tan(tilt)."""
         if self._rot_nb is None:
             return math.nan, math.nan
         k = int(np.clip(np.searchsorted(self._pose_t_s, t_s), 0, len(self._pose_t_s) - 1))
