@@ -12,9 +12,11 @@ truth (the autopilot's, paired on arrival: up to one stream period apart).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from companion.core.pipeline import PipelineOptions
 from companion.loopback.flight import ServiceLog, in_window, offline_errors, recorded_inputs, rms
@@ -24,6 +26,7 @@ from companion.nav.earth import horizontal_distance_m
 from companion.service.service import Service
 
 NOT_GOOD = ("lost", "spoof_suspected")
+MAX_POSE_GAP_S = 0.1  # a state further than this from a true pose is not scored for attitude
 
 
 class TrackTruth:
@@ -31,6 +34,10 @@ class TrackTruth:
 
     def __init__(self, track: Track) -> None:
         self.track = track
+        self._pose_t_s = np.array([p.t_s for p in track.poses])
+        self._rot_nb = (Rotation.from_euler("xyz", [(p.roll_rad, p.pitch_rad, p.yaw_rad)
+                                                    for p in track.poses])
+                        if track.poses else None)
 
     def horizontal_error_m(self, t_s: float, lat_deg: float, lon_deg: float) -> float:
         truth = self.track.truth_at(t_s)
@@ -39,20 +46,46 @@ class TrackTruth:
         return horizontal_distance_m(*truth, lat_deg, lon_deg)
 
 
-def _window(times: list[float]) -> tuple[float, float] | None:
-    return (times[0], times[1]) if len(times) >= 2 else None
+    def attitude_errors_deg(self, t_s: float, q_nb: np.ndarray) -> tuple[float, float]:
+        """(whole rotation, tilt) between the true attitude nearest ``t_s`` and ``q_nb``
+        (w, x, y, z, body to NED); the tilt is the angle between the two body z axes, what
+        moves a down-looking camera's fix, matched at that attitude, by height x tan(tilt)."""
+        if self._rot_nb is None:
+            return math.nan, math.nan
+        k = int(np.clip(np.searchsorted(self._pose_t_s, t_s), 0, len(self._pose_t_s) - 1))
+        if k > 0 and t_s - self._pose_t_s[k - 1] < self._pose_t_s[k] - t_s:
+            k -= 1
+        if abs(self._pose_t_s[k] - t_s) > MAX_POSE_GAP_S:
+            return math.nan, math.nan
+        true_nb = self._rot_nb[k]
+        est_nb = Rotation.from_quat(np.asarray(q_nb)[[1, 2, 3, 0]])
+        z_true, z_est = true_nb.apply([0.0, 0.0, 1.0]), est_nb.apply([0.0, 0.0, 1.0])
+        tilt_rad = math.acos(float(np.clip(np.dot(z_true, z_est), -1.0, 1.0)))
+        return math.degrees((true_nb * est_nb.inv()).magnitude()), math.degrees(tilt_rad)
 
 
-def source_switches(observed: ServiceLog, log: MissionLog, track_texts: list[tuple[float, str]]
+def window(times: list[float], end_s: float) -> tuple[float, float] | None:
+    """(start, end) of an attack from its logged times; one still on when the mission ended
+    (it failed before clearing it) runs to ``end_s``."""
+    if not times:
+        return None
+    return times[0], times[1] if len(times) >= 2 else end_s
+
+
+Moved = Callable[[float, bool], float | None]  # (after_s, to_vision): when the autopilot said
+
+
+def source_switches(observed: ServiceLog, log: MissionLog, moved: Moved
                     ) -> list[dict[str, Any]]:
     """Each EKF source set the service commanded: when, after which GNSS verdict, and when the
-    autopilot said it moved (EKF3's "is using external nav" / "is using GPS")."""
+    autopilot said it moved (ArduPilot: EKF3's "is using external nav" / "is using GPS"; PX4:
+    EKF2_GPS_CTRL echoed 0 / back on)."""
     out = []
     for t_s, source_set in log.source_sets[1:]:
         verdicts = [(t, h.gnss) for t, h in observed.health_changes if t <= t_s]
         verdict_t, verdict = verdicts[-1] if verdicts else (math.nan, "")
-        said = "is using external nav" if verdict in NOT_GOOD else "is using GPS"
-        ack = next((t for t, text in track_texts if t >= t_s - 1.0 and said in text), math.nan)
+        ack = moved(t_s - 1.0, verdict in NOT_GOOD)
+        ack = math.nan if ack is None else ack
         out.append({"t_s": round(t_s - log.first_leg_s, 1), "source_set": source_set,
                     "gnss": verdict,
                     "after_verdict_s": round(t_s - verdict_t, 2),
@@ -60,16 +93,16 @@ def source_switches(observed: ServiceLog, log: MissionLog, track_texts: list[tup
     return out
 
 
-def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track,
-          texts: list[tuple[float, str]], service: Service, observed: ServiceLog,
-          wall_s: float) -> dict[str, Any]:
+def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track, moved: Moved,
+          service: Service, observed: ServiceLog, wall_s: float) -> dict[str, Any]:
     """The summary of one real-SITL flight (times relative to the first leg)."""
     truth = TrackTruth(track)
-    jam = _window(log.jam_s)
-    spoof = _window(log.spoof_s)
+    jam = window(log.jam_s, log.landed_s)
+    spoof = window(log.spoof_s, log.landed_s)
     sent = observed.states
     t_sent = np.array([s.t_s for s in sent])
     e_sent = np.array([truth.horizontal_error_m(s.t_s, s.lat_deg, s.lon_deg) for s in sent])
+    att_sent = np.array([truth.attitude_errors_deg(s.t_s, s.q_nb) for s in sent]).reshape(-1, 2)
     flying = in_window(t_sent, (log.armed_s, log.landed_s))
     t_ap, e_ap = np.array(track.times_s), np.array(track.errors_m)
     cfg = service.cfg
@@ -119,7 +152,9 @@ def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track,
                              else math.nan),
         "spoof_false_alarms": sum(1 for t in spoof_flags if spoof is None or t < spoof[0]),
         "vel_rms_mps": None,
-        "att_rms_deg": None,
+        "att_rms_deg": rms(att_sent[flying, 0]),
+        "tilt_rms_deg": rms(att_sent[flying, 1]),
+        "denied_tilt_rms_deg": rms(att_sent[in_window(t_sent, jam), 1]),
         "resets": summary["resets"],
         "vision_repositions": summary["vision_repositions"],
         "gnss_rejected": sum(v for k, v in service.pipeline.counters.items()
@@ -131,7 +166,7 @@ def score(autopilot: str, plan: MissionPlan, log: MissionLog, track: Track,
         "autopilot_denied_pos_rms_m": rms(e_ap[in_window(t_ap, jam)]),
         "autopilot_denied_pos_max_m": worst(e_ap[in_window(t_ap, jam)]),
         "autopilot_spoof_pos_max_m": worst(e_ap[in_window(t_ap, spoof)]),
-        "ekf_source_switches": source_switches(observed, log, texts),
+        "ekf_source_switches": source_switches(observed, log, moved),
         "landing_error_m": from_landing_point_m(plan, log.landing_point),
         "landing_stop_error_m": from_landing_point_m(plan, log.stop_point),
     }
