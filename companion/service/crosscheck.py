@@ -94,8 +94,10 @@ class GnssVisionCheck:
     receiver, 2 sigma of a NAIP map, read as a spoofed receiver once the receiver claimed 0.1 m
     (ArduCopter SITL, the landing of the jammed and spoofed mission). A slow spoofing
     ramp that drags the whole solution along shows up here, while the filter (following the
-    GNSS) would still accept it. ``add_vision`` returns True (inconsistent), False (a full
-    consistent window) or None (not enough pairs).
+    GNSS) would still accept it. Pairs off the window's median by more than their own
+    covariance allows (false matches) are left out (``outliers``); without a majority left there
+    is no verdict. ``add_vision`` returns True (inconsistent), False (a full consistent window)
+    or None (not enough pairs).
     """
 
     def __init__(self, window: int = 10, probability: float = 0.9999, max_dt_s: float = 0.3,
@@ -113,6 +115,7 @@ class GnssVisionCheck:
         self._gnss: deque[GnssFix] = deque(maxlen=32)
         self._pairs: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=window)
         self.last_d2 = math.nan
+        self.outliers = 0  # pairs of the last full window left out as off its median
 
     def add_gnss(self, fix: GnssFix) -> None:
         if math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg):
@@ -147,13 +150,26 @@ class GnssVisionCheck:
         self._pairs.append((*pair, shared))
         if len(self._pairs) < self.window:
             return None
-        n = len(self._pairs)
-        mean = np.mean([d for d, _, _ in self._pairs], axis=0)
-        s_mean = (np.mean([s for _, s, _ in self._pairs], axis=0) / n
-                  + np.mean([a for _, _, a in self._pairs], axis=0)
+        pairs = self._inliers()
+        self.outliers = len(self._pairs) - len(pairs)
+        if 2 * len(pairs) <= self.window:
+            return None  # no majority agrees: no verdict either way
+        n = len(pairs)
+        mean = np.mean([d for d, _, _ in pairs], axis=0)
+        s_mean = (np.mean([s for _, s, _ in pairs], axis=0) / n
+                  + np.mean([a for _, _, a in pairs], axis=0)
                   + self.map_var_m2 * np.eye(2))
         self.last_d2 = float(mean @ np.linalg.solve(s_mean, mean))
         return self.last_d2 > self.threshold
+
+    def _inliers(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The pairs within the chi-square bound of the window's median offset, judged by
+        their own independent covariance (the shared terms cancel in the difference): a false
+        match 60 m off would move the mean of ten by 6 m on its own. A spoofer moves every
+        pair, and with them the median."""
+        median = np.median([d for d, _, _ in self._pairs], axis=0)
+        return [(d, s, a) for d, s, a in self._pairs
+                if float((d - median) @ np.linalg.solve(s, d - median)) <= self.threshold]
 
     def reset(self) -> None:
         self._pairs.clear()

@@ -320,6 +320,37 @@ def test_gnss_vision_check_shares_the_attitude_term_across_its_window():
     assert verdicts == {True: False, False: True}
 
 
+def test_gnss_vision_check_leaves_out_false_matches():
+    """ArduCopter SITL, final main of stop 8: in the descent two frames matched 40-60 m off
+    (a 5 m/px map seen from 100 m) while GNSS was true; their weight in the mean of ten read as
+    a spoofer (d2 25.8), GNSS was blocked and the vehicle landed 30 m off. The pairs off the
+    window's median are left out; a ramp that moves every pair is still caught."""
+    from companion.service.crosscheck import GnssVisionCheck
+    from companion.types import GnssFix
+
+    rng = np.random.default_rng(8)
+    m_per_deg = 111_200.0
+
+    def run(false_north_m: tuple[float, ...], rate_mps: float = 0.0) -> tuple[list, int]:
+        check = GnssVisionCheck(window=10, map_sigma_m=2.45)
+        verdicts = []
+        for k in range(40):
+            t = k * 0.5
+            check.add_gnss(GnssFix(t, 47.0 + (rate_mps * t + rng.normal(0, 0.3)) / m_per_deg,
+                                   -99.0, 1250.0, np.array([0.0, 0.0, np.nan]), sigma_h_m=0.3))
+            north = false_north_m[k % len(false_north_m)] if k >= 20 else 0.0
+            verdicts.append(check.add_vision(VisionFix(
+                t_s=t + 0.05, ok=True, lat_deg=47.0 + (north + rng.normal(0, 2.0)) / m_per_deg,
+                lon_deg=-99.0, cov_neh=np.diag([4.0, 4.0, 1e-4]))))
+        return verdicts, check.outliers
+
+    # two false matches in every ten frames from 10 s on
+    verdicts, outliers = run((0.0,) * 3 + (60.0,) + (0.0,) * 4 + (-45.0,) + (0.0,))
+    assert not any(verdicts) and outliers == 2
+    verdicts, _ = run((0.0,), rate_mps=1.0)
+    assert any(verdicts[:30])  # the 1 m/s ramp, caught within 15 s
+
+
 def test_gnss_vision_check_does_not_take_the_receivers_word_for_its_sigma():
     """60 m off with a claimed 50 m sigma: judged with at most ``max_sigma_m`` (10 m), so it
     stays inconsistent (trusting the claim gave d2 = 14 < 18.4, a pass)."""
