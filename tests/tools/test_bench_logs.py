@@ -2,27 +2,20 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
 
 from companion.logs import find_logs
 from tests.support.logfiles import SHARED, need, write_tlog
-
-TOOL = Path(__file__).resolve().parents[2] / "tools" / "bench_logs.py"
+from tests.support.tools import load_tool
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_logs_tool", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("bench_logs")
 
 
 @pytest.fixture(scope="module")

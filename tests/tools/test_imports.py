@@ -6,22 +6,16 @@ packages that break each rule, so a rule the checker stopped seeing fails here t
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
 
-TOOL = Path(__file__).resolve().parents[2] / "tools" / "imports.py"
+from tests.support.tools import TOOLS, load_tool
 
 
 @pytest.fixture(scope="module")
 def imports():
-    spec = importlib.util.spec_from_file_location("imports_tool", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their annotations through it
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("imports")
 
 
 def _package(root: Path, files: dict[str, str]) -> Path:
@@ -34,7 +28,7 @@ def _package(root: Path, files: dict[str, str]) -> Path:
 
 
 def test_companion_has_no_circle_upward_import_lazy_export_or_impure_core(imports):
-    report = imports.analyse(TOOL.parents[1] / "companion")
+    report = imports.analyse(TOOLS.parent / "companion")
     assert report.circles == []
     assert report.upward == []
     assert report.lazy_exports == []

@@ -4,26 +4,18 @@ landing point (the SITL landing itself is measured by hand: docs/sitl.md)."""
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
 from companion.loopback.sitl_plane import PLANE_MISSION
 from companion.nav.earth import offset_geodetic
-
-TOOL = Path(__file__).resolve().parents[2] / "tools" / "plane_landing.py"
+from tests.support.tools import load_tool
 
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location("plane_landing_tool", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("plane_landing")
 
 
 def test_a_parameter_is_name_equals_value(tool):

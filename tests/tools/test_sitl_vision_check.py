@@ -3,27 +3,19 @@ does not."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion.nav.earth import offset_geodetic
 from companion.types import VisionFix
-
-TOOL = Path(__file__).resolve().parents[2] / "tools" / "sitl_vision_check.py"
+from tests.support.tools import load_tool
 
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location("sitl_vision_check_tool", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("sitl_vision_check")
 
 
 def test_a_tilted_prior_moves_the_camera_fix_and_not_its_ground_point(tool):

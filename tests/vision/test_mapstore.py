@@ -2,23 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 
 import numpy as np
 import pytest
 import rasterio
 from rasterio.transform import from_origin
-from support.maps import ROOT
+from support.tools import load_tool
 
 from companion.vision.mapstore import MapStore
-
-
-def _make_tiles_module():
-    spec = importlib.util.spec_from_file_location("make_tiles", ROOT / "tools" / "make_tiles.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture()
@@ -39,7 +31,7 @@ def source_tif(tmp_path):
 def test_make_tiles_round_trip(tmp_path, source_tif, use_index):
     path, data = source_tif
     out = tmp_path / "tiles"
-    index = _make_tiles_module().make_tiles(path, out, tile_px=256)
+    index = load_tool("make_tiles").make_tiles(path, out, tile_px=256)
     assert len(index["tiles"]) == 6 and (out / "index.json").is_file()
     if not use_index:
         (out / "index.json").unlink()
