@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import socket
-import struct
 import threading
 import time
 from collections import Counter
@@ -39,7 +38,7 @@ from companion.mavlink._pymavlink import (
 )
 from companion.mavlink.connection import setup_signing
 from companion.mavlink.decode import ISA_EXPONENT, ISA_P0_HPA, ISA_T0_OVER_L_M, GlobalOrigin
-from companion.mavlink.output import ardupilot_errors
+from companion.mavlink.output import ardupilot_errors, param_float_as_int32
 from companion.nav import earth
 from companion.nav.earth import G0_MPS2, offset_geodetic
 from companion.types import GnssFix
@@ -424,7 +423,7 @@ class SimAutopilot:
         """Store and echo, as PX4 does; an INT32 arrives as its bytes in the float field."""
         value = msg.param_value
         if msg.param_type == mavlink.MAV_PARAM_TYPE_INT32:
-            value = struct.unpack("<i", struct.pack("<f", value))[0]
+            value = param_float_as_int32(value)
         self.state.params[msg.param_id] = value
         self._send(mavlink.MAVLink_param_value_message(msg.param_id.encode(), msg.param_value,
                                                        msg.param_type, 0, 0))

@@ -19,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import struct
 import sys
 import threading
 import time
@@ -32,6 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from companion.loopback.sitl import SitlUnavailable
 from companion.mavlink._pymavlink import MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, mavlink, mavutil
+from companion.mavlink.output import int32_as_param_float, param_float_as_int32
 from companion.mavlink.timesync import ArrivalSync
 from companion.nav.earth import horizontal_distance_m
 from companion.service.service import Service
@@ -286,7 +286,7 @@ class Gcs:
         ``int32`` in PX4's bytewise encoding (the int's bytes in the float field)."""
         kind = mavlink.MAV_PARAM_TYPE_INT32 if int32 else mavlink.MAV_PARAM_TYPE_REAL32
         if int32:
-            value = struct.unpack("<f", struct.pack("<i", round(value)))[0]
+            value = int32_as_param_float(round(value))
         self.conn.mav.param_set_send(self.target, 1, name.encode(), value, kind)
 
     def param_said(self, name: str, after_s: float, wanted: Callable[[float], bool]
@@ -347,7 +347,7 @@ def connect_tcp(port: int, on_pose: Callable[[Pose], None] | None = None,
 def param_value(msg: Any) -> float:
     """PARAM_VALUE's value: an INT32 (PX4 sends it bytewise) decoded, else the float."""
     if msg.param_type == mavlink.MAV_PARAM_TYPE_INT32:
-        return float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+        return float(param_float_as_int32(msg.param_value))
     return float(msg.param_value)
 
 

@@ -263,6 +263,17 @@ def ekf_source_set_command(source_set: int, target: tuple[int, int]) -> object:
     )
 
 
+def int32_as_param_float(value: int) -> float:
+    """An INT32 parameter in PX4's bytewise encoding: the int's four bytes read as the float
+    of PARAM_SET / PARAM_VALUE's ``param_value`` (MAVLink parameter protocol)."""
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+def param_float_as_int32(param_value: float) -> int:
+    """The INT32 a bytewise-encoded ``param_value`` carries (inverse of the above)."""
+    return struct.unpack("<i", struct.pack("<f", param_value))[0]
+
+
 def px4_gps_ctrl_message(gps_ctrl: int, target: tuple[int, int]) -> object:
     """PARAM_SET EKF2_GPS_CTRL: PX4 has no EKF source sets (it answers
     MAV_CMD_SET_EKF_SOURCE_SET with UNSUPPORTED); 0 takes GNSS out of EKF2, which then keeps
@@ -270,8 +281,8 @@ def px4_gps_ctrl_message(gps_ctrl: int, target: tuple[int, int]) -> object:
     PX4's bytewise encoding (the int's four bytes in the float field)."""
     if not 0 <= gps_ctrl <= 15:
         raise ValueError(f"EKF2_GPS_CTRL is a 4-bit mask, not {gps_ctrl}")
-    value = struct.unpack("<f", struct.pack("<i", gps_ctrl))[0]
-    return mavlink.MAVLink_param_set_message(target[0], target[1], b"EKF2_GPS_CTRL", value,
+    return mavlink.MAVLink_param_set_message(target[0], target[1], b"EKF2_GPS_CTRL",
+                                             int32_as_param_float(gps_ctrl),
                                              mavlink.MAV_PARAM_TYPE_INT32)
 
 

@@ -285,7 +285,7 @@ def test_spoofing_relay_shifts_gps_raw_int_and_passes_the_rest_both_ways():
 
 def test_param_value_reads_px4_int32_bytewise_and_floats_as_they_are():
     """PX4 reports EKF2_GPS_CTRL's echo as the int's bytes (how the switch is seen to land)."""
-    as_bytes = struct.unpack("<f", struct.pack("<i", 7))[0]
+    as_bytes = struct.unpack("<f", struct.pack("<i", 7))[0]  # the bytes, independently
     px4 = mavlink.MAVLink_param_value_message(b"EKF2_GPS_CTRL", as_bytes,
                                               mavlink.MAV_PARAM_TYPE_INT32, 1, 0)
     real = mavlink.MAVLink_param_value_message(b"SIH_KDV", 0.25, mavlink.MAV_PARAM_TYPE_REAL32,
