@@ -20,6 +20,7 @@ position error kept in metres (d(dp)/dt = dv - omega_en x dp).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import scipy.linalg
@@ -29,16 +30,18 @@ from companion.nav.params import NavParams
 
 N_STATES = 15
 N_NOISE = 12
+AxisPsd = float | Sequence[float]  # one PSD for the three body axes, or one per axis
 POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 
 
-def noise_psd(params: NavParams, accel_psd: float | None = None,
-              gyro_psd: float | None = None) -> np.ndarray:
+def noise_psd(params: NavParams, accel_psd: AxisPsd | None = None,
+              gyro_psd: AxisPsd | None = None) -> np.ndarray:
     """Diagonal continuous noise PSD matrix Qc (12x12), paper eq. 9 without its dt.
 
     A first-order Gauss-Markov process of variance D and correlation time tau is driven by
     white noise of PSD 2 D / tau (Brown & Hwang 2012, Table 2.1 / section 2.9). ``accel_psd``,
-    ``gyro_psd``: white-noise PSDs measured from the data, in place of the configured ones.
+    ``gyro_psd``: white-noise PSDs measured from the data, in place of the configured ones, one
+    for all axes or one per body axis (x, y, z).
     """
     q = np.empty(N_NOISE)
     q[0:3] = params.accel_noise_psd if accel_psd is None else accel_psd
@@ -159,9 +162,18 @@ def discretize_q(
     raise ValueError(f"discretization: {method!r} is not one of euler, taylor2, vanloan")
 
 
-def state_noise_psd(params: NavParams, accel_psd: float | None = None,
-                    gyro_psd: float | None = None) -> np.ndarray:
-    """Q = G Qc G^T (15x15). Constant: each noise block of Qc is isotropic and C_nb is
-    orthonormal, so C (q I) C^T = q I whatever the attitude."""
-    _, g = continuous_model(0.0, 0.0, np.zeros(3), np.eye(3), np.zeros(3), params)
+def state_noise_psd(params: NavParams, accel_psd: AxisPsd | None = None,
+                    gyro_psd: AxisPsd | None = None, c_nb: np.ndarray | None = None
+                    ) -> np.ndarray:
+    """Q = G Qc G^T (15x15) at attitude ``c_nb``. With one PSD per noise block it does not
+    depend on the attitude (C (q I) C^T = q I for orthonormal C), and ``c_nb`` may be left out;
+    per-axis PSDs are body-frame noise, so C diag(q) C^T turns with the vehicle."""
+    c = np.eye(3) if c_nb is None else c_nb
+    _, g = continuous_model(0.0, 0.0, np.zeros(3), c, np.zeros(3), params)
     return g @ noise_psd(params, accel_psd, gyro_psd) @ g.T
+
+
+def is_isotropic(psd: AxisPsd) -> bool:
+    """One PSD for the three axes (Q then does not depend on the attitude)."""
+    values = np.atleast_1d(np.asarray(psd, dtype=float))
+    return bool(np.all(values == values[0]))

@@ -46,8 +46,11 @@ from companion.nav.errormodel import (
     N_STATES,
     POS,
     VEL,
+    AxisPsd,
     continuous_model,
     discretize_q,
+    is_isotropic,
+    noise_psd,
     state_noise_psd,
 )
 from companion.nav.evidence import BaroWitness, GnssEpoch, GnssSelfCheck, InsCredibility
@@ -129,6 +132,9 @@ class NavFilter:
         self._baro_fused_t = -math.inf
         self._counters: Counter[str] = Counter()
         self._q = state_noise_psd(self.params)
+        self._imu_psd: tuple[AxisPsd, AxisPsd] = (self.params.accel_noise_psd,
+                                                  self.params.gyro_noise_psd)
+        self._q_turns = False  # per-axis PSDs: Q follows the attitude
         self._aug = AugmentedStates(self.params)
         self.ins: Strapdown | None = None
         self.p = np.zeros((self._aug.n, self._aug.n))
@@ -208,13 +214,18 @@ class NavFilter:
             log.debug("%s at t=%.4f %s", key, self.t, detail)
 
     # ------------------------------------------------------------------ prediction
-    def set_imu_noise(self, accel_psd: float, gyro_psd: float) -> None:
-        """White-noise PSDs of the IMU from now on ((m/s^2)^2/Hz, rad^2/s), e.g. measured from
-        the data (``companion.nav.imunoise``); the bias and drift models are unchanged."""
-        if not (accel_psd > 0.0 and gyro_psd > 0.0 and math.isfinite(accel_psd + gyro_psd)):
-            raise ValueError(f"set_imu_noise: PSDs must be finite and > 0 ({accel_psd!r}, "
-                             f"{gyro_psd!r})")
+    def set_imu_noise(self, accel_psd: AxisPsd, gyro_psd: AxisPsd) -> None:
+        """White-noise PSDs of the IMU from now on ((m/s^2)^2/Hz, rad^2/s; one for all axes or
+        one per body axis), e.g. measured from the data (``companion.nav.imunoise``); the bias
+        and drift models are unchanged. Per-axis PSDs are resolved through the attitude at
+        every covariance step; equal ones keep Q constant."""
+        values = np.concatenate([np.atleast_1d(accel_psd), np.atleast_1d(gyro_psd)])
+        if not (values.size in (2, 6) and np.all(np.isfinite(values)) and np.all(values > 0.0)):
+            raise ValueError(f"set_imu_noise: PSDs must be finite and > 0, one or three each "
+                             f"({accel_psd!r}, {gyro_psd!r})")
         self._propagate_p()  # the interval so far with the noise it had
+        self._imu_psd = (accel_psd, gyro_psd)
+        self._q_turns = not (is_isotropic(accel_psd) and is_isotropic(gyro_psd))
         self._q = state_noise_psd(self.params, accel_psd, gyro_psd)
 
     def predict(self, imu: ImuSample) -> bool:
@@ -337,8 +348,11 @@ class NavFilter:
     def _transition(self, dt: float, f_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Phi and Qd of the 15 INS error states over ``dt``."""
         ins = self.ins
-        f, _ = continuous_model(ins.lat, ins.h, ins.v, ins.c_nb(), f_ned, self.params)
-        return discretize_q(f, self._q, dt, self.params.discretization)
+        f, g = continuous_model(ins.lat, ins.h, ins.v, ins.c_nb(), f_ned, self.params)
+        q = self._q
+        if self._q_turns:  # body-frame noise per axis, resolved at this attitude
+            q = g @ noise_psd(self.params, *self._imu_psd) @ g.T
+        return discretize_q(f, q, dt, self.params.discretization)
 
     def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
         phi, qd = self._aug.propagate(*self._transition(dt, f_ned), dt)

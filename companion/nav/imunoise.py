@@ -8,9 +8,21 @@ white sequence of variance s^2, E[(x_k - x_(k-1))^2] = 2 s^2, while a motion tha
 the sample rate contributes (w' dt)^2, which is the rectangle-rule integration error's own
 scale (it grows as the rate falls). So the per-sample variance is taken as half the mean
 squared first difference over a window, the PSD as that times the sample interval (the inverse
-of docs/filter.md's "per-sample variance psd / dt"), the mean over the three axes (Q's
-blocks are isotropic), and never below the configured PSD: the filter's process noise then
-follows the data it is given, and stays Table 1 on an IMU that is as good as Table 1 says.
+of docs/filter.md's "per-sample variance psd / dt"), per body axis (the filter resolves each
+axis's PSD through its attitude), and never below the configured PSD: the filter's process
+noise then follows the data it is given, and stays Table 1 on an IMU that is as good as Table 1
+says.
+
+What integrates into attitude and velocity is the noise's low-frequency PSD. An autopilot's IMU
+message is often an average that shares raw samples with its neighbours: PX4 SIH's SCALED_IMU at
+250 Hz has a lag-1 autocorrelation of 0.5 and none beyond (docs/sitl.md), so first differences
+of single samples saw a quarter of its PSD (an MA(1) process: 2 s^2 (1 - rho) against a
+low-frequency s^2 (1 + 2 rho)). Samples are therefore averaged over blocks of at least
+``imu_noise_block_s`` before differencing: half the mean squared difference of consecutive
+block means times the block length is the Allan variance at that averaging time times tau,
+which is the white PSD for white noise (Allan 1966; IEEE Std 952-1997, annex C) and the
+low-frequency PSD once the block outlasts the correlation. At 62 Hz and slower a block is one
+sample, as before.
 """
 
 from __future__ import annotations
@@ -19,31 +31,96 @@ from dataclasses import dataclass
 
 from companion.nav.params import NavParams
 
+Axes = tuple[float, float, float]
+
 
 @dataclass(frozen=True, slots=True)
 class NoiseLevel:
-    """PSDs for the filter (accel (m/s^2)^2/Hz, gyro rad^2/s) and the sample rate seen."""
+    """Per body axis (x, y, z) PSDs for the filter (accel (m/s^2)^2/Hz, gyro rad^2/s) and the
+    sample rate seen."""
 
-    accel_psd: float
-    gyro_psd: float
+    accel_psd: Axes
+    gyro_psd: Axes
     rate_hz: float
 
 
 RATE_MAX_DT_S = 1.0  # a longer interval is an outage, not the sample rate
 
 
+def _axes(value: float) -> Axes:
+    return (value, value, value)
+
+
+def _max(*levels: Axes) -> Axes:
+    return tuple(max(axis) for axis in zip(*levels, strict=True))  # type: ignore[return-value]
+
+
+class _Blocks:
+    """Means of consecutive blocks of samples (each at least ``block_s`` long) and the sums of
+    the squared differences of consecutive block means, per axis."""
+
+    def __init__(self, block_s: float) -> None:
+        self.block_s = block_s
+        self._prev: tuple[list[float], list[float]] | None = None
+        self._clear_block()
+        self.clear_sums()
+
+    def _clear_block(self) -> None:
+        self._sum_a = [0.0, 0.0, 0.0]
+        self._sum_g = [0.0, 0.0, 0.0]
+        self._count = 0
+        self._dur_s = 0.0
+
+    def clear_sums(self) -> None:
+        self.sq_a = [0.0, 0.0, 0.0]
+        self.sq_g = [0.0, 0.0, 0.0]
+        self.n = 0
+        self.dur_s = 0.0  # total length of the differenced blocks
+
+    def break_chain(self) -> None:
+        """A gap or a repeat: no difference across it."""
+        self._prev = None
+        self._clear_block()
+
+    def add(self, dt_s: float, accel: tuple[float, ...], gyro: tuple[float, ...]) -> None:
+        for i in range(3):
+            self._sum_a[i] += accel[i]
+            self._sum_g[i] += gyro[i]
+        self._count += 1
+        self._dur_s += dt_s
+        if self._dur_s < self.block_s:
+            return
+        mean = ([v / self._count for v in self._sum_a], [v / self._count for v in self._sum_g])
+        if self._prev is not None:
+            for i in range(3):
+                self.sq_a[i] += (mean[0][i] - self._prev[0][i]) ** 2
+                self.sq_g[i] += (mean[1][i] - self._prev[1][i]) ** 2
+            self.n += 1
+            self.dur_s += self._dur_s
+        self._prev = mean
+        self._clear_block()
+
+    def psd(self) -> tuple[Axes, Axes]:
+        """(accel, gyro) PSD per axis: half the mean squared difference times the block length."""
+        scale = 0.5 * (self.dur_s / self.n) / self.n
+        return (tuple(v * scale for v in self.sq_a),  # type: ignore[return-value]
+                tuple(v * scale for v in self.sq_g))
+
+
 class ImuNoiseMonitor:
     """Feed every IMU sample; ``push`` returns a new ``NoiseLevel`` at the end of each window.
 
-    The level applied is the larger of this window's and the previous one's, so a rise in
-    vibration (throttle up) is covered from the window it shows in, and a fall is believed one
-    window later."""
+    The level applied is the larger of this window's and the previous one's, axis by axis, so a
+    rise in vibration (throttle up) is covered from the window it shows in, and a fall is
+    believed one window later."""
 
     def __init__(self, params: NavParams) -> None:
         self.params = params
-        self.level = NoiseLevel(params.accel_noise_psd, params.gyro_noise_psd, 0.0)
-        self._prev: tuple[float, float] = (params.accel_noise_psd, params.gyro_noise_psd)
+        self._floor = (_axes(params.accel_noise_psd), _axes(params.gyro_noise_psd))
+        self.level = NoiseLevel(*self._floor, 0.0)
+        self._prev: tuple[Axes, Axes] = self._floor
         self._last: tuple[float, tuple[float, ...], tuple[float, ...]] | None = None
+        self._blocks = _Blocks(params.imu_noise_block_s)
         self._reset_window(None)
 
     @property
@@ -68,10 +145,7 @@ class ImuNoiseMonitor:
         self._rate_dt = 0.0
         self._short_n = 0  # of those, the intervals within max_imu_gap_s
         self._short_dt = 0.0
-        self._n = 0
-        self._dt_sum = 0.0
-        self._sq_a = [0.0, 0.0, 0.0]
-        self._sq_g = [0.0, 0.0, 0.0]
+        self._blocks.clear_sums()
 
     def push(self, t_s: float, accel_mps2: tuple[float, ...], gyro_radps: tuple[float, ...]
              ) -> NoiseLevel | None:
@@ -87,41 +161,31 @@ class ImuNoiseMonitor:
                 self._short_n += 1
                 self._short_dt += dt
         if not 0.0 < dt <= self.params.max_imu_gap_s:  # a gap or a repeat: no difference
+            self._blocks.break_chain()
             return self._slow_window(t_s)
-        for i in range(3):
-            self._sq_a[i] += (accel_mps2[i] - last[1][i]) ** 2
-            self._sq_g[i] += (gyro_radps[i] - last[2][i]) ** 2
-        self._n += 1
-        self._dt_sum += dt
-        if t_s - self._t0 < self.params.imu_noise_window_s or self._n < 10:
+        self._blocks.add(dt, accel_mps2, gyro_radps)
+        if t_s - self._t0 < self.params.imu_noise_window_s or self._blocks.n < 10:
             return None
-        est = self._estimate()
-        p = self.params
-        self.level = NoiseLevel(max(p.accel_noise_psd, est[0], self._prev[0]),
-                                max(p.gyro_noise_psd, est[1], self._prev[1]), self.rate_hz)
+        est = self._blocks.psd()
+        self.level = NoiseLevel(_max(self._floor[0], est[0], self._prev[0]),
+                                _max(self._floor[1], est[1], self._prev[1]), self.rate_hz)
         self._prev = est
         self._reset_window(t_s)
         return self.level
 
-    def _estimate(self) -> tuple[float, float]:
-        """(accel, gyro) PSD of the window so far: half the mean squared difference times dt."""
-        mean_dt = self._dt_sum / self._n
-        return (0.5 * sum(self._sq_a) / 3.0 / self._n * mean_dt,
-                0.5 * sum(self._sq_g) / 3.0 / self._n * mean_dt)
-
     @property
     def measured(self) -> bool:
         """At least one window, or 10 differences of the first: ``current`` is from the data."""
-        return self.level.rate_hz > 0.0 or self._n >= 10
+        return self.level.rate_hz > 0.0 or self._blocks.n >= 10
 
     def current(self) -> NoiseLevel:
         """The level to start a filter with: the last window's, or before the first window
         ends, the window so far (from 10 differences), so a filter started early does not
         take a vibrating IMU for a Table 1 one."""
-        if self.level.rate_hz > 0.0 or self._n < 10:
+        if self.level.rate_hz > 0.0 or self._blocks.n < 10:
             return self.level
-        est, p = self._estimate(), self.params
-        return NoiseLevel(max(p.accel_noise_psd, est[0]), max(p.gyro_noise_psd, est[1]),
+        est = self._blocks.psd()
+        return NoiseLevel(_max(self._floor[0], est[0]), _max(self._floor[1], est[1]),
                           self.rate_hz)
 
     def _slow_window(self, t_s: float) -> NoiseLevel | None:

@@ -66,6 +66,11 @@ class NavParams:
                                              "themselves (vibration, and the change between "
                                              "point samples), never below the configured PSDs")
     imu_noise_window_s: float = option(2.0, "window of that measurement (s)", gt=0)
+    imu_noise_block_s: float = option(0.016, "samples are averaged over blocks at least this "
+                                             "long before differencing, so noise correlated "
+                                             "over a few samples (an autopilot's averaged "
+                                             "IMU messages) counts at its low-frequency level "
+                                             "(s; one sample at 62 Hz and slower)", min=0)
     strapdown_min_rate_hz: float = option(20.0, "an IMU slower than this is not integrated: "
                                                 "the filter does not start and says why (Hz)",
                                           min=0)

@@ -11,6 +11,7 @@ from companion.nav.earth import geodetic_offset_ned_m
 from companion.nav.filter import NavFilter
 from companion.nav.kalman import innovation_stats, joseph_update
 from companion.nav.params import NavParams
+from companion.nav.rotations import euler_to_quat
 from companion.types import GnssFix, ImuSample, VisionFix
 
 GNSS_EVERY = 20  # 5 Hz GNSS with the 100 Hz test IMU
@@ -366,3 +367,25 @@ def test_ground_point_fix_between_imu_samples_is_predicted_at_its_stamp() -> Non
     result = f.update_vision(fix)
     assert result.accepted
     assert np.abs(result.innovation[:2]).max() < 0.05  # 1.8 m without the rotation term
+
+
+def test_per_axis_imu_noise_is_resolved_through_the_attitude() -> None:
+    """Gyro noise on the body x (roll) axis only, heading east: the attitude variance grows
+    about east, not north; turned to north, about north. Equal PSDs keep Q constant."""
+    def grown(yaw_rad: float, gyro_psd: tuple[float, float, float]) -> np.ndarray:
+        f = NavFilter(NavParams())
+        f.initialize(0.0, math.radians(47.0), math.radians(-97.0), 300.0, np.zeros(3),
+                     euler_to_quat(0.0, 0.0, yaw_rad), p0=np.diag(np.full(15, 1e-12)))
+        f.set_imu_noise((1e-6,) * 3, gyro_psd)
+        for k in range(1, 101):
+            assert f.predict(ImuSample(k * 0.01, np.array([0.0, 0.0, -9.80]), np.zeros(3),
+                                       0.01))
+        f.state()
+        return np.diag(f.p)[6:9]
+
+    east = grown(math.pi / 2, (1e-4, 1e-10, 1e-10))
+    north = grown(0.0, (1e-4, 1e-10, 1e-10))
+    assert east[1] == pytest.approx(1e-4 * 1.0, rel=0.05) and east[0] < 1e-3 * east[1]
+    assert north[0] == pytest.approx(1e-4 * 1.0, rel=0.05) and north[1] < 1e-3 * north[0]
+    same = grown(math.pi / 2, (1e-4,) * 3)
+    assert same == pytest.approx(np.full(3, 1e-4), rel=0.05)
