@@ -14,6 +14,7 @@ hear; EKF3 says "is using external nav" / "is using GPS". PX4 SIH: ``SIM_GPS_USE
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -36,6 +37,9 @@ from companion.service.config import ServiceConfig
 # 4.7-dev) after it was taken, and GPS_RAW_INT is stamped on delivery
 ARDUPILOT_GNSS_LAG_S = 0.1
 PX4_SIH_IMU_RATE_HZ = 250.0  # IMU_INTEG_RATE of the SIH airframes (read back from the ULog)
+# EKF2's roll and pitch on SIH's in-flight IMU: 2.76 deg RMS tilt off the truth
+# (tools/px4_sih_imu.py; docs/sitl.md), about 2 deg per axis
+PX4_SIH_ATTITUDE_SIGMA_RAD = math.radians(2.0)
 PX4_IMU_MESSAGES = ("SCALED_IMU", "HIGHRES_IMU")
 PX4_SATELLITES = 10  # SIM_GPS_USED default: below 4 the simulated receiver has no fix
 OnPose = Callable[[Pose], None] | None
@@ -166,10 +170,14 @@ class Px4Sih:
         30-50 Hz), as config/px4.toml. SCALED_IMU before HIGHRES_IMU: both are vehicle_imu,
         but HIGHRES_IMU has EKF2's accelerometer and gyro bias estimates taken off (PX4's
         HIGHRES_IMU stream), and EKF2 re-estimates them from what it fuses, companion's output
-        in the jam: the IMU companion integrates would carry its own errors back."""
+        in the jam: the IMU companion integrates would carry its own errors back. EKF2's
+        attitude on this IMU is fused with the error it has here (``nav.attitude_sigma_rad``),
+        not the 0.3 deg of an autopilot on a real MEMS IMU: at 0.3 deg companion's tilt took
+        EKF2's error on with a tenth of its variance (tilt NEES 8 in the climb)."""
         return replace(cfg, link=replace(cfg.link, imu_rate_hz=PX4_SIH_IMU_RATE_HZ,
                                          imu_candidates=PX4_IMU_MESSAGES),
-                       output=replace(cfg.output, rate_hz=30.0))
+                       output=replace(cfg.output, rate_hz=30.0),
+                       nav=replace(cfg.nav, attitude_sigma_rad=PX4_SIH_ATTITUDE_SIGMA_RAD))
 
     def settle(self, gcs: Gcs) -> None:
         """Nothing to wait for beyond the estimate agreeing with truth."""
