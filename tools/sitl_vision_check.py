@@ -6,7 +6,13 @@ between, spoof, landing):
   the error of the ground point on the optical axis, which is what the filter fuses and which
   does not depend on the prior (docs/vision.md): the matcher's own accuracy;
 * companion's recorded states: horizontal error, tilt error (angle between the true and the
-  estimated body z axes) and the filter's own roll/pitch 1-sigma.
+  estimated body z axes) and the filter's own roll/pitch 1-sigma;
+* the IMU against the truth (``imu_*``): the gyro's per-axis noise PSD as companion measures it
+  (``companion.nav.imunoise``, median over its windows) with and without its 16 ms blocks, and
+  the accelerometer's horizontal error: its specific force turned to NED by the true attitude,
+  minus the truth's own (the second derivative of a quadratic fitted to the true track over each
+  4 s, less gravity), the median over the phase's windows. An error there the filter's bias
+  model does not allow for shows as a tilt error (it cannot tell the two apart without one).
 
     python tools/sitl_vision_check.py REC/SESSION [--json out.json]     # a few seconds
 """
@@ -25,6 +31,8 @@ from scipy.spatial.transform import Rotation
 from companion.loopback.sitl_flight import TRUTH_FILE
 from companion.nav.earth import offset_ne_m
 from companion.nav.errormodel import ATT
+from companion.nav.imunoise import ImuNoiseMonitor
+from companion.nav.params import NavParams
 from companion.replay.recording import pipeline_events, recorded_states
 
 Z_BODY = np.array([0.0, 0.0, 1.0])
@@ -66,6 +74,38 @@ def fix_errors_m(truth: Truth, fix: object) -> tuple[float, float] | None:
             float(np.hypot(*(fix_ground_ne_m - true_ground_ne_m))))
 
 
+ACCEL_WINDOW_S = 4.0
+
+
+def gyro_psd(imu: np.ndarray, block_s: float) -> list[float] | None:
+    """Median per-axis gyro PSD (rad^2/s) of companion's IMU noise monitor over ``imu`` rows
+    (t, ax, ay, az, gx, gy, gz)."""
+    monitor = ImuNoiseMonitor(NavParams(imu_noise_block_s=block_s, gyro_noise_psd=1e-12))
+    levels = [lv.gyro_psd for row in imu
+              if (lv := monitor.push(row[0], tuple(row[1:4]), tuple(row[4:7]))) is not None]
+    return [float(f"{v:.2g}") for v in np.median(levels, axis=0)] if levels else None
+
+
+def accel_error_mps2(truth: Truth, imu: np.ndarray) -> list[float]:
+    """Horizontal IMU specific-force error against the truth per ``ACCEL_WINDOW_S`` window."""
+    out = []
+    lat0, lon0 = truth.latlon_deg[0]
+    ne = np.array([offset_ne_m(la, lo, lat0, lon0, 0.0) for la, lo in truth.latlon_deg])
+    t = imu[0, 0] if len(imu) else math.inf
+    while len(imu) and t + ACCEL_WINDOW_S <= imu[-1, 0]:
+        w = (truth.t_s >= t) & (truth.t_s < t + ACCEL_WINDOW_S)
+        rows = imu[(imu[:, 0] >= t) & (imu[:, 0] < t + ACCEL_WINDOW_S)]
+        t += ACCEL_WINDOW_S
+        if w.sum() < 10 or len(rows) < 10:
+            continue
+        tc = float(np.mean(truth.t_s[w]))
+        a_ne = [2.0 * np.polyfit(truth.t_s[w] - tc, ne[w, k], 2)[0] for k in range(2)]
+        f_ned = np.mean([truth.rot_nb[truth.pose_index(r[0])].apply(r[1:4]) for r in rows],
+                        axis=0)
+        out.append(float(np.hypot(f_ned[0] - a_ne[0], f_ned[1] - a_ne[1])))
+    return out
+
+
 def phases(mission: dict) -> dict[str, tuple[float, float]]:
     end_s = mission["landed_s"]
     jam, spoof = mission["jam_s"] + [end_s], mission["spoof_s"] + [end_s]
@@ -90,7 +130,10 @@ def _median(x: list[float]) -> float | None:
 def check(session: Path) -> dict[str, dict]:
     doc = json.loads((session / TRUTH_FILE).read_text())
     truth = Truth(doc)
-    fixes = [e.payload for e in pipeline_events(session) if e.kind == "vision" and e.payload.ok]
+    events = list(pipeline_events(session))
+    fixes = [e.payload for e in events if e.kind == "vision" and e.payload.ok]
+    imu = np.array([(e.payload.t_s, *e.payload.accel_mps2, *e.payload.gyro_radps)
+                    for e in events if e.kind == "imu"]).reshape(-1, 7)
     fix_rows = [(f.t_s, e) for f in fixes if (e := fix_errors_m(truth, f)) is not None]
     state_rows = []
     for s in recorded_states(session):
@@ -114,6 +157,12 @@ def check(session: Path) -> dict[str, dict]:
             "position_rms_m": _rms([r[1] for r in st]),
             "tilt_err_rms_deg": _rms([r[2] for r in st]),
             "filter_tilt_sigma_median_deg": _median([r[3] for r in st]),
+        }
+        rows = imu[(imu[:, 0] >= a) & (imu[:, 0] < b)]
+        out[name] |= {
+            "imu_gyro_psd_single_radps2": gyro_psd(rows, 0.0),
+            "imu_gyro_psd_blocks_radps2": gyro_psd(rows, NavParams().imu_noise_block_s),
+            "imu_accel_horizontal_err_median_mps2": _median(accel_error_mps2(truth, rows)),
         }
     return out
 

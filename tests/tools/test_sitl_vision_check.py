@@ -35,3 +35,15 @@ def test_a_tilted_prior_moves_the_camera_fix_and_not_its_ground_point(tool):
     assert camera_m == pytest.approx(300.0 * math.tan(roll_rad), rel=1e-3)
     assert ground_point_m < 0.05
     assert tool.fix_errors_m(truth, VisionFix(12.0, True, lat0, lon0)) is None  # no truth there
+
+
+def test_an_accelerometer_error_shows_against_the_true_track(tool):
+    """Truth: level and still for 8 s; an IMU reading 0.3 m/s^2 forward (north, heading 0)
+    that the track does not show is a 0.3 m/s^2 horizontal error in both 4 s windows."""
+    lat0, lon0 = 47.0, -99.0
+    t_s = np.arange(0.0, 8.0, 0.04)
+    truth = tool.Truth({"truth_t_s": list(t_s), "truth_latlon_deg": [[lat0, lon0]] * len(t_s),
+                        "poses": [[t, lat0, lon0, 800.0, 0.0, 0.0, 0.0] for t in t_s]})
+    imu = np.array([(t, 0.3, 0.0, -9.81, 0.0, 0.0, 0.0) for t in np.arange(0.0, 8.01, 0.004)])
+    errors = tool.accel_error_mps2(truth, imu)
+    assert len(errors) == 2 and errors == pytest.approx([0.3, 0.3], abs=1e-6)
