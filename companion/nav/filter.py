@@ -305,11 +305,22 @@ class NavFilter:
         return gap
 
     def _coast_gap(self, gap: ImuGap) -> None:
-        """Bridge an IMU outage: position dead-reckoned at constant velocity, P grown over it."""
+        """Bridge an IMU outage, P grown over it: up to ``imu_gap_hold_max_s`` with the last
+        rates and specific force held (``Strapdown.bridge``), P opened by their unknown change
+        over the gap (a change growing linearly across it moves the attitude and velocity by
+        half the change times the gap); a longer one dead-reckoned at constant velocity and
+        attitude."""
         self._history.record(gap)
         self._propagate_p()
         self._propagate_p_over(gap.gap_s, self._f_ned)
-        self.ins.coast(gap.gap_s)
+        p = self.params
+        if gap.gap_s <= p.imu_gap_hold_max_s:
+            self.ins.bridge(gap.gap_s)
+            half_s = 0.5 * gap.gap_s
+            self.p[ATT, ATT] += np.eye(3) * (p.imu_gap_rate_sigma_radps * half_s) ** 2
+            self.p[VEL, VEL] += np.eye(3) * (p.imu_gap_accel_sigma_mps2 * half_s) ** 2
+        else:
+            self.ins.coast(gap.gap_s)
         self.t = gap.t_s
         self._last_p_t = gap.t_s
         self._new_epoch()

@@ -114,6 +114,15 @@ class NavParams:
     max_imu_gap_s: float = option(0.1, "a longer IMU gap resets the time base (the gap is "
                                        "coasted); a measurement further ahead of the INS is "
                                        "rejected (s)", gt=0)
+    imu_gap_hold_max_s: float = option(1.0, "an IMU gap longer than max_imu_gap_s but up to "
+                                            "this is bridged holding the last rates and "
+                                            "specific force; a longer one is coasted at "
+                                            "constant velocity and attitude (s)", min=0)
+    imu_gap_rate_sigma_radps: float = option(0.2, "1-sigma change of the body rates during a "
+                                                  "bridged gap: the held rotation's error "
+                                                  "(rad/s)", min=0)
+    imu_gap_accel_sigma_mps2: float = option(1.0, "1-sigma change of the specific force during "
+                                                  "a bridged gap (m/s^2)", min=0)
     max_accel_mps2: float = option(16.0 * G0_MPS2, "IMU samples with a specific force component "
                                                    "above this are rejected (m/s^2; 16 g)", gt=0)
     max_gyro_radps: float = option(35.0, "IMU samples with an angular rate component above this "

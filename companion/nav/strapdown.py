@@ -31,7 +31,7 @@ _OM = earth.OMEGA_IE_RADPS
 class Strapdown:
     """Nominal INS state (position, velocity, attitude) and its IMU-rate integration."""
 
-    __slots__ = ("dth_prev", "dv_prev", "h", "lat", "lon", "q", "v", "w_body")
+    __slots__ = ("dth_prev", "dv_prev", "f_body", "h", "lat", "lon", "q", "v", "w_body")
 
     def __init__(
         self, lat_rad: float, lon_rad: float, height_m: float, vel_ned_mps, q_nb
@@ -46,16 +46,17 @@ class Strapdown:
         self.dth_prev = (0.0, 0.0, 0.0)
         self.dv_prev = (0.0, 0.0, 0.0)
         self.w_body = (0.0, 0.0, 0.0)  # last bias-corrected angular rate, for lever arms
+        self.f_body = (0.0, 0.0, 0.0)  # last bias-corrected specific force, to bridge a gap
 
     # --- snapshots (for the delayed-measurement history) ---
     def snapshot(self) -> tuple:
         return (self.lat, self.lon, self.h, tuple(self.v), tuple(self.q),
-                self.dth_prev, self.dv_prev, self.w_body)
+                self.dth_prev, self.dv_prev, self.w_body, self.f_body)
 
     def restore(self, s: tuple) -> None:
         self.lat, self.lon, self.h = s[0], s[1], s[2]
         self.v, self.q = list(s[3]), list(s[4])
-        self.dth_prev, self.dv_prev, self.w_body = s[5], s[6], s[7]
+        self.dth_prev, self.dv_prev, self.w_body, self.f_body = s[5], s[6], s[7], s[8]
 
     # --- views ---
     def vel_ned(self) -> np.ndarray:
@@ -76,6 +77,17 @@ class Strapdown:
         self.lat += vn * dt / (r_n + self.h)
         self.dth_prev = self.dv_prev = (0.0, 0.0, 0.0)  # no coning/sculling across the gap
 
+    def bridge(self, dt: float) -> tuple[float, float, float]:
+        """Hold the last rates and specific force across an IMU outage: one rectangle-rule
+        step over it, with no coning or sculling across it (they need both neighbours). A
+        vehicle turning at 50 deg/s through a 0.12 s loss of PX4's IMU stream otherwise came
+        out of it 6 deg off in heading (``coast``), past the matcher's heading search."""
+        (wx, wy, wz), (fx, fy, fz) = self.w_body, self.f_body
+        self.dth_prev = self.dv_prev = (0.0, 0.0, 0.0)
+        out = self.step((wx * dt, wy * dt, wz * dt), (fx * dt, fy * dt, fz * dt), dt)
+        self.dth_prev = self.dv_prev = (0.0, 0.0, 0.0)
+        return out
+
     def step(self, dth: tuple[float, float, float], dv: tuple[float, float, float],
              dt: float) -> tuple[float, float, float]:
         """Integrate one interval; returns the specific-force increment resolved in NED (m/s)."""
@@ -86,6 +98,7 @@ class Strapdown:
         self.dth_prev, self.dv_prev = dth, dv
         inv_dt = 1.0 / dt
         self.w_body = (ax * inv_dt, ay * inv_dt, az * inv_dt)
+        self.f_body = (ux * inv_dt, uy * inv_dt, uz * inv_dt)
         # coning-corrected rotation vector alpha = dth + dth_prev x dth / 12
         bx = ax + (py * az - pz * ay) / 12.0
         by = ay + (pz * ax - px * az) / 12.0

@@ -208,6 +208,33 @@ def test_imu_gap_resets_time_base_and_grows_p() -> None:
     assert f.predict(ImuSample(2.01, acc, np.zeros(3), 0.01))  # runs on from the new base
 
 
+def test_a_short_imu_gap_in_a_turn_holds_the_rates() -> None:
+    """PX4 SIH's IMU stream lost 0.12 s in a 50 deg/s turn (docs/sitl.md): coasted at a fixed
+    attitude the heading came out 6 deg off, past the matcher's heading search. Bridged with
+    the held rate it is right, and P has opened by the held rate's possible change."""
+    yaw_rate = math.radians(50.0)
+    f = NavFilter(NavParams(max_imu_gap_s=0.1))
+    f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    acc, gyro = np.array([0.0, 0.0, -9.81]), np.array([0.0, 0.0, yaw_rate])
+    for k in range(1, 101):
+        assert f.predict(ImuSample(k * 0.004, acc, gyro, 0.004))
+    sigma_yaw_before = math.sqrt(f.state().cov[8, 8])
+    assert not f.predict(ImuSample(0.4 + 0.12, acc, gyro, 0.004))  # the gap
+    assert f.counters["imu_gap_reset"] == 1
+    state = f.state()
+    assert math.degrees(state.euler_rad[2]) == pytest.approx(math.degrees(yaw_rate * 0.52),
+                                                             abs=0.05)
+    # 0.2 rad/s x 0.06 s = 0.69 deg added in quadrature
+    assert math.degrees(math.sqrt(state.cov[8, 8] - sigma_yaw_before**2)) == pytest.approx(
+        0.69, abs=0.05)
+    long_gap = NavFilter(NavParams(max_imu_gap_s=0.1, imu_gap_hold_max_s=0.1))
+    long_gap.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    assert long_gap.predict(ImuSample(0.004, acc, gyro, 0.004))
+    assert not long_gap.predict(ImuSample(0.124, acc, gyro, 0.004))
+    assert math.degrees(long_gap.state().euler_rad[2]) == pytest.approx(
+        math.degrees(yaw_rate * 0.004), abs=0.01)  # beyond imu_gap_hold_max_s: held attitude
+
+
 def test_increments_entry_rejects_like_rates() -> None:
     f = NavFilter()
     f.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
