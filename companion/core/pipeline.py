@@ -9,6 +9,7 @@ ahead of the state), re-starts a diverged filter, and counts every reset in ``re
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import Counter, deque
 from collections.abc import Iterable, Iterator
@@ -26,6 +27,7 @@ from companion.nav.filter import NavFilter
 from companion.nav.imunoise import ImuNoiseMonitor
 from companion.nav.kalman import UpdateResult
 from companion.nav.params import NavParams
+from companion.nav.readmission import Refusal, VisionReadmission
 from companion.types import Event, GnssFix, ImuSample, NavState, SpeedSample, VisionFix
 
 GNSS_HOLD_MAX_S = 1.0  # a fix further than this ahead of the IMU is fused at once (clock trouble)
@@ -33,6 +35,8 @@ GNSS_UNBLOCK_FIXES = 10  # consecutive fixes consistent with the solution before
 GNSS_AGREE_D2 = float(chi2.ppf(0.999, 2))
 REPOSITION_VEL_VAR_M2PS2 = 1.0  # velocity variance added on a reposition (the INS drifted)
 ATTITUDE_REJECTS_TO_INFLATE = 3  # consecutive refusals of the autopilot's attitude: the INS is off
+
+log = logging.getLogger(__name__)
 
 
 # the methods whose calls are recorded as events (and so may be replayed)
@@ -69,6 +73,7 @@ class Pipeline:
         self._last_attitude_t_s = -math.inf
         self._attitude_rejects = 0
         self._noise = ImuNoiseMonitor(self.params)
+        self._vision_refusals = VisionReadmission(self.params)
         self.started_how = ""
         self.reset_reason = ""  # why the filter was dropped, until it starts again
         self.gnss_blocked = ""  # why GNSS is not fused (vision disagreed), empty when trusted
@@ -194,11 +199,34 @@ class Pipeline:
             self.counters[f"vision_nofix_{fix.reason or 'unknown'}"] += 1
             return False
         result = self.filter.update_vision(fix)
+        if result.reason == "vision_gate":
+            result = self._readmit_vision(fix, result)
         key = "vision_accepted" if result.accepted else f"vision_rejected_{result.reason}"
         self.counters[key] += 1
         if result.accepted:
             self.last_vision_ok_t_s = max(self.last_vision_ok_t_s, fix.t_s)
+            self._vision_refusals.clear()
         return bool(result.accepted)
+
+    def _readmit_vision(self, fix: VisionFix, refused: UpdateResult) -> UpdateResult:
+        """A fix the gate refused: when enough refused fixes agree with one another
+        (``companion.nav.readmission``), the INS is the one that is off; its horizontal position
+        and velocity variances are opened by what they say and this fix is fused."""
+        r_ne_m2 = np.asarray(fix.cov_neh, dtype=float)[:2, :2]
+        if not np.all(np.isfinite(r_ne_m2)):  # the filter's own fallback (optical.vision_model)
+            r_ne_m2 = np.eye(2) * self.params.optical_pos_var_m2
+        verdict = self._vision_refusals.refused(
+            Refusal(fix.t_s, np.asarray(refused.innovation[:2], dtype=float), r_ne_m2))
+        if verdict is None:
+            return refused
+        result = self.filter.readmit_vision(fix, verdict.pos_var_m2, verdict.vel_var_m2ps2)
+        self.counters["vision_inflated"] += 1
+        log.warning("vision re-admitted at t=%.2f: %d of %d refused fixes agree, the INS off by "
+                    "%.1f m drifting %.2f m/s (position variance + %.0f m^2); fix %s", fix.t_s,
+                    verdict.agreeing, verdict.window, math.sqrt(verdict.pos_var_m2),
+                    math.sqrt(verdict.vel_var_m2ps2), verdict.pos_var_m2,
+                    "fused" if result.accepted else f"still refused ({result.reason})")
+        return result
 
     def speed(self, sample: SpeedSample) -> bool:
         """A wheel speed (ground vehicles), fused at its own time; True if accepted."""
@@ -278,6 +306,7 @@ class Pipeline:
         f.initialize(f.t, new_lat, new_lon, nav.height_m, nav.vel_ned_mps, nav.q_nb, p0=p0)
         f.ba, f.bg = ba, bg
         self._pending_gnss.clear()
+        self._vision_refusals.clear()
         self.reset_counter += 1
         self.counters[f"reposition_{reason}"] += 1
 
@@ -290,6 +319,7 @@ class Pipeline:
         self.filter = None
         self.reset_reason = reason
         self._pending_gnss.clear()
+        self._vision_refusals.clear()
         self.gnss_blocked = ""
         self.initializer = Initializer(self.init_cfg)
         self.initializer.status = f"waiting for GNSS (reset: {reason})"
@@ -361,6 +391,8 @@ class Pipeline:
         flags, followed, back = integrity.flags, integrity.inconsistencies, integrity.readmissions
         result = self.filter.update_gnss(fix)
         self.counters["gnss_accepted" if result.accepted else f"gnss_rejected_{result.reason}"] += 1
+        if result.accepted:  # the INS no longer coasts: refused fixes are the service's question
+            self._vision_refusals.clear()
         # kept here as well: a reset drops the filter and its own counts
         if integrity.flags > flags:
             self.counters["gnss_spoof_suspected"] += 1

@@ -115,6 +115,20 @@ class Fused:
     admission: Admission | None = None  # GNSS only
 
 
+@dataclass(frozen=True, slots=True)
+class OpenedFix:
+    """A vision fix fused after the INS's horizontal position and velocity variances were opened
+    (``NavFilter.readmit_vision``); kept in the history as one, so a replay opens them again."""
+
+    fix: VisionFix
+    pos_var_m2: float  # added to the north and east position variances
+    vel_var_m2ps2: float  # added to the north and east velocity variances
+
+    @property
+    def t_s(self) -> float:
+        return self.fix.t_s
+
+
 class NavFilter:
     """The navigation filter; see the module docstring for the algorithm."""
 
@@ -501,6 +515,19 @@ class NavFilter:
         self.p[ATT, ATT] += np.eye(3) * var_rad2
         self._count("attitude_inflated")
 
+    def readmit_vision(self, fix: VisionFix, pos_var_m2: float, vel_var_m2ps2: float
+                       ) -> UpdateResult:
+        """Fuse ``fix`` at its own time after adding ``pos_var_m2`` to the north and east
+        position variances and ``vel_var_m2ps2`` to the north and east velocity variances: the
+        INS is known to be further off than P says (vision fixes it refused agreed with one
+        another, ``companion.nav.readmission``). Counted ``vision_inflated``."""
+        if not (math.isfinite(pos_var_m2) and math.isfinite(vel_var_m2ps2)
+                and pos_var_m2 > 0.0 and vel_var_m2ps2 >= 0.0):
+            raise ValueError(f"readmit_vision: needs a position variance > 0 and a velocity "
+                             f"variance >= 0, got {pos_var_m2!r}, {vel_var_m2ps2!r}")
+        return self._fuse(Source.VISION, OpenedFix(fix, pos_var_m2, vel_var_m2ps2),
+                          lambda z: optical.check_fix(z.fix))
+
     def update_vehicle(self, decision: vehicle.VehicleDecision) -> UpdateResult:
         """Apply the enabled ground-vehicle constraints for one epoch
         (``vehicle.constraint_models``). Each constraint is gated and counted on its own
@@ -570,6 +597,9 @@ class NavFilter:
         return self._aug.extend(model(x, z, self.params))
 
     def _apply_model(self, source: Source, z: Any) -> UpdateResult:
+        if isinstance(z, OpenedFix):
+            self._open_horizontal(z.pos_var_m2, z.vel_var_m2ps2)
+            z = z.fix
         try:
             m = self._measure(_MODELS[source], z)
         except Rejected as e:
@@ -626,6 +656,14 @@ class NavFilter:
         var = float(max(self.p[0, 0], self.p[1, 1]))
         if var < sigma_m * sigma_m:
             self.p = inflate_leading(self.p, 2, sigma_m * sigma_m / max(var, 1e-12))
+
+    def _open_horizontal(self, pos_var_m2: float, vel_var_m2ps2: float) -> None:
+        """Add the variances to the north and east position and velocity errors (a PSD
+        addition: P stays positive definite, its cross terms are kept)."""
+        for i, var in ((POS.start, pos_var_m2), (POS.start + 1, pos_var_m2),
+                       (VEL.start, vel_var_m2ps2), (VEL.start + 1, vel_var_m2ps2)):
+            self.p[i, i] += var
+        self._count("vision_inflated")
 
     def _realign(self, parts: list[Measurement], stats: list) -> UpdateResult:
         """Follow GNSS after an undecided inconsistency (``GnssIntegrity``, "Verdict"): the INS

@@ -189,6 +189,14 @@ class NavParams:
         finite=True)
     attitude_interval_s: float = option(0.2, "the autopilot's attitude is fused at most this "
                                              "often (s)", gt=0)
+    # vision fixes refused by an overconfident INS (companion.nav.readmission, docs/filter.md)
+    vision_readmit_fixes: int = option(
+        5, "refused vision fixes that must agree with one another (after the INS's own drift "
+           "between them) before the INS is judged off: its position and velocity variance is "
+           "opened and the fix fused (0 = never)", min=0)
+    vision_readmit_max_gap_s: float = option(
+        5.0, "refused vision fixes further apart than this (s) start a new run: the drift "
+             "model over the run holds for seconds", gt=0)
     # ground-vehicle constraints (companion.nav.aiding.vehicle, docs/filter.md); all off
     vehicle_nhc: bool = option(False, _GROUND_ONLY + "zero lateral and vertical velocity of the "
                                                      "constrained point (non-holonomic)")

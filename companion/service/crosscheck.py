@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
+from companion.nav.consensus import median_inliers
 from companion.nav.earth import offset_ne_m
 from companion.types import GnssFix, NavState, VisionFix
 
@@ -167,9 +168,9 @@ class GnssVisionCheck:
         their own independent covariance (the shared terms cancel in the difference): a false
         match 60 m off would move the mean of ten by 6 m on its own. A spoofer moves every
         pair, and with them the median."""
-        median = np.median([d for d, _, _ in self._pairs], axis=0)
-        return [(d, s, a) for d, s, a in self._pairs
-                if float((d - median) @ np.linalg.solve(s, d - median)) <= self.threshold]
+        keep = median_inliers(np.array([d for d, _, _ in self._pairs]),
+                              np.array([s for _, s, _ in self._pairs]), self.threshold)
+        return [pair for pair, ok in zip(self._pairs, keep, strict=True) if ok]
 
     def reset(self) -> None:
         self._pairs.clear()
