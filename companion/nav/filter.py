@@ -522,9 +522,9 @@ class NavFilter:
         INS is known to be further off than P says (vision fixes it refused agreed with one
         another, ``companion.nav.readmission``). Counted ``vision_inflated``."""
         if not (math.isfinite(pos_var_m2) and math.isfinite(vel_var_m2ps2)
-                and pos_var_m2 > 0.0 and vel_var_m2ps2 >= 0.0):
-            raise ValueError(f"readmit_vision: needs a position variance > 0 and a velocity "
-                             f"variance >= 0, got {pos_var_m2!r}, {vel_var_m2ps2!r}")
+                and pos_var_m2 >= 0.0 and vel_var_m2ps2 >= 0.0):
+            raise ValueError(f"readmit_vision: needs finite variances >= 0, got "
+                             f"{pos_var_m2!r}, {vel_var_m2ps2!r}")
         return self._fuse(Source.VISION, OpenedFix(fix, pos_var_m2, vel_var_m2ps2),
                           lambda z: optical.check_fix(z.fix))
 

@@ -3,9 +3,9 @@
 
 The flight: straight and level at 300 m above flat ground, GNSS until 20 s (then jammed), map
 fixes of the ground point at 2 Hz from 10 s, delivered 0.15 s late (so a re-admitted fix goes
-through the filter's rewind), none from 34 to 44 s. In that gap an upset the IMU model does not
-hold (1 s of 2 m/s^2 along the body x axis, at 35 s) leaves the INS 2 m/s and ~18 m off with a P
-that knows nothing of it: the gate then refuses the true fixes (issue 11's ArduPlane flight).
+through the filter's rewind), none from 34 to 45 s. In that gap an upset the IMU model does not
+hold (1 s of 3 m/s^2 along the body x axis, at 35 s) leaves the INS 3 m/s and ~28 m off with a
+P that knows nothing of it: the gate then refuses the true fixes (issue 11's ArduPlane flight).
 """
 
 from __future__ import annotations

@@ -66,3 +66,37 @@ def test_drift_rate_and_median_inliers():
     keep = median_inliers(np.array([[0.0, 0.0], [1.0, 0.0], [40.0, 0.0]]),
                           np.array([R_NE_M2] * 3), 13.8)
     assert keep.tolist() == [True, True, False]
+
+
+def test_an_opened_fix_is_opened_again_when_a_late_fix_rewinds_past_it(flight_120s):
+    """Fix A (stamped at 25.0 s) arrives after fix B (25.2 s), which was fused with the INS
+    opened: the rewind for A re-runs B with its opening, so the result equals fusing A then
+    B in stamp order (to 1e-9), and B's opening is counted once."""
+    from companion.nav.filter import NavFilter
+    from companion.types import VisionFix
+
+    def fix(t_s: float, rng) -> VisionFix:
+        g = flight_120s.gnss(t_s, rng, NavParams(gnss_pos_var_ned_m2=(4.0, 4.0, 1.0)))
+        return VisionFix(t_s, True, g.lat_deg, g.lon_deg, cov_neh=np.diag([4.0, 4.0, 1e-4]))
+
+    rng = np.random.default_rng(4)
+    fix_a, fix_b = fix(25.0, rng), fix(25.2, rng)
+    runs = []
+    for in_order in (True, False):
+        f = NavFilter(NavParams())
+        llh, vel = flight_120s.truth_at(0.0)
+        f.initialize(0.0, llh[0], llh[1], llh[2], vel, flight_120s.q_nb)
+        for k in range(2600):
+            f.predict(flight_120s.imu[k])
+            if k == 2520 and in_order:
+                assert f.update_vision(fix_a).accepted
+            if k == 2540:
+                assert f.readmit_vision(fix_b, 400.0, 1.0).accepted
+            if k == 2545 and not in_order:
+                assert f.update_vision(fix_a).accepted
+        runs.append(f)
+    a, b = (r.state() for r in runs)
+    assert abs(a.lat_deg - b.lat_deg) < 1e-11 and abs(a.lon_deg - b.lon_deg) < 1e-11
+    assert np.allclose(a.cov, b.cov, rtol=1e-9, atol=1e-15)
+    assert runs[1].counters["vision_inflated"] == runs[0].counters["vision_inflated"] == 1
+    assert runs[1].counters["vision_delayed"] == 2  # both late; B re-run for A, not recounted
