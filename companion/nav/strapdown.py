@@ -46,7 +46,8 @@ class Strapdown:
         self.dth_prev = (0.0, 0.0, 0.0)
         self.dv_prev = (0.0, 0.0, 0.0)
         self.w_body = (0.0, 0.0, 0.0)  # last bias-corrected angular rate, for lever arms
-        self.f_body = (0.0, 0.0, 0.0)  # last bias-corrected specific force, to bridge a gap
+        # last bias-corrected specific force, to bridge a gap (None: no sample integrated yet)
+        self.f_body: tuple[float, float, float] | None = None
 
     # --- snapshots (for the delayed-measurement history) ---
     def snapshot(self) -> tuple:
@@ -77,16 +78,19 @@ class Strapdown:
         self.lat += vn * dt / (r_n + self.h)
         self.dth_prev = self.dv_prev = (0.0, 0.0, 0.0)  # no coning/sculling across the gap
 
-    def bridge(self, dt: float) -> tuple[float, float, float]:
+    def bridge(self, dt: float) -> None:
         """Hold the last rates and specific force across an IMU outage: one rectangle-rule
         step over it, with no coning or sculling across it (they need both neighbours). A
         vehicle turning at 50 deg/s through a 0.12 s loss of PX4's IMU stream otherwise came
-        out of it 6 deg off in heading (``coast``), past the matcher's heading search."""
+        out of it 6 deg off in heading (``coast``), past the matcher's heading search. Before
+        any sample (a gap straight after the start) there is nothing to hold: ``coast``."""
+        if self.f_body is None:
+            self.coast(dt)
+            return
         (wx, wy, wz), (fx, fy, fz) = self.w_body, self.f_body
         self.dth_prev = self.dv_prev = (0.0, 0.0, 0.0)
-        out = self.step((wx * dt, wy * dt, wz * dt), (fx * dt, fy * dt, fz * dt), dt)
+        self.step((wx * dt, wy * dt, wz * dt), (fx * dt, fy * dt, fz * dt), dt)
         self.dth_prev = self.dv_prev = (0.0, 0.0, 0.0)
-        return out
 
     def step(self, dth: tuple[float, float, float], dv: tuple[float, float, float],
              dt: float) -> tuple[float, float, float]:

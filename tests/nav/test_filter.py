@@ -227,6 +227,12 @@ def test_a_short_imu_gap_in_a_turn_holds_the_rates() -> None:
     # 0.2 rad/s x 0.06 s = 0.69 deg added in quadrature
     assert math.degrees(math.sqrt(state.cov[8, 8] - sigma_yaw_before**2)) == pytest.approx(
         0.69, abs=0.05)
+    # a gap before any sample (ArduPlane SITL's stream, 0.31 s straight after a static start)
+    # has nothing to hold: bridged with no specific force it fell at 3 m/s
+    fresh = NavFilter(NavParams(max_imu_gap_s=0.1))
+    fresh.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    assert not fresh.predict(ImuSample(0.31, acc, np.zeros(3), 0.02))
+    assert np.abs(fresh.state().vel_ned_mps).max() < 1e-9
     long_gap = NavFilter(NavParams(max_imu_gap_s=0.1, imu_gap_hold_max_s=0.1))
     long_gap.initialize(0.0, 0.88, 0.53, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
     assert long_gap.predict(ImuSample(0.004, acc, gyro, 0.004))
