@@ -40,6 +40,9 @@ PX4_SIH_IMU_RATE_HZ = 250.0  # IMU_INTEG_RATE of the SIH airframes (read back fr
 # EKF2's roll and pitch on SIH's in-flight IMU: 2.76 deg RMS tilt off the truth
 # (tools/px4_sih_imu.py; docs/sitl.md), about 2 deg per axis
 PX4_SIH_ATTITUDE_SIGMA_RAD = math.radians(2.0)
+# SIH's GPS velocity is 0.083 / 0.085 m/s (1-sigma, N / E) off the true track, and its
+# GPS_RAW_INT says vel_acc 0.4 m/s (docs/sitl.md)
+PX4_SIH_GNSS_VEL_SIGMA_MPS = 0.09
 PX4_IMU_MESSAGES = ("SCALED_IMU", "HIGHRES_IMU")
 PX4_SATELLITES = 10  # SIM_GPS_USED default: below 4 the simulated receiver has no fix
 OnPose = Callable[[Pose], None] | None
@@ -173,11 +176,16 @@ class Px4Sih:
         in the jam: the IMU companion integrates would carry its own errors back. EKF2's
         attitude on this IMU is fused with the error it has here (``nav.attitude_sigma_rad``),
         not the 0.3 deg of an autopilot on a real MEMS IMU: at 0.3 deg companion's tilt took
-        EKF2's error on with a tenth of its variance (tilt NEES 8 in the climb)."""
+        EKF2's error on with a tenth of its variance (tilt NEES 8 in the climb). Likewise
+        SIH's GNSS velocity at what it is, not the 0.4 m/s its GPS_RAW_INT claims: at that
+        weight a spoofer moving the position and not the velocity passed as INS drift for
+        28-35 s."""
         return replace(cfg, link=replace(cfg.link, imu_rate_hz=PX4_SIH_IMU_RATE_HZ,
                                          imu_candidates=PX4_IMU_MESSAGES),
                        output=replace(cfg.output, rate_hz=30.0),
-                       nav=replace(cfg.nav, attitude_sigma_rad=PX4_SIH_ATTITUDE_SIGMA_RAD))
+                       nav=replace(cfg.nav, attitude_sigma_rad=PX4_SIH_ATTITUDE_SIGMA_RAD,
+                                   gnss_receiver_vel_sigma=False,
+                                   gnss_vel_var_m2ps2=PX4_SIH_GNSS_VEL_SIGMA_MPS**2))
 
     def settle(self, gcs: Gcs) -> None:
         """Nothing to wait for beyond the estimate agreeing with truth."""

@@ -428,7 +428,11 @@ class NavFilter:
     # ------------------------------------------------------------------ updates
     def update_gnss(self, fix: GnssFix) -> UpdateResult:
         """Fuse a GNSS position (3) and, when finite, velocity (3), each with its own gate; a
-        fix the barometer contradicts is de-weighted first (``_baro_weighed``)."""
+        fix the barometer contradicts is de-weighted first (``_baro_weighed``). Without
+        ``gnss_receiver_vel_sigma`` the receiver's velocity accuracy is set aside for the
+        configured one, here, before any check or test uses it."""
+        if not self.params.gnss_receiver_vel_sigma and math.isfinite(fix.sigma_vel_mps):
+            fix = replace(fix, sigma_vel_mps=math.nan)
         try:
             gnss.check_fix(fix)
         except Rejected as e:  # the reason _fuse would give, checked once

@@ -42,6 +42,11 @@ class NavParams:
     gnss_vel_var_m2ps2: float = option(2.5e-3, "GNSS velocity noise variance per axis ((m/s)^2; "
                                                "Table 1), where the receiver reports no finite "
                                                "sigma", gt=0)
+    gnss_receiver_vel_sigma: bool = option(True, "use the receiver's own velocity accuracy "
+                                                 "(GPS_RAW_INT vel_acc, DataFlash GPA SAcc) where "
+                                                 "it reports one; false: gnss_vel_var_m2ps2 "
+                                                 "always, for a receiver (or simulator) whose "
+                                                 "report is known to be wrong")
     optical_heading_var_rad2: float = option(1.225e-5, "optical heading noise variance (rad^2; "
                                                        "Table 1 v7), for a vision fix that carries "
                                                        "no finite covariance", gt=0)

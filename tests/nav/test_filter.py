@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -422,3 +424,22 @@ def test_per_axis_imu_noise_is_resolved_through_the_attitude() -> None:
     assert north[0] == pytest.approx(1e-4 * 1.0, rel=0.05) and north[1] < 1e-3 * north[0]
     same = grown(math.pi / 2, (1e-4,) * 3)
     assert same == pytest.approx(np.full(3, 1e-4), rel=0.05)
+
+
+def test_the_receivers_velocity_accuracy_can_be_set_aside(flight_120s) -> None:
+    """PX4 SIH's GPS_RAW_INT says vel_acc 0.4 m/s for a velocity 0.085 m/s off the truth: with
+    ``gnss_receiver_vel_sigma`` off, the configured variance weighs it, and a 0.3 m/s velocity
+    error shows (NIS / dof 0.3^2 / 0.09^2 = 11 against 0.56 at the receiver's word)."""
+    rng = np.random.default_rng(7)
+    f = start(flight_120s)
+    fly(f, flight_120s, 0, 1000, rng)
+    nis = {}
+    for own in (True, False):
+        g = copy.deepcopy(f)
+        g.params = dataclasses.replace(g.params, gnss_receiver_vel_sigma=own,
+                                       gnss_vel_var_m2ps2=0.09**2)
+        fix = flight_120s.gnss(g.t, rng, g.params, vel_offset_mps=np.array([0.3, 0.0, 0.0]))
+        fix = dataclasses.replace(fix, sigma_vel_mps=0.4)
+        result = g.update_gnss(fix)
+        nis[own] = next(p.nis / p.dof for p in result.parts if p.kind == "gnss_vel")
+    assert nis[True] < 1.5 and nis[False] > 4.0 * nis[True]
