@@ -100,8 +100,8 @@ def accel_error_mps2(truth: Truth, imu: np.ndarray) -> list[float]:
             continue
         tc = float(np.mean(truth.t_s[w]))
         a_ne = [2.0 * np.polyfit(truth.t_s[w] - tc, ne[w, k], 2)[0] for k in range(2)]
-        f_ned = np.mean([truth.rot_nb[truth.pose_index(r[0])].apply(r[1:4]) for r in rows],
-                        axis=0)
+        k = np.clip(np.searchsorted(truth.pose_t_s, rows[:, 0]), 0, len(truth.pose_t_s) - 1)
+        f_ned = truth.rot_nb[k].apply(rows[:, 1:4]).mean(axis=0)
         out.append(float(np.hypot(f_ned[0] - a_ne[0], f_ned[1] - a_ne[1])))
     return out
 

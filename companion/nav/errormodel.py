@@ -163,13 +163,11 @@ def discretize_q(
 
 
 def state_noise_psd(params: NavParams, accel_psd: AxisPsd | None = None,
-                    gyro_psd: AxisPsd | None = None, c_nb: np.ndarray | None = None
-                    ) -> np.ndarray:
-    """Q = G Qc G^T (15x15) at attitude ``c_nb``. With one PSD per noise block it does not
-    depend on the attitude (C (q I) C^T = q I for orthonormal C), and ``c_nb`` may be left out;
-    per-axis PSDs are body-frame noise, so C diag(q) C^T turns with the vehicle."""
-    c = np.eye(3) if c_nb is None else c_nb
-    _, g = continuous_model(0.0, 0.0, np.zeros(3), c, np.zeros(3), params)
+                    gyro_psd: AxisPsd | None = None) -> np.ndarray:
+    """Q = G Qc G^T (15x15) at a level attitude. With one PSD per noise block it holds at any
+    attitude (C (q I) C^T = q I for orthonormal C); per-axis PSDs are body-frame noise, so
+    C diag(q) C^T turns with the vehicle and the filter forms it from G at each step."""
+    _, g = continuous_model(0.0, 0.0, np.zeros(3), np.eye(3), np.zeros(3), params)
     return g @ noise_psd(params, accel_psd, gyro_psd) @ g.T
 
 

@@ -145,10 +145,9 @@ class NavFilter:
         self.gnss_deweighted = False  # the last fix was fused de-weighted (``_baro_weighed``)
         self._baro_fused_t = -math.inf
         self._counters: Counter[str] = Counter()
+        self._qc = noise_psd(self.params)
         self._q = state_noise_psd(self.params)
-        self._imu_psd: tuple[AxisPsd, AxisPsd] = (self.params.accel_noise_psd,
-                                                  self.params.gyro_noise_psd)
-        self._q_turns = False  # per-axis PSDs: Q follows the attitude
+        self._q_turns = False  # per-axis PSDs: Q = G Qc G^T follows the attitude
         self._aug = AugmentedStates(self.params)
         self.ins: Strapdown | None = None
         self.p = np.zeros((self._aug.n, self._aug.n))
@@ -238,8 +237,8 @@ class NavFilter:
             raise ValueError(f"set_imu_noise: PSDs must be finite and > 0, one or three each "
                              f"({accel_psd!r}, {gyro_psd!r})")
         self._propagate_p()  # the interval so far with the noise it had
-        self._imu_psd = (accel_psd, gyro_psd)
         self._q_turns = not (is_isotropic(accel_psd) and is_isotropic(gyro_psd))
+        self._qc = noise_psd(self.params, accel_psd, gyro_psd)
         self._q = state_noise_psd(self.params, accel_psd, gyro_psd)
 
     def predict(self, imu: ImuSample) -> bool:
@@ -376,7 +375,7 @@ class NavFilter:
         f, g = continuous_model(ins.lat, ins.h, ins.v, ins.c_nb(), f_ned, self.params)
         q = self._q
         if self._q_turns:  # body-frame noise per axis, resolved at this attitude
-            q = g @ noise_psd(self.params, *self._imu_psd) @ g.T
+            q = g @ self._qc @ g.T
         return discretize_q(f, q, dt, self.params.discretization)
 
     def _propagate_p_over(self, dt: float, f_ned: np.ndarray) -> None:
