@@ -21,6 +21,7 @@ from scipy.stats import chi2
 
 from companion.core.initializer import InitConfig, Initializer
 from companion.nav import earth
+from companion.nav.aiding import optical
 from companion.nav.aiding.vehicle import ConstraintScheduler, VehicleDecision
 from companion.nav.earth import offset_ne_m
 from companion.nav.filter import NavFilter
@@ -212,9 +213,7 @@ class Pipeline:
         """A fix the gate refused: when enough refused fixes agree with one another
         (``companion.nav.readmission``), the INS is the one that is off; its horizontal position
         and velocity variances are opened by what they say and this fix is fused."""
-        r_ne_m2 = np.asarray(fix.cov_neh, dtype=float)[:2, :2]
-        if not np.all(np.isfinite(r_ne_m2)):  # the filter's own fallback (optical.vision_model)
-            r_ne_m2 = np.eye(2) * self.params.optical_pos_var_m2
+        r_ne_m2 = optical.fix_covariance(fix, self.params, 2)
         verdict = self._vision_refusals.refused(
             Refusal(fix.t_s, np.asarray(refused.innovation[:2], dtype=float), r_ne_m2))
         if verdict is None:

@@ -74,6 +74,15 @@ def check_fix(fix: VisionFix) -> None:
         raise Rejected("vision_no_fix")
 
 
+def fix_covariance(fix: VisionFix, params: NavParams, n: int = 3) -> np.ndarray:
+    """The fix's own covariance (north, east[, heading]), or the configured one where it
+    carries none that is finite."""
+    r = np.asarray(fix.cov_neh, dtype=float)[:n, :n]
+    if np.isfinite(r).all():
+        return r
+    return np.diag([params.optical_pos_var_m2] * 2 + [params.optical_heading_var_rad2])[:n, :n]
+
+
 def vision_model(x: Nominal, fix: VisionFix, params: NavParams) -> Measurement:
     """Camera north/east (and heading when finite) with the fix's 3x3 covariance."""
     check_fix(fix)
@@ -92,9 +101,7 @@ def vision_model(x: Nominal, fix: VisionFix, params: NavParams) -> Measurement:
     )
     use_heading = math.isfinite(fix.heading_rad)
     n = 3 if use_heading else 2
-    r = cov[:n, :n]
-    if not np.isfinite(r).all():
-        r = np.diag([params.optical_pos_var_m2] * 2 + [params.optical_heading_var_rad2])[:n, :n]
+    r = fix_covariance(fix, params, n)
     r = 0.5 * (r + r.T)
     if np.linalg.eigvalsh(r).min() <= 0.0:
         raise Rejected("vision_bad_covariance")
